@@ -1,0 +1,82 @@
+"""The ``aog`` command: builds the subcommands and maps every failure to an exit code."""
+
+from __future__ import annotations
+
+import argparse
+import enum
+import importlib
+import os
+import sys
+
+__all__ = ["main", "ExitCode", "COMMANDS"]
+
+
+class ExitCode(enum.IntEnum):
+    OK = 0
+    FAILURE = 1  # a runtime failure, e.g. an adaptor that diverged
+    INVALID = 2  # invalid input or usage: a parse error, a bad file, a bad config
+    INTERRUPTED = 130
+
+
+#: Subcommand name -> module in aog.commands, in the order ``aog --help`` lists them.
+COMMANDS = {
+    "check": "check",
+    "query": "query",
+    "draw": "draw",
+    "record": "record", "demos": "demos",
+    "demo": "demo",
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="aog",
+        description="Human intention and trajectory prediction for human-robot collaboration, "
+        "constrained by an AND-OR task graph (.aog) and adapted online to each person.",
+        epilog="examples:\n  aog check tasks/card_making.aog\n  aog query tasks/card_making.aog --done take_card\n"
+        "  aog draw tasks/card_making.aog -o card.png\n\nRun 'aog COMMAND --help' for each command's options.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--traceback", action="store_true", help="show the full traceback of an error")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, module_name in COMMANDS.items():
+        module = importlib.import_module(f"aog.commands.{module_name}")
+        cmd = sub.add_parser(
+            name,
+            help=module.HELP,
+            description=getattr(module, "DESCRIPTION", module.HELP),
+            epilog="examples:\n" + "\n".join(f"  {line}" for line in module.EXAMPLES),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        cmd.add_argument("--traceback", action="store_true", default=argparse.SUPPRESS,
+                         help="show the full traceback of an error")
+        module.add_arguments(cmd)
+        cmd.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or ExitCode.OK)
+    except KeyboardInterrupt:
+        print("aog: interrupted", file=sys.stderr)
+        return ExitCode.INTERRUPTED
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # quiet exit under `| head`
+        return ExitCode.OK
+    except Exception as exc:
+        if args.traceback:
+            raise
+        code = getattr(exc, "exit_code", None)
+        if code is not None:  # the packages' own errors carry their exit code and a full message
+            print(str(exc), file=sys.stderr)
+            return code
+        if isinstance(exc, OSError):
+            where = f"{exc.filename}: " if exc.filename else ""
+            print(f"{where}error: {exc.strerror or exc}", file=sys.stderr)
+            return ExitCode.INVALID
+        print(f"aog: internal error: {type(exc).__name__}: {exc}\n(rerun with --traceback and report it)",
+              file=sys.stderr)
+        return ExitCode.FAILURE

@@ -1,0 +1,240 @@
+"""Execution semantics of an AND-OR graph, as free functions.
+
+Sets of done actions are bit masks over ``graph.steps`` (the non-recurring actions)
+internally; the public functions take and return action names. Every derived table
+(plans, the execution counts) is computed once per graph and cached on it.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Iterable, Iterator
+from functools import lru_cache
+
+from .errors import TaskGraphError
+from .model import GOAL, AndOrGraph
+
+__all__ = [
+    "plans",
+    "is_satisfied",
+    "progress",
+    "allowed_next",
+    "is_complete",
+    "satisfied_subtasks",
+    "count_executions",
+    "sample_execution",
+    "iter_executions",
+    "explain_not_allowed",
+]
+
+
+class _Analysis:
+    """Bit-mask tables for one graph; built lazily and kept on the graph object."""
+
+    def __init__(self, graph: AndOrGraph):
+        self.graph = graph
+        self.steps = graph.steps
+        self.bit = {a: 1 << i for i, a in enumerate(self.steps)}
+        self.full = (1 << len(self.steps)) - 1
+        self._dnf_memo: dict[str, tuple[int, ...]] = {}
+        self.plans = _minimal(self._dnf(graph.expression(GOAL)))
+        self.plan_sizes = [p.bit_count() for p in self.plans]
+        self.count = lru_cache(maxsize=None)(self._count)
+
+    # Requirements in disjunctive normal form over bit masks, precondition closure included.
+    def _dnf(self, expr: tuple) -> tuple[int, ...]:
+        op = expr[0]
+        if op == "true":
+            return (0,)
+        if op == "act":
+            name = expr[1]
+            if name not in self._dnf_memo:
+                pre = self._dnf(self.graph.precondition(name))
+                self._dnf_memo[name] = _minimal(m | self.bit[name] for m in pre)
+            return self._dnf_memo[name]
+        parts = [self._dnf(child) for child in expr[1]]
+        if op == "or":
+            return _minimal(m for part in parts for m in part)
+        terms: tuple[int, ...] = (0,)
+        for part in parts:
+            terms = _minimal(a | b for a in terms for b in part)
+        return terms
+
+    def holds(self, expr: tuple, done: int) -> bool:
+        op = expr[0]
+        if op == "true":
+            return True
+        if op == "act":
+            return bool(done & self.bit[expr[1]])
+        if op == "and":
+            return all(self.holds(c, done) for c in expr[1])
+        return any(self.holds(c, done) for c in expr[1])
+
+    def complete(self, done: int) -> bool:
+        return self.holds(self.graph.expression(GOAL), done)
+
+    def progress(self, done: int) -> float:
+        return max((p & done).bit_count() / size for p, size in zip(self.plans, self.plan_sizes))
+
+    def allowed(self, done: int) -> list[str]:
+        """Non-recurring actions allowed after ``done`` (the recurring rule is the caller's)."""
+        if self.complete(done):
+            return []
+        fitting = [p for p in self.plans if p & done == done] or self.plans
+        in_plan = 0
+        for p in fitting:
+            in_plan |= p
+        return [
+            a
+            for a in self.steps
+            if not done & self.bit[a] and in_plan & self.bit[a] and self.holds(self.graph.precondition(a), done)
+        ]
+
+    def _count(self, done: int) -> int:
+        if self.complete(done):
+            return 1
+        return sum(self.count(done | self.bit[a]) for a in self.allowed(done))
+
+    def mask(self, names: Iterable[str]) -> int:
+        m = 0
+        for name in names:
+            m |= self.bit.get(name, 0)
+        return m
+
+    def names(self, mask: int) -> frozenset[str]:
+        return frozenset(a for a in self.steps if mask & self.bit[a])
+
+
+def _minimal(masks: Iterable[int]) -> tuple[int, ...]:
+    """Drop duplicates and every mask that contains another (absorption: a | a&b = a)."""
+    unique = sorted(set(masks), key=lambda m: (m.bit_count(), m))
+    kept: list[int] = []
+    for m in unique:
+        if not any(k & m == k for k in kept):
+            kept.append(m)
+    return tuple(kept)
+
+
+def _analysis(graph: AndOrGraph) -> _Analysis:
+    cached = graph.__dict__.get("_analysis")
+    if cached is None:
+        cached = graph.__dict__["_analysis"] = _Analysis(graph)
+    return cached
+
+
+def _done_mask(graph: AndOrGraph, done: Iterable[str]) -> int:
+    return _analysis(graph).mask(graph.resolve(a) for a in done)
+
+
+def plans(graph: AndOrGraph) -> list[frozenset[str]]:
+    """Every plan: a minimal set of non-recurring actions that satisfies the goal, preconditions included."""
+    an = _analysis(graph)
+    return [an.names(p) for p in an.plans]
+
+
+def is_satisfied(graph: AndOrGraph, node: str, done: Iterable[str]) -> bool:
+    """Whether an action, a subtask or the goal (``GOAL``) is satisfied once ``done`` are performed."""
+    an = _analysis(graph)
+    mask = _done_mask(graph, done)
+    if node in an.bit:
+        return bool(mask & an.bit[node])
+    return an.holds(graph.expression(node), mask)
+
+
+def is_complete(graph: AndOrGraph, done: Iterable[str]) -> bool:
+    return _analysis(graph).complete(_done_mask(graph, done))
+
+
+def progress(graph: AndOrGraph, done: Iterable[str]) -> float:
+    """max over plans P of |P ∩ done| / |P|: 0 at the start, 1 exactly when the goal holds."""
+    return _analysis(graph).progress(_done_mask(graph, done))
+
+
+def satisfied_subtasks(graph: AndOrGraph, done: Iterable[str]) -> list[str]:
+    mask = _done_mask(graph, done)
+    an = _analysis(graph)
+    return [s for s in graph.subtasks if an.holds(graph.expression(s), mask)]
+
+
+def allowed_next(graph: AndOrGraph, done: Iterable[str], last: str | None = None) -> list[str]:
+    """Actions allowed next, in label order, after ``done`` with ``last`` the latest action.
+
+    When ``last`` triggers a recurring action, that action alone is allowed.
+    """
+    if last is not None and graph.resolve(last) in graph.recur_after:
+        return [graph.recur_after[graph.resolve(last)]]
+    return _analysis(graph).allowed(_done_mask(graph, done))
+
+
+def explain_not_allowed(graph: AndOrGraph, action: str, done: Iterable[str], last: str | None = None) -> str | None:
+    """Why ``action`` may not come next (``None`` when it may): the missing precondition, and so on."""
+    an = _analysis(graph)
+    action = graph.resolve(action)
+    done = set(done)
+    mask = _done_mask(graph, done)
+    if action in allowed_next(graph, done, last):
+        return None
+    if last is not None and last in graph.recur_after:
+        return f"{graph.recur_after[last]!r} must come right after {last!r}"
+    if action in graph.recurring:
+        triggers = ", ".join(graph.node(action).triggers)
+        return f"recurring action {action!r} may only follow one of its triggers ({triggers})"
+    if action in done:
+        return f"{action!r} was already done"
+    if an.complete(mask):
+        return "the task is already complete"
+    pre = graph.precondition(action)
+    if not an.holds(pre, mask):
+        terms = an._dnf(pre)
+        missing = min((t & ~mask for t in terms), key=lambda m: (m.bit_count(), m))
+        names = [a for a in an.steps if missing & an.bit[a]]
+        return f"the precondition of {action!r} is not satisfied: missing {', '.join(names)}"
+    return f"{action!r} belongs to no plan that contains what was done"
+
+
+def count_executions(graph: AndOrGraph) -> int:
+    """Number of complete executions (recurring actions implied, not counted), by DP over done sets."""
+    return _analysis(graph).count(0)
+
+
+def _with_recurring(graph: AndOrGraph, steps: Iterable[str]) -> list[str]:
+    out = []
+    for a in steps:
+        out.append(a)
+        if a in graph.recur_after:
+            out.append(graph.recur_after[a])
+    return out
+
+
+def sample_execution(graph: AndOrGraph, rng: random.Random | int | None = None, recurring: bool = True) -> list[str]:
+    """One complete execution drawn uniformly at random among all of them.
+
+    Each step is chosen with probability count(after it) / count(now), so every complete
+    execution has probability 1 / count_executions(graph). Recurring actions are inserted
+    after their triggers unless ``recurring=False``.
+    """
+    rng = rng if isinstance(rng, random.Random) else random.Random(rng)
+    an = _analysis(graph)
+    done, steps = 0, []
+    while not an.complete(done):
+        options = an.allowed(done)
+        weights = [an.count(done | an.bit[a]) for a in options]
+        if not options or sum(weights) == 0:
+            raise TaskGraphError(f"task {graph.name!r} has no complete execution")
+        pick = rng.choices(options, weights=weights)[0]
+        steps.append(pick)
+        done |= an.bit[pick]
+    return _with_recurring(graph, steps) if recurring else steps
+
+
+def iter_executions(graph: AndOrGraph, recurring: bool = True) -> Iterator[list[str]]:
+    """Every complete execution, lazily, in depth-first label order."""
+    an = _analysis(graph)
+    stack: list[tuple[int, list[str]]] = [(0, [])]
+    while stack:
+        done, steps = stack.pop()
+        if an.complete(done):
+            yield _with_recurring(graph, steps) if recurring else list(steps)
+            continue
+        for a in reversed(an.allowed(done)):
+            stack.append((done | an.bit[a], steps + [a]))

@@ -1,0 +1,206 @@
+"""The AND-OR graph of a task: a typed wrapper around a ``networkx.DiGraph``.
+
+Nodes
+-----
+- actions (id = the action's name; ``kind=ACTION``, ``label``, ``description``, ``recurring``,
+  ``triggers`` for a recurring action),
+- subtasks (id = name; ``kind=SUBTASK``, ``description``),
+- the goal (id ``GOAL``; ``kind=GOAL``),
+- internal ``AND`` / ``OR`` nodes (ids such as ``"&3"`` and ``"|4"``, which no name can be).
+
+Edges run from a requirement to its dependent: ``b -> a`` for ``a <- b``, and for
+``a <- b & c`` the edges ``b -> &1``, ``c -> &1``, ``&1 -> a``. An action, a subtask and
+the goal each have at most one predecessor: the root of their expression. Recurring
+rules are node attributes, not edges, so every edge means "is required by".
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+from dataclasses import dataclass
+from functools import cached_property
+
+import networkx as nx
+
+from .errors import UnknownActionError
+
+__all__ = ["AndOrGraph", "NodeKind", "Node", "GOAL"]
+
+GOAL = "<goal>"
+
+
+class NodeKind(enum.Enum):
+    ACTION = "action"
+    SUBTASK = "subtask"
+    GOAL = "goal"
+    AND = "and"
+    OR = "or"
+
+
+@dataclass(frozen=True)
+class Node:
+    """A read-only view of one node's attributes."""
+
+    id: str
+    kind: NodeKind
+    description: str = ""
+    label: int | None = None
+    recurring: bool = False
+    triggers: tuple[str, ...] = ()
+    line: int | None = None
+
+
+class AndOrGraph:
+    """A task's AND-OR graph.
+
+    ``graph`` is the underlying ``nx.DiGraph`` and the single source of truth; every
+    other attribute here is derived from it and cached. Treat the graph as frozen
+    once built.
+    """
+
+    def __init__(self, graph: nx.DiGraph):
+        self.graph = graph
+
+    # --- identity ---------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self.graph.graph["name"]
+
+    @property
+    def description(self) -> str:
+        return self.graph.graph.get("description", "")
+
+    @property
+    def source(self) -> str | None:
+        """The file the graph was parsed from, if any."""
+        return self.graph.graph.get("source")
+
+    def node(self, node_id: str) -> Node:
+        data = self.graph.nodes[node_id]
+        return Node(
+            id=node_id,
+            kind=data["kind"],
+            description=data.get("description", ""),
+            label=data.get("label"),
+            recurring=data.get("recurring", False),
+            triggers=tuple(data.get("triggers", ())),
+            line=data.get("line"),
+        )
+
+    # --- actions and labels -----------------------------------------------
+    @cached_property
+    def actions(self) -> tuple[str, ...]:
+        """Every action, in increasing label order: index ``i`` of a probability vector is ``actions[i]``."""
+        names = [n for n, d in self.graph.nodes(data=True) if d["kind"] is NodeKind.ACTION]
+        return tuple(sorted(names, key=lambda n: self.graph.nodes[n]["label"]))
+
+    @cached_property
+    def labels(self) -> dict[str, int]:
+        """Action name -> integer label used in recorded data."""
+        return {a: self.graph.nodes[a]["label"] for a in self.actions}
+
+    @cached_property
+    def index(self) -> dict[str, int]:
+        """Action name -> position in :attr:`actions` (the class index of a predictor)."""
+        return {a: i for i, a in enumerate(self.actions)}
+
+    @cached_property
+    def recurring(self) -> tuple[str, ...]:
+        return tuple(a for a in self.actions if self.graph.nodes[a].get("recurring"))
+
+    @cached_property
+    def steps(self) -> tuple[str, ...]:
+        """The non-recurring actions, in label order: the ones an execution counts."""
+        return tuple(a for a in self.actions if not self.graph.nodes[a].get("recurring"))
+
+    @cached_property
+    def recur_after(self) -> dict[str, str]:
+        """Trigger action -> the recurring action that must follow it."""
+        return {t: r for r in self.recurring for t in self.graph.nodes[r]["triggers"]}
+
+    @cached_property
+    def subtasks(self) -> tuple[str, ...]:
+        """Subtasks in declaration order."""
+        names = [n for n, d in self.graph.nodes(data=True) if d["kind"] is NodeKind.SUBTASK]
+        return tuple(sorted(names, key=lambda n: self.graph.nodes[n].get("order", 0)))
+
+    def resolve(self, action: str | int) -> str:
+        """Return the action's name given its name or its integer label.
+
+        Raises :class:`UnknownActionError` naming the task's actions otherwise.
+        """
+        if isinstance(action, str) and action in self.labels:
+            return action
+        by_label = {v: k for k, v in self.labels.items()}
+        text = str(action).strip()
+        if text.lstrip("-").isdigit() and int(text) in by_label:
+            return by_label[int(text)]
+        raise UnknownActionError(
+            f"{action!r} is not an action of task {self.name!r}; "
+            f"expected one of: {', '.join(f'{a} (={self.labels[a]})' for a in self.actions)}"
+        )
+
+    # --- expressions ------------------------------------------------------
+    def requirement(self, node_id: str) -> str | None:
+        """The root of the expression that ``node_id`` (an action, subtask or the goal) depends on."""
+        preds = list(self.graph.predecessors(node_id))
+        return preds[0] if preds else None
+
+    @cached_property
+    def _compiled(self) -> dict[str, tuple]:
+        """Each named node's requirement as a nested tuple over action names.
+
+        ``("act", name)``, ``("and", children)``, ``("or", children)`` or ``("true",)``;
+        subtasks are expanded in place. Built once so evaluation never walks the DiGraph.
+        """
+        memo: dict[str, tuple] = {}
+
+        def compile_node(node_id: str) -> tuple:
+            if node_id in memo:
+                return memo[node_id]
+            kind = self.graph.nodes[node_id]["kind"]
+            if kind is NodeKind.ACTION:
+                out: tuple = ("act", node_id)
+            elif kind in (NodeKind.AND, NodeKind.OR):
+                tag = "and" if kind is NodeKind.AND else "or"
+                preds = sorted(self.graph.predecessors(node_id))
+                out = (tag, tuple(compile_node(p) for p in preds))
+            else:  # subtask or goal: its requirement
+                req = self.requirement(node_id)
+                out = compile_node(req) if req is not None else ("true",)
+            memo[node_id] = out
+            return out
+
+        compiled = {}
+        for node_id, data in self.graph.nodes(data=True):
+            if data["kind"] is NodeKind.ACTION:
+                req = self.requirement(node_id)
+                compiled[node_id] = compile_node(req) if req is not None else ("true",)
+            elif data["kind"] in (NodeKind.SUBTASK, NodeKind.GOAL):
+                compiled[node_id] = compile_node(node_id)
+        return compiled
+
+    def precondition(self, action: str) -> tuple:
+        """The action's precondition as a nested tuple (``("true",)`` when it has none)."""
+        return self._compiled[action]
+
+    def expression(self, node_id: str) -> tuple:
+        """A subtask's or the goal's expression as a nested tuple over actions."""
+        return self._compiled[node_id]
+
+    # --- canonical form ----------------------------------------------------
+    @cached_property
+    def canonical_text(self) -> str:
+        """The graph as ``.aog`` text in a fixed order; comments and layout do not affect it."""
+        from .render import to_aog
+
+        return to_aog(self)
+
+    @cached_property
+    def canonical_hash(self) -> str:
+        """``sha256:`` of :attr:`canonical_text`: identifies the task a dataset or model belongs to."""
+        return "sha256:" + hashlib.sha256(self.canonical_text.encode()).hexdigest()
+
+    def __repr__(self) -> str:
+        return f"AndOrGraph({self.name!r}, actions={len(self.actions)}, subtasks={len(self.subtasks)})"

@@ -1,0 +1,84 @@
+"""An :class:`AndOrGraph` as text: canonical ``.aog`` source and Graphviz DOT.
+
+The matplotlib picture is in :mod:`taskgraph.draw`, so that this module stays free of
+plotting imports.
+"""
+
+from __future__ import annotations
+
+from .model import GOAL, AndOrGraph, NodeKind
+
+__all__ = ["to_aog", "to_dot", "expression_text"]
+
+
+def _quote(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def expression_text(graph: AndOrGraph, node_id: str, inside_and: bool = False) -> str:
+    """Render the expression rooted at ``node_id``; operands are sorted so the text is canonical."""
+    kind = graph.graph.nodes[node_id]["kind"]
+    if kind in (NodeKind.ACTION, NodeKind.SUBTASK):
+        return node_id
+    is_and = kind is NodeKind.AND
+    parts = sorted({expression_text(graph, p, inside_and=is_and) for p in graph.graph.predecessors(node_id)})
+    if len(parts) == 1:  # `a | a` is `a`: a repeated operand collapses
+        return expression_text(graph, next(iter(graph.graph.predecessors(node_id))), inside_and)
+    text = (" & " if is_and else " | ").join(parts)
+    return f"({text})" if inside_and and not is_and else text
+
+
+def to_aog(graph: AndOrGraph) -> str:
+    """Canonical ``.aog`` text: explicit labels, a fixed statement order, no comments.
+
+    ``parse(to_aog(g))`` gives a graph equal to ``g``; two sources that differ only in
+    comments, layout, statement order or operand order give the same text.
+    """
+    head = f"task {graph.name}" + (f" {_quote(graph.description)}" if graph.description else "")
+    lines = [head]
+    for a in graph.actions:
+        node = graph.node(a)
+        lines.append(f"action {a} = {node.label}" + (f" {_quote(node.description)}" if node.description else ""))
+    for a in graph.actions:
+        req = graph.requirement(a)
+        if req is not None:
+            lines.append(f"{a} <- {expression_text(graph, req)}")
+    for s in sorted(graph.subtasks):
+        node = graph.node(s)
+        desc = f" {_quote(node.description)}" if node.description else ""
+        lines.append(f"subtask {s}{desc} <- {expression_text(graph, graph.requirement(s))}")
+    lines.append(f"goal <- {expression_text(graph, graph.requirement(GOAL))}")
+    for r in graph.recurring:
+        lines.append(f"recur {r} after {', '.join(graph.node(r).triggers)}")
+    return "\n".join(lines) + "\n"
+
+
+def to_dot(graph: AndOrGraph) -> str:
+    """Graphviz text: actions as circles, subtasks and the goal as boxes, AND/OR as small nodes."""
+
+    def dot_id(node_id: str) -> str:
+        return '"' + node_id.replace('"', '\\"') + '"'
+
+    out = [f"digraph {dot_id(graph.name)} {{", "  rankdir=BT;", '  node [fontname="Helvetica"];']
+    for node_id, data in graph.graph.nodes(data=True):
+        kind = data["kind"]
+        if kind is NodeKind.ACTION:
+            label = f"{data['label']}\\n{node_id}"
+            style = ', style=dashed' if data.get("recurring") else ""
+            out.append(f"  {dot_id(node_id)} [shape=circle, label=\"{label}\"{style}];")
+        elif kind is NodeKind.SUBTASK:
+            out.append(f"  {dot_id(node_id)} [shape=box, label=\"{data.get('description') or node_id}\"];")
+        elif kind is NodeKind.GOAL:
+            out.append(f"  {dot_id(node_id)} [shape=box, style=bold, label=\"goal: {graph.name}\"];")
+        elif kind is NodeKind.AND:
+            out.append(f"  {dot_id(node_id)} [shape=point, width=0.12, xlabel=\"AND\"];")
+        else:
+            out.append(f"  {dot_id(node_id)} [shape=diamond, width=0.25, height=0.25, label=\"OR\", fontsize=8];")
+    for u, v in graph.graph.edges:
+        style = " [style=dashed, color=gray40]" if graph.graph.nodes[v]["kind"] is NodeKind.OR else ""
+        out.append(f"  {dot_id(u)} -> {dot_id(v)}{style};")
+    for r in graph.recurring:
+        for t in graph.node(r).triggers:
+            out.append(f"  {dot_id(t)} -> {dot_id(r)} [style=dotted, arrowhead=none, constraint=false];")
+    out.append("}")
+    return "\n".join(out) + "\n"

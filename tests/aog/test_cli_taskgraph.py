@@ -1,0 +1,108 @@
+"""CLI tests for check, query and draw: exit codes, JSON, and errors without tracebacks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from aog.cli import main
+
+from ..conftest import CARD_TASK  # noqa: TID252
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_check_json_on_the_card_task(capsys):
+    code, out, err = run(capsys, "check", "--json", str(CARD_TASK))
+    assert code == 0 and err == ""
+    info = json.loads(out)
+    assert info["task"] == "card_making" and info["plans"] == 1 and info["executions"] == 25088
+    assert info["actions"][0] == "take_card" and info["labels"]["bring_back"] == 11
+    assert info["recurring"] == ["bring_back"] and info["subtasks"] == ["form_base", "stick_on", "write_wishes"]
+
+
+def test_check_reports_every_file_and_exits_2(tmp_path, capsys):
+    bad = tmp_path / "bad.aog"
+    bad.write_text("task t\naction a\ngoal <- b\n")
+    code, out, err = run(capsys, "check", str(CARD_TASK), str(bad))
+    assert code == 2
+    assert "card_making.aog: ok: task 'card_making', 12 actions (1 recurring), 3 subtasks, 1 plan, 25088" in out
+    assert f"{bad}:3:9: error: unknown name 'b' in the goal\n   3 | goal <- b\n     |         ^" in err
+
+
+def test_check_warnings_go_to_stderr_and_exit_0(tmp_path, capsys):
+    warn = tmp_path / "w.aog"
+    warn.write_text("task t\naction a\naction b\ngoal <- a\n")
+    code, out, err = run(capsys, "check", str(warn))
+    assert code == 0 and "warning: action 'b' is not needed by any plan" in err and "ok" in out
+
+
+@pytest.mark.parametrize("content,message", [
+    (b"", "error: empty file"),
+    (b"\xff\xfe\x00", "error: not UTF-8"),
+    (b"task t\naction task\n", "error: 'task' is a keyword"),
+    (b"task t action a goal <- " + b"(a & (a | " * 80 + b"a" + b"))" * 80, "error: expression nested"),
+])
+def test_check_bad_files_exit_2_without_traceback(tmp_path, capsys, content, message):
+    path = tmp_path / "x.aog"
+    path.write_bytes(content)
+    code, out, err = run(capsys, "check", str(path))
+    assert code == 2 and message in err and "Traceback" not in err and err.startswith(str(path))
+
+
+def test_check_missing_file(tmp_path, capsys):
+    code, _, err = run(capsys, "check", str(tmp_path / "none.aog"))
+    assert code == 2 and err.strip() == f"{tmp_path / 'none.aog'}: error: cannot read the file: No such file or directory"
+
+
+def test_query_json_states(capsys):
+    code, out, _ = run(capsys, "query", str(CARD_TASK), "--done", "", "--json")
+    state = json.loads(out)
+    assert code == 0 and state["progress"] == 0.0 and state["complete"] is False
+    assert state["allowed_next"] == ["take_card", "take_red_sharpie", "take_baymax", "take_scissors", "take_glue",
+                                     "take_black_sharpie"]
+    code, out, _ = run(capsys, "query", str(CARD_TASK), "--done", "take_card,bring_back,1,11,draw_lines", "--json")
+    state = json.loads(out)
+    assert state["subtasks_satisfied"] == ["form_base"] and state["progress"] == pytest.approx(3 / 11)
+    assert state["violations"] == []
+
+
+def test_query_reports_violations_and_refuses_unknown_actions(capsys):
+    code, out, _ = run(capsys, "query", str(CARD_TASK), "--done", "draw_lines", "--json")
+    (violation,) = json.loads(out)["violations"]
+    assert code == 0 and violation["action"] == "draw_lines" and "missing take_card, take_red_sharpie" in violation["reason"]
+    code, _, err = run(capsys, "query", str(CARD_TASK), "--done", "take_card,fly")
+    assert code == 2 and "card_making.aog: error: --done: 'fly' is not an action of task 'card_making'" in err
+
+
+def test_query_readable_summary(capsys):
+    code, out, _ = run(capsys, "query", str(CARD_TASK), "--done", "take_card")
+    assert code == 0 and "progress  [###" in out and "next      bring_back" in out and "[ ] Form the base" in out
+
+
+def test_draw_dot(tmp_path, capsys):
+    out_file = tmp_path / "g.dot"
+    code, _, _ = run(capsys, "draw", str(CARD_TASK), "--dot", "-o", str(out_file))
+    text = out_file.read_text()
+    assert code == 0 and text.startswith('digraph "card_making"') and '"take_card" -> "&' in text
+
+
+def test_help_ends_with_examples(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["check", "--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert out.rstrip().endswith("aog check --json tasks/card_making.aog")
+
+
+def test_console_script_runs_without_importing_torch():
+    probe = "import sys, aog.cli; aog.cli.main(['check', sys.argv[1]]); print('torch' in sys.modules)"
+    result = subprocess.run([sys.executable, "-c", probe, str(CARD_TASK)], capture_output=True, text=True, check=True)
+    assert result.stdout.strip().endswith("False")

@@ -1,0 +1,68 @@
+"""Shared fixtures: a small task graph, seeding, and the public Kinect data file."""
+
+from __future__ import annotations
+
+import os
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CARD_TASK = ROOT / "tasks" / "card_making.aog"
+DEFAULT_KINECT = ROOT.parent / "shared" / "data" / "human_kinect_actorA.pkl"
+
+SMALL_AOG = """
+task small "A four-action task"
+action a "A"
+action b "B"
+action c "C"
+action back "Hand back"
+c <- a & b
+subtask ab "A and B" <- a & b
+goal <- c
+recur back after a
+"""
+
+
+@pytest.fixture
+def small_graph():
+    import taskgraph as tg
+
+    return tg.parse(SMALL_AOG, "small.aog")
+
+
+@pytest.fixture
+def card_graph():
+    import taskgraph as tg
+
+    return tg.load(CARD_TASK)
+
+
+@pytest.fixture
+def seed():
+    random.seed(0)
+    np.random.seed(0)
+    try:
+        import torch
+
+        torch.manual_seed(0)
+    except ImportError:
+        pass
+    return 0
+
+
+@pytest.fixture(scope="session")
+def kinect_path() -> Path:
+    """The public dataset file (AOG_KINECT_DATA, default ../shared/data/...).
+
+    Skips when it is absent, except under AOG_REQUIRE_DATA=1 (set by .ci/run), where
+    its absence is a failure: CI must run these tests.
+    """
+    path = Path(os.environ.get("AOG_KINECT_DATA", DEFAULT_KINECT))
+    if not path.is_file():
+        if os.environ.get("AOG_REQUIRE_DATA") == "1":
+            pytest.fail(f"AOG_REQUIRE_DATA=1 but the Kinect data file is missing: {path}")
+        pytest.skip(f"Kinect data file not found at {path}; set AOG_KINECT_DATA to run this test")
+    return path

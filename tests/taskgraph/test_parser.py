@@ -1,0 +1,322 @@
+"""Parser tests: every statement form, and every error of the spec with its exact message and caret."""
+
+from __future__ import annotations
+
+import textwrap
+
+import pytest
+
+import taskgraph as tg
+from taskgraph.model import GOAL, NodeKind
+
+TEA = textwrap.dedent(
+    """\
+    # Making a cup of tea.
+    task make_tea "Make a cup of tea"
+
+    action take_cup       "Take a cup"
+    action take_teabag    "Take a tea bag"
+    action pour_water     "Pour hot water"
+    action add_milk       "Add milk"
+    action add_lemon      "Add lemon"
+    action stir           "Stir"
+    action take_back      "Bring the hand back"
+
+    pour_water <- take_cup & take_teabag      # pour only once cup and bag are there
+    stir       <- pour_water & (add_milk | add_lemon)
+    add_milk   <- pour_water
+    add_lemon  <- pour_water
+
+    subtask prepare "Prepare the cup" <- take_cup & take_teabag
+    goal <- stir
+
+    recur take_back after take_cup, take_teabag
+    """
+)
+
+
+def test_tea_example_builds_the_and_or_graph():
+    g = tg.parse(TEA, "tea.aog")
+    assert g.name == "make_tea" and g.description == "Make a cup of tea"
+    assert g.actions[:3] == ("take_cup", "take_teabag", "pour_water")
+    assert g.labels["take_back"] == 6
+    assert g.recurring == ("take_back",) and g.node("take_back").triggers == ("take_cup", "take_teabag")
+    assert g.recur_after == {"take_cup": "take_back", "take_teabag": "take_back"}
+    assert g.subtasks == ("prepare",)
+    # stir <- pour_water & (add_milk | add_lemon): an AND node whose inputs are pour_water and an OR node.
+    (and_node,) = g.graph.predecessors("stir")
+    assert g.graph.nodes[and_node]["kind"] is NodeKind.AND
+    inputs = set(g.graph.predecessors(and_node))
+    (or_node,) = inputs - {"pour_water"}
+    assert g.graph.nodes[or_node]["kind"] is NodeKind.OR
+    assert set(g.graph.predecessors(or_node)) == {"add_milk", "add_lemon"}
+    # A single-name requirement is one edge, requirement -> dependent.
+    assert list(g.graph.predecessors("add_milk")) == ["pour_water"]
+    assert list(g.graph.predecessors(GOAL)) == ["stir"]
+    assert g.graph.nodes["take_cup"]["description"] == "Take a cup"
+    assert g.graph.graph["warnings"] == []
+
+
+def test_explicit_labels_order_the_actions():
+    g = tg.parse('task t\naction b = 5 "B"\naction a = 2\ngoal <- a & b\n')
+    assert g.actions == ("a", "b") and g.labels == {"a": 2, "b": 5} and g.index == {"a": 0, "b": 1}
+    assert g.resolve(5) == "b" and g.resolve("5") == "b" and g.resolve("a") == "a"
+    with pytest.raises(tg.UnknownActionError, match=r"'c' is not an action of task 't'; expected one of: a \(=2\)"):
+        g.resolve("c")
+
+
+def test_forward_references_precedence_and_comments():
+    src = "task t # c\ngoal <- x | y & z # later names\nx <- y\naction x\naction y\naction z\n"
+    g = tg.parse(src)
+    # '&' binds tighter than '|': x | (y & z)
+    assert g.expression(GOAL)[0] == "or"
+    assert tg.is_satisfied(g, GOAL, ["x"]) and tg.is_satisfied(g, GOAL, ["y", "z"])
+    assert not tg.is_satisfied(g, GOAL, ["y"]) and not tg.is_satisfied(g, GOAL, ["z"])
+    assert g.precondition("x") == ("act", "y")
+
+
+def test_string_escapes():
+    g = tg.parse(r'task t "say \"hi\" \\ bye"' + "\naction a\ngoal <- a\n")
+    assert g.description == 'say "hi" \\ bye'
+
+
+def test_statements_need_no_newlines():
+    g = tg.parse('task t action a action b b <- a goal <- b')
+    assert g.actions == ("a", "b") and g.precondition("b") == ("act", "a")
+
+
+def test_unneeded_action_is_a_warning():
+    g = tg.parse("task t\naction a\naction b\ngoal <- a\n", "w.aog")
+    (warning,) = g.graph.graph["warnings"]
+    assert warning.render() == (
+        "w.aog:3:8: warning: action 'b' is not needed by any plan\n"
+        "   3 | action b\n"
+        "     |        ^\n"
+        "  hint: it will never be an allowed next action"
+    )
+
+
+# (snippet, the exact first diagnostic as rendered). Every error the spec lists is here.
+ERRORS = [
+    (  # a syntax error, with what was expected
+        "task t\naction a\naction b\nb <- (a\ngoal <- b\n",
+        "x.aog:5:1: error: missing ')': unexpected 'goal'\n   5 | goal <- b\n     | ^^^^\n  hint: expected ')'",
+    ),
+    (
+        "task t\naction a\naction r\nrecur r after a,\ngoal <- a\n",
+        "x.aog:5:1: error: trailing comma in the trigger list: unexpected 'goal'\n   5 | goal <- a\n     | ^^^^\n"
+        "  hint: expected a name",
+    ),
+    (
+        "task t\naction a\naction b\nb <- a &\ngoal <- b\n",
+        "x.aog:5:1: error: an operator needs a name or '(' after it: unexpected 'goal'\n   5 | goal <- b\n"
+        "     | ^^^^\n  hint: expected '(', a name",
+    ),
+    (
+        'task t\naction a = "x"\ngoal <- a\n',
+        "x.aog:2:12: error: '=' needs an integer label: unexpected '\"x\"'\n   2 | action a = \"x\"\n"
+        "     |            ^^^\n  hint: expected an integer",
+    ),
+    (  # a name that is a keyword
+        "task t\naction task\ngoal <- a\n",
+        "x.aog:2:8: error: 'task' is a keyword and cannot be used as a name\n   2 | action task\n"
+        "     |        ^^^^\n  hint: expected a name",
+    ),
+    (
+        "task t\naction a\ngoal <- (a & after)\n",
+        "x.aog:3:14: error: 'after' is a keyword and cannot be used as a name\n   3 | goal <- (a & after)\n"
+        "     |              ^^^^^\n  hint: expected '(', a name",
+    ),
+    (
+        'task t "abc\naction a\n',
+        "x.aog:1:8: error: unterminated string (a string must close on its own line): unexpected character '\"'\n"
+        "   1 | task t \"abc\n     |        ^\n"
+        "  hint: a name is [A-Za-z_][A-Za-z0-9_]*, a string is double-quoted, '#' starts a comment",
+    ),
+    (  # an unknown name, with the closest declared name
+        "task t\naction leg3\naction seat\nseat <- leg3 & leg_3\ngoal <- seat\n",
+        "x.aog:4:16: error: unknown name 'leg_3' in the precondition of 'seat'\n   4 | seat <- leg3 & leg_3\n"
+        "     |                ^^^^^\n  hint: did you mean 'leg3'?",
+    ),
+    (
+        "task t\naction a\ngoal <- zzz\n",
+        "x.aog:3:9: error: unknown name 'zzz' in the goal\n   3 | goal <- zzz\n     |         ^^^\n"
+        "  hint: declare it with 'action' or 'subtask'",
+    ),
+    (  # a name declared twice
+        "task t\naction a\nsubtask a <- a\ngoal <- a\n",
+        "x.aog:3:9: error: 'a' is declared twice\n   3 | subtask a <- a\n     |         ^\n"
+        "  hint: first declared as an action on line 2",
+    ),
+    (  # two actions with the same label
+        "task t\naction a = 1\naction b = 1\ngoal <- a & b\n",
+        "x.aog:3:12: error: label 1 is already used by 'a'\n   3 | action b = 1\n     |            ^",
+    ),
+    (  # explicit labels on some actions but not all
+        "task t\naction a = 1\naction b\ngoal <- a & b\n",
+        "x.aog:3:8: error: action 'b' has no label, but other actions have explicit labels\n   3 | action b\n"
+        "     |        ^\n  hint: give every action '= INT', or none",
+    ),
+    (  # a precondition on a name that is not an action
+        "task t\naction a\nsubtask s <- a\ns <- a\ngoal <- s\n",
+        "x.aog:4:1: error: a precondition can only be given to an action; 's' is a subtask\n   4 | s <- a\n"
+        "     | ^\n  hint: write: subtask s <- ...",
+    ),
+    (  # two preconditions for one action
+        "task t\naction a\naction b\nb <- a\nb <- a\ngoal <- b\n",
+        "x.aog:5:1: error: action 'b' has two preconditions\n   5 | b <- a\n     | ^\n"
+        "  hint: the first is on line 4; join them with '&' or '|'",
+    ),
+    (  # a cycle, naming the actions on it
+        "task t\naction a\naction b\naction c\na <- c\nb <- a\nc <- b | a\ngoal <- c\n",
+        "x.aog:5:1: error: cycle: a <- c <- b <- a\n   5 | a <- c\n     | ^\n"
+        "  hint: an action cannot (indirectly) require itself",
+    ),
+    (
+        "task t\naction a\nsubtask s <- a & s\ngoal <- s\n",
+        "x.aog:3:9: error: cycle: s <- s\n   3 | subtask s <- a & s\n     |         ^\n"
+        "  hint: an action cannot (indirectly) require itself",
+    ),
+    (  # no goal
+        "task t\naction a\n",
+        "x.aog:2:8: error: the task has no goal\n   2 | action a\n     |        ^\n  hint: add: goal <- EXPR",
+    ),
+    (  # two goals
+        "task t\naction a\ngoal <- a\ngoal <- a\n",
+        "x.aog:4:1: error: a second goal\n   4 | goal <- a\n     | ^^^^\n  hint: the first is on line 3",
+    ),
+    (  # a recurring action used in an expression
+        "task t\naction a\naction r\nrecur r after a\ngoal <- a & r\n",
+        "x.aog:5:13: error: recurring action 'r' cannot be used in an expression\n   5 | goal <- a & r\n"
+        "     |             ^\n  hint: it takes no part in preconditions, subtasks or the goal",
+    ),
+    (  # a recurring action given a precondition
+        "task t\naction a\naction r\nr <- a\nrecur r after a\ngoal <- a\n",
+        "x.aog:4:1: error: recurring action 'r' cannot have a precondition\n   4 | r <- a\n     | ^\n"
+        "  hint: it happens right after its triggers",
+    ),
+    (  # a trigger that is not an action
+        "task t\naction a\naction r\nsubtask s <- a\nrecur r after s\ngoal <- a\n",
+        "x.aog:5:15: error: trigger 's' is not an action (it is a subtask)\n   5 | recur r after s\n"
+        "     |               ^",
+    ),
+    (
+        "task t\naction a\naction r\nrecur r after b\ngoal <- a\n",
+        "x.aog:4:15: error: unknown name 'b' among the triggers of 'r'\n   4 | recur r after b\n"
+        "     |               ^\n  hint: declare it with 'action' or 'subtask'",
+    ),
+    (  # task statement rules
+        "",
+        "x.aog:1:1: error: empty file: expected a 'task' statement\n   1 | \n     | ^\n"
+        '  hint: start with: task NAME "description"',
+    ),
+    (
+        "action a\ntask t\ngoal <- a\n",
+        "x.aog:2:6: error: the 'task' statement must come first\n   2 | task t\n     |      ^",
+    ),
+    (
+        "task t\ntask u\naction a\ngoal <- a\n",
+        "x.aog:2:6: error: a second 'task' statement (the task is 't')\n   2 | task u\n     |      ^",
+    ),
+    (
+        'task t "a\\n"\naction a\ngoal <- a\n',
+        "x.aog:1:10: error: unknown escape '\\n' in a string\n   1 | task t \"a\\n\"\n     |          ^^\n"
+        '  hint: only \\" and \\\\ are escapes',
+    ),
+    (
+        "task t\naction a\naction b\naction r\nrecur r after a\nrecur r after b\ngoal <- a & b\n",
+        "x.aog:6:7: error: 'r' already has a 'recur' statement\n   6 | recur r after b\n     |       ^\n"
+        "  hint: list every trigger in one",
+    ),
+]
+
+
+@pytest.mark.parametrize("source,expected", ERRORS, ids=[e[1].split(": error: ")[1][:40] for e in ERRORS])
+def test_error_message_and_caret(source, expected):
+    with pytest.raises(tg.AogError) as info:
+        tg.parse(source, "x.aog")
+    assert info.value.diagnostics[0].render() == expected
+    assert str(info.value).startswith(expected)
+
+
+def test_every_problem_is_reported_at_once():
+    src = "task t\naction a\naction a\ngoal <- b\n"
+    with pytest.raises(tg.AogValidationError) as info:
+        tg.parse(src, "x.aog")
+    lines = [(d.line, d.message) for d in info.value.diagnostics]
+    assert lines == [(3, "'a' is declared twice"), (4, "unknown name 'b' in the goal")]
+
+
+def test_error_attributes_are_one_based_and_span_the_token():
+    with pytest.raises(tg.AogValidationError) as info:
+        tg.parse("task t\naction leg3\ngoal <- leg_3\n", "c.aog")
+    err = info.value
+    assert (err.filename, err.line, err.column, err.end_column) == ("c.aog", 3, 9, 14)
+    assert err.hint == "did you mean 'leg3'?"
+
+
+def test_deep_nesting_is_refused_with_a_location_not_a_crash():
+    inner = "a"
+    for _ in range(100):
+        inner = f"(b | (a & {inner}))"
+    with pytest.raises(tg.AogValidationError, match=r"x.aog:4:10: error: expression nested \d+ levels deep; at most 64"):
+        tg.parse(f"task t\naction a\naction b\ngoal <- {inner}\n", "x.aog")
+
+
+def test_deep_redundant_parentheses_parse_flat():
+    depth = 50_000
+    g = tg.parse("task t\naction a\ngoal <- " + "(" * depth + "a" + ")" * depth + "\n")
+    assert g.expression(GOAL) == ("act", "a")
+
+
+def test_long_lines_are_shown_as_a_window_around_the_caret():
+    src = "task t\naction a\ngoal <- " + "a | " * 100 + "zz\n"
+    with pytest.raises(tg.AogValidationError) as info:
+        tg.parse(src, "x.aog")
+    shown = info.value.diagnostics[0].render().splitlines()
+    assert len(shown[1]) < 120 and shown[1].endswith("...")
+    assert shown[2].index("^") == shown[1].index("zz")
+
+
+def test_load_errors_name_the_file(tmp_path):
+    missing = tmp_path / "nope.aog"
+    with pytest.raises(tg.TaskGraphError, match=rf"{missing}: error: cannot read the file: No such file"):
+        tg.load(missing)
+    binary = tmp_path / "bin.aog"
+    binary.write_bytes(b"task t\naction a \xff\xfe\ngoal <- a\n")
+    with pytest.raises(tg.AogSyntaxError, match=r"bin.aog:2:10: error: not UTF-8: byte 0xff cannot be decoded"):
+        tg.load(binary)
+    nul = tmp_path / "nul.aog"
+    nul.write_bytes(b"task t\x00\n")
+    with pytest.raises(tg.AogSyntaxError, match=r"nul.aog:1:7: error: NUL byte: this is not a text file"):
+        tg.load(nul)
+    with pytest.raises(tg.TaskGraphError, match=r"cannot read the file"):
+        tg.load(tmp_path)  # a folder
+
+
+def test_a_megabyte_of_garbage_fails_fast_with_a_location(tmp_path):
+    import random
+    import time
+
+    rng = random.Random(0)
+    junk = tmp_path / "junk.aog"
+    junk.write_text("".join(rng.choice("ab &|()<-\n\"#=,0123@") for _ in range(1 << 20)))
+    start = time.perf_counter()
+    with pytest.raises(tg.AogError) as info:
+        tg.load(junk)
+    assert time.perf_counter() - start < 5.0  # a generous bound: it stops at the first bad token
+    assert str(info.value).startswith(f"{junk}:")
+
+
+def test_canonical_text_ignores_comments_layout_and_operand_order():
+    a = tg.parse("task t\naction x\naction y\naction z\nz <- x & y\ngoal <- z\n")
+    b = tg.parse("# other\ntask t  action x action y\n\naction z goal <- z\nz <- (y & x) # same\n")
+    assert a.canonical_text == b.canonical_text and a.canonical_hash == b.canonical_hash
+    c = tg.parse("task t\naction x\naction y\naction z\nz <- x | y\ngoal <- z\n")
+    assert c.canonical_hash != a.canonical_hash
+
+
+def test_card_task_round_trips_through_canonical_text(card_graph):
+    again = tg.parse(card_graph.canonical_text)
+    assert again.canonical_text == card_graph.canonical_text
+    assert again.labels == card_graph.labels

@@ -1,0 +1,142 @@
+"""Plans, progress, allowed next actions, completion and executions on hand-checked graphs."""
+
+from __future__ import annotations
+
+import itertools
+import random
+from collections import Counter
+
+import pytest
+
+import taskgraph as tg
+
+TEA = """
+task make_tea
+action take_cup action take_teabag action pour_water action add_milk action add_lemon action stir action take_back
+pour_water <- take_cup & take_teabag
+stir <- pour_water & (add_milk | add_lemon)
+add_milk <- pour_water
+add_lemon <- pour_water
+subtask prepare <- take_cup & take_teabag
+goal <- stir
+recur take_back after take_cup, take_teabag
+"""
+
+
+@pytest.fixture
+def tea():
+    return tg.parse(TEA, "tea.aog")
+
+
+def test_tea_plans_take_one_branch_of_the_or(tea):
+    base = {"take_cup", "take_teabag", "pour_water", "stir"}
+    assert sorted(map(sorted, tg.plans(tea))) == sorted([sorted(base | {"add_milk"}), sorted(base | {"add_lemon"})])
+
+
+def test_progress_is_the_best_plan_fraction(tea):
+    assert tg.progress(tea, []) == 0.0
+    assert tg.progress(tea, ["take_cup"]) == pytest.approx(1 / 5)
+    assert tg.progress(tea, ["take_cup", "take_teabag", "pour_water", "add_milk"]) == pytest.approx(4 / 5)
+    assert tg.progress(tea, ["take_cup", "take_teabag", "pour_water", "add_milk", "stir"]) == 1.0
+
+
+def test_allowed_next_follows_preconditions_plans_and_recurring(tea):
+    assert tg.allowed_next(tea, []) == ["take_cup", "take_teabag"]
+    assert tg.allowed_next(tea, ["take_cup"], last="take_cup") == ["take_back"]
+    assert tg.allowed_next(tea, ["take_cup"]) == ["take_teabag"]
+    after_pour = ["take_cup", "take_teabag", "pour_water"]
+    assert tg.allowed_next(tea, after_pour) == ["add_milk", "add_lemon"]
+    # Once milk is in, no plan holds both milk and lemon: lemon is no longer offered.
+    assert tg.allowed_next(tea, after_pour + ["add_milk"]) == ["stir"]
+    assert tg.allowed_next(tea, after_pour + ["add_milk", "stir"]) == []
+    assert tg.is_complete(tea, after_pour + ["add_milk", "stir"])
+    assert tg.satisfied_subtasks(tea, ["take_cup", "take_teabag"]) == ["prepare"]
+
+
+def test_allowed_next_with_no_fitting_plan_falls_back_to_any_plan(tea):
+    # milk and lemon both done (a deviation): no plan contains both, so any plan's actions qualify.
+    done = ["take_cup", "take_teabag", "pour_water", "add_milk", "add_lemon"]
+    assert tg.allowed_next(tea, done) == ["stir"]
+
+
+def test_tea_execution_count_by_hand(tea):
+    # cup/teabag in 2 orders, pour, then one of milk|lemon, then stir: 2 * 2 = 4.
+    assert tg.count_executions(tea) == 4
+    runs = list(tg.iter_executions(tea, recurring=False))
+    assert len(runs) == 4 and len({tuple(r) for r in runs}) == 4
+    assert list(tg.iter_executions(tea))[0] == [
+        "take_cup", "take_back", "take_teabag", "take_back", "pour_water", "add_milk", "stir"]
+
+
+def test_card_task_has_one_plan_and_the_linear_extension_count(card_graph):
+    assert len(tg.plans(card_graph)) == 1
+    assert tg.plans(card_graph)[0] == frozenset(card_graph.steps)
+    # Brute force: permutations of the 11 steps respecting the precedence pairs (direct, not via the graph).
+    before = {
+        "draw_lines": {"take_card", "take_red_sharpie"},
+        "cut_baymax": {"take_baymax", "take_scissors"},
+        "glue_baymax": {"cut_baymax", "take_glue"},
+        "stick_baymax": {"glue_baymax", "draw_lines"},
+        "write_birthday": {"take_black_sharpie", "draw_lines"},
+    }
+
+    def count(done: frozenset) -> int:
+        if len(done) == 11:
+            return 1
+        return sum(count(done | {a}) for a in card_graph.steps if a not in done and before.get(a, set()) <= done)
+
+    assert tg.count_executions(card_graph) == count(frozenset()) == 25088
+
+
+def test_card_task_labels_match_the_dataset(card_graph):
+    expected = ["take_card", "take_red_sharpie", "draw_lines", "take_baymax", "take_scissors", "cut_baymax",
+                "take_glue", "glue_baymax", "stick_baymax", "take_black_sharpie", "write_birthday", "bring_back"]
+    assert list(card_graph.actions) == expected and [card_graph.labels[a] for a in expected] == list(range(12))
+    assert card_graph.recurring == ("bring_back",)
+    assert set(card_graph.node("bring_back").triggers) == {a for a in expected if a.startswith("take_")}
+    assert [card_graph.node(s).description for s in card_graph.subtasks] == [
+        "Form the base", "Stick Baymax on", "Write Happy Birthday!"]
+
+
+def test_sampling_is_uniform_over_executions(tea):
+    rng = random.Random(1)
+    draws = Counter(tuple(tg.sample_execution(tea, rng, recurring=False)) for _ in range(4000))
+    assert len(draws) == 4
+    # Each of the 4 has probability 1/4: 1000 expected, sd ~27; 6 sd is a bound a correct sampler never hits.
+    assert all(abs(n - 1000) < 165 for n in draws.values())
+
+
+def test_sampling_weights_by_counts_not_by_branching():
+    # After 'a', 'b' then 'c' (1 way); after 'c', 'a' then 'b' in 1 way, ... a sampler choosing
+    # uniformly among allowed actions would not be uniform here.
+    g = tg.parse("task t action a action b action c action d\nd <- a\ngoal <- a & b & c & d\n")
+    total = tg.count_executions(g)
+    assert total == len(list(tg.iter_executions(g)))
+    rng = random.Random(3)
+    draws = Counter(tuple(tg.sample_execution(g, rng)) for _ in range(200 * total))
+    assert len(draws) == total
+    assert max(draws.values()) / min(draws.values()) < 1.6
+
+
+def test_sample_inserts_recurring_after_each_trigger(card_graph):
+    run = tg.sample_execution(card_graph, 5)
+    for i, a in enumerate(run):
+        if a.startswith("take_"):
+            assert run[i + 1] == "bring_back"
+    assert run.count("bring_back") == 6 and len(run) == 17
+
+
+def test_explain_not_allowed_names_the_missing_precondition(card_graph):
+    why = tg.explain_not_allowed(card_graph, "draw_lines", ["take_card"])
+    assert why == "the precondition of 'draw_lines' is not satisfied: missing take_red_sharpie"
+    assert tg.explain_not_allowed(card_graph, "take_card", ["take_card"]) == "'take_card' was already done"
+    assert tg.explain_not_allowed(card_graph, "take_card", []) is None
+    assert "may only follow one of its triggers" in tg.explain_not_allowed(card_graph, "bring_back", [])
+
+
+def test_brute_force_progress_on_small_or_graph():
+    g = tg.parse("task t action a action b action c\ngoal <- a & b | c\n")
+    assert sorted(map(sorted, tg.plans(g))) == [["a", "b"], ["c"]]
+    for done in itertools.chain.from_iterable(itertools.combinations("abc", k) for k in range(4)):
+        expected = max(len({"a", "b"} & set(done)) / 2, len({"c"} & set(done)))
+        assert tg.progress(g, done) == expected

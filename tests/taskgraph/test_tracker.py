@@ -1,0 +1,81 @@
+"""The online progress tracker and the masking of intention distributions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import taskgraph as tg
+
+
+def test_strict_tracker_follows_an_execution(small_graph):
+    t = tg.ProgressTracker(small_graph)
+    assert t.allowed_next() == ["a", "b"] and t.progress == 0.0
+    t.observe("a")
+    assert t.pending_recurring == "back" and t.allowed_next() == ["back"]
+    t.observe(3)  # by label: 'back'
+    assert t.allowed_next() == ["b"] and t.progress == pytest.approx(1 / 3)
+    t.observe("b")
+    assert t.subtasks_satisfied() == ["ab"] and t.allowed_next() == ["c"]
+    t.observe("c")
+    assert t.complete and t.progress == 1.0 and t.allowed_next() == []
+    assert t.history == ["a", "back", "b", "c"]
+
+
+def test_strict_tracker_refuses_with_the_reason(small_graph):
+    t = tg.ProgressTracker(small_graph)
+    t.observe("a")
+    with pytest.raises(tg.ActionNotAllowedError, match=r"action 'b' is not allowed after \['a'\]: "
+                       r"'back' must come right after 'a'; allowed next: back"):
+        t.observe("b")
+    t.observe("back")
+    with pytest.raises(tg.ActionNotAllowedError, match=r"precondition of 'c' is not satisfied: missing b"):
+        t.observe("c")
+    with pytest.raises(tg.ActionNotAllowedError, match=r"'a' was already done"):
+        t.observe("a")
+    with pytest.raises(tg.UnknownActionError, match=r"'zz' is not an action of task 'small'"):
+        t.observe("zz")
+
+
+def test_streaming_tracker_records_violations_and_carries_on(small_graph):
+    t = tg.ProgressTracker(small_graph, strict=False)
+    assert t.observe("a") is None
+    v = t.observe("a")  # a repeat while 'back' is owed: recorded, nothing changes
+    assert (v.index, v.action, v.reason) == (1, "a", "'back' must come right after 'a'")
+    assert t.pending_recurring == "back"
+    assert t.observe("back") is None
+    v = t.observe("c")  # precondition missing: recorded, but the person did it
+    assert "missing b" in v.reason and "c" in t.done
+    assert t.progress == pytest.approx(2 / 3)  # the one plan is {a, b, c}
+    t.observe("back")  # a recurring action with no trigger before it: ignored
+    assert [x.action for x in t.violations] == ["a", "c", "back"]
+    assert t.state()["violations"][2] == {"index": 4, "action": "back",
+                                          "reason": "recurring action 'back' may only follow one of its triggers (a)"}
+    assert t.history == ["a", "a", "back", "c", "back"]
+    t.reset()
+    assert t.history == [] and t.violations == [] and t.done == set()
+
+
+def test_restrict_distribution_hard_and_soft(small_graph):
+    t = tg.ProgressTracker(small_graph)
+    p = np.array([0.1, 0.2, 0.3, 0.4])  # a, b, c, back
+    hard = tg.restrict_distribution(p, t)
+    np.testing.assert_allclose(hard, [1 / 3, 2 / 3, 0, 0])
+    soft = tg.restrict_distribution(p, t, soft=0.1)
+    np.testing.assert_allclose(soft, [0.9 / 3, 1.8 / 3, 0.1 * 3 / 7, 0.1 * 4 / 7])
+    assert soft.sum() == pytest.approx(1.0)
+    kept = tg.restrict_distribution(p, t, keep=("c",))
+    np.testing.assert_allclose(kept, [1 / 6, 2 / 6, 3 / 6, 0])
+    # No mass on any allowed action: they share it uniformly.
+    np.testing.assert_allclose(tg.restrict_distribution([0, 0, 0.5, 0.5], t), [0.5, 0.5, 0, 0])
+
+
+@pytest.mark.parametrize("probs,soft,match", [
+    ([0.5, 0.5], 0.0, r"shape \(4,\) for task 'small'; got \(2,\)"),
+    ([np.nan, 0, 0, 1], 0.0, "finite and non-negative"),
+    ([-0.1, 0, 0, 1.1], 0.0, "finite and non-negative"),
+    ([0.25] * 4, 1.0, r"soft must be in \[0, 1\)"),
+])
+def test_restrict_distribution_refuses_bad_input(small_graph, probs, soft, match):
+    with pytest.raises(tg.TaskGraphError, match=match):
+        tg.restrict_distribution(probs, tg.ProgressTracker(small_graph), soft=soft)
