@@ -15,6 +15,7 @@ from .algorithms import (
     sample_execution,
     satisfied_subtasks,
 )
+from .decoder import DecodeResult, GraphDecoder
 from .errors import (
     ActionNotAllowedError,
     AogError,
@@ -33,7 +34,7 @@ __all__ = [
     "AndOrGraph", "Node", "NodeKind", "GOAL", "parse", "load", "to_aog", "to_dot",
     "plans", "progress", "allowed_next", "is_complete", "is_satisfied", "satisfied_subtasks",
     "count_executions", "sample_execution", "iter_executions", "explain_not_allowed",
-    "ProgressTracker", "Violation", "restrict_distribution",
+    "ProgressTracker", "Violation", "restrict_distribution", "GraphDecoder", "DecodeResult",
     "TaskGraphError", "AogError", "AogSyntaxError", "AogValidationError", "Diagnostic",
     "UnknownActionError", "ActionNotAllowedError",
 ]

@@ -97,4 +97,10 @@ class UnknownActionError(TaskGraphError, KeyError):
 
 
 class ActionNotAllowedError(TaskGraphError):
-    """A strict tracker observed an action the graph does not allow at that point."""
+    """A strict tracker observed an action the graph does not allow at that point.
+
+    ``action`` and ``reason`` (as :func:`taskgraph.explain_not_allowed` states it) are set too.
+    """
+
+    action: str = ""
+    reason: str = ""

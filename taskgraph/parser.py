@@ -452,7 +452,8 @@ def load(path: str | os.PathLike) -> AndOrGraph:
     """Read and parse a ``.aog`` file; every failure is a :class:`TaskGraphError` naming the file."""
     filename = os.fspath(path)
     try:
-        data = open(filename, "rb").read()
+        with open(filename, "rb") as fh:
+            data = fh.read()
     except OSError as exc:
         raise TaskGraphError(f"{filename}: error: cannot read the file: {exc.strerror or exc}") from exc
     try:

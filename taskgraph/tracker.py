@@ -88,10 +88,12 @@ class ProgressTracker:
         violation = None
         if reason is not None:
             if self.strict:
-                raise ActionNotAllowedError(
+                error = ActionNotAllowedError(
                     f"action {name!r} is not allowed after {self.history or 'the start'}: {reason}; "
                     f"allowed next: {', '.join(self.allowed_next()) or 'nothing (the task is complete)'}"
                 )
+                error.action, error.reason = name, reason
+                raise error
             violation = Violation(len(self.history), name, reason)
             self.violations.append(violation)
         self.history.append(name)

@@ -1,0 +1,193 @@
+"""aog record: check demonstrations against a task graph and append them to a dataset folder."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "record demonstrations (synthetic, Kinect or CSV) into a dataset folder, checked against the task"
+DESCRIPTION = (
+    "Check every episode from one source against the task graph, then append the accepted ones to the\n"
+    "dataset folder DIR (created if needed; an existing dataset must belong to the same task graph).\n"
+    "Each file is written atomically and the manifest last, so an interrupted recording leaves a\n"
+    "dataset that loads, with every episode recorded before the interruption.\n"
+    "\n"
+    "sources (exactly one):\n"
+    "  --synthetic            whole-task episodes from a synthetic subject (--subject, --episodes, --seed)\n"
+    "  --from-kinect FILE     one 'action' clip per trajectory of the public Kinect dataset (--split);\n"
+    "                         WARNING: the file is a pickle, and loading a pickle can run arbitrary code:\n"
+    "                         only load files you trust. This is the only pickle aog ever loads.\n"
+    "  --from-csv FILE        your own recording: header t,x,y,z,label (label by name or integer; t in\n"
+    "                         seconds; x,y,z in --units), optional 'episode' column to split it and\n"
+    "                         'valid' column (1/0) for frames where the sensor lost the wrist\n"
+    "\n"
+    "checks: every label is an action of the task; a 'task' episode's sequence of actions is an execution\n"
+    "the graph allows and a complete one (a partial one only with --allow-partial); an 'action' episode\n"
+    "holds one action; positions are finite where valid; timestamps strictly increase. A refused episode\n"
+    "gets a one-line reason on stderr and the others are still recorded, unless --strict.\n"
+    "\n"
+    "exit status: 0 every episode recorded; 1 some episode was refused (with --strict: nothing was\n"
+    "recorded); 2 invalid input (bad task, bad source file, DIR is a file or another task's dataset)."
+)
+EXAMPLES = [
+    "aog record tasks/card_making.aog --synthetic --episodes 100 --seed 0 --out data/card",
+    "aog record tasks/card_making.aog --from-kinect ../shared/data/human_kinect_actorA.pkl --split train --out data/kinect",
+    "aog record tasks/card_making.aog --from-csv my_demo.csv --units cm --out data/mine",
+]
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer; got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer; got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number; got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number; got {value}")
+    return value
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("task", metavar="TASK.aog", help="the task graph the demonstrations follow")
+    parser.add_argument("--out", required=True, metavar="DIR", help="dataset folder (created, or appended to)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--synthetic", action="store_true", help="synthesise whole-task episodes")
+    source.add_argument("--from-kinect", metavar="FILE.pkl",
+                        help="import the public Kinect dataset (a pickle: only trusted files; see above)")
+    source.add_argument("--from-csv", metavar="FILE.csv", help="import a CSV recording (t,x,y,z,label[,episode])")
+    parser.add_argument("--subject", metavar="NAME",
+                        help="synthetic subject (default: the one fitted to actor A) or the CSV's subject "
+                        "(default: the file's stem)")
+    parser.add_argument("--episodes", type=_positive_int, metavar="N", help="synthetic episodes to make (default 10)")
+    parser.add_argument("--seed", type=int, metavar="S", help="seed of the synthetic episodes (default 0)")
+    parser.add_argument("--split", choices=("train", "valid", "test"),
+                        help="Kinect split (default train; actor A: train, valid; actor B: test)")
+    parser.add_argument("--units", choices=("m", "cm", "mm"), help="units of the CSV's x,y,z (default m)")
+    parser.add_argument("--kind", choices=("task", "action"),
+                        help="CSV episodes are whole executions (task, the default) or one action's clips")
+    parser.add_argument("--session", metavar="NAME", help="session name of the CSV's episodes (default 0)")
+    parser.add_argument("--fps", type=_positive_float, metavar="HZ",
+                        help="nominal frame rate for a new dataset (default: the existing dataset's, else 20)")
+    parser.add_argument("--frame", metavar="NAME",
+                        help="coordinate frame name for a new dataset (default: the existing dataset's, else "
+                        "kinect_camera; 'unspecified' for CSV)")
+    parser.add_argument("--allow-partial", action="store_true",
+                        help="accept 'task' episodes that stop before the task is complete")
+    parser.add_argument("--strict", action="store_true", help="record nothing if any episode is refused")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+
+
+_ONLY = {
+    "episodes": "synthetic", "seed": "synthetic", "split": "from_kinect",
+    "units": "from_csv", "kind": "from_csv", "session": "from_csv",
+}
+
+
+def _check_options(args) -> None:
+    from envs.dataset import DatasetError
+
+    for option, source in _ONLY.items():
+        if getattr(args, option) is not None and not getattr(args, source):
+            flag = "--" + source.replace("_", "-")
+            raise DatasetError(f"aog record: error: --{option} applies to {flag} only")
+    if args.subject is not None and args.from_kinect:
+        raise DatasetError("aog record: error: --subject does not apply to --from-kinect (the split names the actor)")
+
+
+def _synthetic(graph, args) -> list:
+    from envs.dataset import DatasetError
+
+    try:
+        from envs import synthetic
+    except ModuleNotFoundError as exc:
+        if exc.name != "envs.synthetic":
+            raise
+        raise DatasetError("aog record: error: --synthetic needs envs.synthetic, which this installation lacks") from exc
+    subject = args.subject or synthetic.DEFAULT_SUBJECT
+    known = getattr(synthetic, "SUBJECTS", {})
+    if known and subject not in known:
+        raise DatasetError(f"aog record: error: unknown subject {subject!r}; known subjects: {', '.join(known)}")
+    return synthetic.synthesize_episodes(
+        graph, subject=subject, episodes=args.episodes or 10, seed=0 if args.seed is None else args.seed
+    )
+
+
+def load_source(graph, args) -> list:
+    """The episodes of the chosen source, not yet checked against the graph."""
+    from envs.importers import import_csv, import_kinect
+
+    if args.synthetic:
+        return _synthetic(graph, args)
+    if args.from_kinect:
+        return import_kinect(args.from_kinect, args.split or "train")
+    return import_csv(args.from_csv, graph, units=args.units or "m", kind=args.kind or "task",
+                      subject=args.subject, session=args.session or "0")
+
+
+def _settings(args) -> tuple[float, str]:
+    """The frame rate and coordinate frame: the flags, else the existing dataset's, else the source's default."""
+    from pathlib import Path
+
+    from envs.dataset import MANIFEST_NAME, read_manifest
+
+    fps, frame = args.fps, args.frame
+    if (fps is None or frame is None) and (Path(args.out) / MANIFEST_NAME).is_file():
+        manifest = read_manifest(args.out)
+        fps = manifest["fps"] if fps is None else fps
+        frame = manifest["frame"] if frame is None else frame
+    return (20.0 if fps is None else fps), (frame or ("unspecified" if args.from_csv else "kinect_camera"))
+
+
+def run(args) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    import taskgraph as tg
+    from envs.dataset import EpisodeRejected, open_writer, validate_episode
+
+    _check_options(args)
+    graph = tg.load(args.task)
+    fps, frame = _settings(args)
+    writer = open_writer(args.out, graph, fps=fps, frame=frame)  # refuses a bad DIR before any work; writes nothing
+    episodes = load_source(graph, args)
+    if args.from_csv and episodes:
+        intervals = np.concatenate([np.diff(e.timestamps) for e in episodes])
+        if intervals.size and abs(np.median(intervals) * fps - 1.0) > 0.1:
+            print(f"aog record: warning: the CSV's median frame interval {np.median(intervals):.4g} s does not "
+                  f"match {fps:g} Hz; pass --fps for a new dataset", file=sys.stderr)
+    accepted, refused = [], 0
+    for number, episode in enumerate(episodes):
+        try:
+            validate_episode(graph, episode, allow_partial=args.allow_partial)
+        except EpisodeRejected as exc:
+            refused += 1
+            print(f"refused episode {number} ({episode.source or 'no source'}): {exc.reason}", file=sys.stderr)
+        else:
+            accepted.append(episode)
+    if refused and args.strict:
+        print(f"refused {refused} of {len(episodes)} episodes; --strict: nothing recorded into {args.out}")
+        return 1
+    if accepted:
+        bar = tqdm(total=len(accepted), unit="episode", desc="recording", file=sys.stderr,
+                   disable=args.quiet or not sys.stderr.isatty())
+        with writer, bar:
+            for episode in accepted:
+                writer.append(episode)
+                bar.update(1)
+    frames = sum(e.frames for e in accepted)
+    refusal = f"; refused {refused} (reasons above)" if refused else ""
+    if not accepted:
+        print(f"recorded 0 of {len(episodes)} episodes: nothing written to {args.out}{refusal}")
+    else:
+        print(f"recorded {len(accepted)} of {len(episodes)} episodes ({frames} frames, {frames / fps:.1f} s at "
+              f"{fps:g} Hz) into {args.out}, which now holds {len(writer.entries)} episodes{refusal}")
+    return 1 if refused else 0

@@ -1,0 +1,243 @@
+"""Importers that turn outside recordings into :class:`envs.episode.Episode` objects.
+
+- :func:`import_kinect`: the paper's public Kinect dataset (a joblib pickle). This is the only
+  place in the project that loads a pickle; loading a pickle can run arbitrary code, so only
+  load files you trust.
+- :func:`import_csv`: a user's own recording, columns ``t,x,y,z,label`` (plus optional
+  ``episode`` and ``valid``).
+
+Both raise :class:`envs.dataset.DatasetError` (exit 2) for input they cannot use. Neither checks
+episodes against the task graph's order of actions: :func:`envs.dataset.validate_episode` does.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .dataset import DatasetError
+from .episode import KINDS, Episode
+
+__all__ = [
+    "CSV_COLUMNS",
+    "KINECT_FPS",
+    "KINECT_FRAME",
+    "KINECT_SUBJECTS",
+    "UNIT_SCALE",
+    "import_csv",
+    "import_kinect",
+]
+
+KINECT_FPS = 20.0  # the paper: "an approximate frequency of 20Hz"
+KINECT_FRAME = "kinect_camera"
+#: Split -> subject: actor A recorded the training and validation splits, actor B the test split.
+KINECT_SUBJECTS = {"train": "actorA", "valid": "actorA", "test": "actorB"}
+#: Unit name -> factor to metres.
+UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+CSV_COLUMNS = ("t", "x", "y", "z", "label")
+_CSV_OPTIONAL = ("episode", "valid")
+_TRUE = {"1", "true", "yes", "y", "t"}
+_FALSE = {"0", "false", "no", "n", "f"}
+
+
+def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
+    """Load one split of the public Kinect dataset as ``"action"`` episodes.
+
+    The file is a joblib pickle of ``{split: {"traj": [(T, 3) cm], "action": [int], "id": [str],
+    ...}}``. Each trajectory becomes one episode: positions converted from centimetres to metres
+    (float32, one joint), timestamps ``frame / 20`` s, every label the clip's action, ``valid``
+    where the position is finite, subject ``actorA`` (train, valid) or ``actorB`` (test), session
+    the split name, source ``kinect:FILE#SPLIT/I`` and ``meta["id"]`` the dataset's clip id.
+
+    Warning: loading a pickle can run code. Only load files you trust.
+    """
+    path = Path(path)
+    if split not in KINECT_SUBJECTS:
+        raise DatasetError(f"unknown split {split!r}; expected one of: {', '.join(KINECT_SUBJECTS)}")
+    if not path.is_file():
+        raise DatasetError(f"{path}: error: no such file (the public Kinect dataset, a joblib .pkl)")
+    import joblib  # the project's only pickle load
+
+    try:
+        data = joblib.load(path)
+    except Exception as exc:  # a pickle can fail in any way: report it as a bad file
+        raise DatasetError(f"{path}: error: cannot read it as a joblib pickle ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(data, dict):
+        raise DatasetError(f"{path}: error: expected a dict of splits; got {type(data).__name__}")
+    if split not in data:
+        raise DatasetError(
+            f"{path}: error: no split {split!r} in this file (it has: {', '.join(map(str, data)) or 'nothing'})"
+        )
+    part = data[split]
+    if not isinstance(part, dict) or not all(k in part for k in ("traj", "action")):
+        raise DatasetError(f"{path}: error: split {split!r} must be a dict with lists 'traj' and 'action'")
+    trajs, actions = list(part["traj"]), list(part["action"])
+    ids = list(part.get("id", [None] * len(trajs)))
+    if not (len(trajs) == len(actions) == len(ids)):
+        raise DatasetError(
+            f"{path}: error: split {split!r} has {len(trajs)} trajectories, {len(actions)} actions and "
+            f"{len(ids)} ids; they must match"
+        )
+    episodes = []
+    for i, (traj, action, clip_id) in enumerate(zip(trajs, actions, ids)):
+        where = f"{path}: error: {split}/{i}"
+        try:
+            cm = np.asarray(traj, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise DatasetError(f"{where}: trajectory is not numeric ({exc})") from exc
+        if cm.ndim != 2 or cm.shape[1] != 3 or cm.shape[0] == 0:
+            raise DatasetError(f"{where}: trajectory must be (T, 3) with T >= 1; got {cm.shape}")
+        if isinstance(action, bool) or not isinstance(action, (int, np.integer)):
+            raise DatasetError(f"{where}: action must be an integer label; got {action!r}")
+        frames = cm.shape[0]
+        meta = {"id": str(clip_id)} if clip_id is not None else {}
+        episodes.append(Episode(
+            positions=(cm * UNIT_SCALE["cm"]).astype(np.float32),  # (T, 3) cm -> m
+            labels=np.full(frames, int(action), dtype=np.int64),
+            valid=np.isfinite(cm).all(axis=1),
+            timestamps=np.arange(frames, dtype=np.float64) / KINECT_FPS,
+            subject=KINECT_SUBJECTS[split],
+            session=split,
+            kind="action",
+            source=f"kinect:{path.name}#{split}/{i}",
+            meta=meta,
+        ))
+    return episodes
+
+
+def _number(where: str, column: str, text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise DatasetError(f"{where}: column {column!r}: {text!r} is not a number") from None
+
+
+def import_csv(
+    path: str | os.PathLike,
+    graph,
+    *,
+    units: str = "m",
+    kind: str = "task",
+    subject: str | None = None,
+    session: str = "0",
+) -> list[Episode]:
+    """Load a CSV recording of one wrist: columns ``t,x,y,z,label`` (any order, a header row).
+
+    ``t`` is in seconds, strictly increasing within an episode; ``x,y,z`` are in ``units``
+    (``m``, ``cm`` or ``mm``), converted to metres; ``label`` is an action's name or integer
+    label. An optional ``episode`` column splits the rows into episodes (in order of first
+    appearance); an optional ``valid`` column (1/0, true/false) marks frames where the sensor
+    lost the wrist, whose x,y,z may be empty or NaN. Other columns are ignored. Every episode
+    gets ``kind``, ``subject`` (default: the file's stem) and ``session``; the source is
+    ``csv:FILE`` or ``csv:FILE#EPISODE``.
+
+    Raises :class:`DatasetError` naming ``FILE:LINE`` for a missing column, a value that is
+    not a number, a NaN or infinite value in a valid row, an unknown label, or a time that
+    does not increase.
+    """
+    path = Path(path)
+    if units not in UNIT_SCALE:
+        raise DatasetError(f"unknown units {units!r}; expected one of: {', '.join(UNIT_SCALE)}")
+    if kind not in KINDS:
+        raise DatasetError(f"kind must be one of {KINDS}; got {kind!r}")
+    scale = UNIT_SCALE[units]
+    try:
+        handle = open(path, newline="", encoding="utf-8-sig")
+    except OSError as exc:
+        raise DatasetError(f"{path}: error: cannot read it ({exc.strerror or exc})") from exc
+    groups: dict[str, dict[str, list]] = {}
+    resolved: dict[str, int] = {}
+    with handle:
+        reader = csv.reader(handle)
+        try:
+            header = next(reader, None)
+        except csv.Error as exc:
+            raise DatasetError(f"{path}: error: not a readable CSV file ({exc})") from exc
+        except UnicodeDecodeError as exc:
+            raise DatasetError(f"{path}: error: not UTF-8 text ({exc})") from exc
+        if header is None:
+            raise DatasetError(f"{path}: error: the file is empty; expected a header row {','.join(CSV_COLUMNS)}")
+        names = [h.strip().lower() for h in header]
+        duplicate = sorted({n for n in names if names.count(n) > 1 and n in CSV_COLUMNS + _CSV_OPTIONAL})
+        if duplicate:
+            raise DatasetError(f"{path}:1: error: duplicate column(s): {', '.join(duplicate)}")
+        missing = [c for c in CSV_COLUMNS if c not in names]
+        if missing:
+            raise DatasetError(
+                f"{path}:1: error: missing column(s) {', '.join(missing)}; the header must name "
+                f"{','.join(CSV_COLUMNS)} (optionally also episode and valid); found {','.join(names)}"
+            )
+        col = {c: names.index(c) for c in CSV_COLUMNS + _CSV_OPTIONAL if c in names}
+        try:
+            for row in reader:
+                line = reader.line_num
+                where = f"{path}:{line}: error"
+                if not row or all(not cell.strip() for cell in row):
+                    continue
+                if len(row) != len(names):
+                    raise DatasetError(f"{where}: expected {len(names)} fields as in the header; found {len(row)}")
+                cell = {c: row[i].strip() for c, i in col.items()}
+                valid = True
+                if "valid" in cell:
+                    flag = cell["valid"].lower()
+                    if flag not in _TRUE | _FALSE:
+                        raise DatasetError(f"{where}: column 'valid': {cell['valid']!r} is not 1/0 or true/false")
+                    valid = flag in _TRUE
+                t = _number(where, "t", cell["t"])
+                if not math.isfinite(t):
+                    raise DatasetError(f"{where}: column 't': {cell['t']!r} is not a finite time")
+                xyz = []
+                for c in ("x", "y", "z"):
+                    if not valid and cell[c] == "":
+                        xyz.append(math.nan)
+                        continue
+                    value = _number(where, c, cell[c])
+                    if valid and not math.isfinite(value):
+                        raise DatasetError(
+                            f"{where}: column {c!r}: {cell[c]!r} is not finite; drop the row or add a "
+                            "'valid' column with 0 for frames where the sensor lost the wrist"
+                        )
+                    xyz.append(value)
+                text = cell["label"]
+                if text not in resolved:
+                    try:
+                        resolved[text] = graph.labels[graph.resolve(text)]
+                    except KeyError as exc:  # taskgraph.UnknownActionError
+                        raise DatasetError(f"{where}: label {text!r}: {exc}") from None
+                key = cell.get("episode", "")
+                group = groups.setdefault(key, {"t": [], "xyz": [], "label": [], "valid": [], "line": []})
+                if group["t"] and t <= group["t"][-1]:
+                    which = f" in episode {key!r}" if "episode" in cell else ""
+                    raise DatasetError(
+                        f"{where}: t={cell['t']} is not after the previous row's t={group['t'][-1]:g} "
+                        f"(line {group['line'][-1]}){which}; times must strictly increase"
+                    )
+                group["t"].append(t)
+                group["xyz"].append(xyz)
+                group["label"].append(resolved[text])
+                group["valid"].append(valid)
+                group["line"].append(line)
+        except csv.Error as exc:
+            raise DatasetError(f"{path}:{reader.line_num}: error: malformed CSV ({exc})") from exc
+        except UnicodeDecodeError as exc:
+            raise DatasetError(f"{path}: error: not UTF-8 text ({exc})") from exc
+    if not groups:
+        raise DatasetError(f"{path}: error: no data rows after the header")
+    subject = path.stem if subject is None else subject
+    episodes = []
+    for key, group in groups.items():
+        episodes.append(Episode(
+            positions=(np.asarray(group["xyz"], dtype=np.float64) * scale).astype(np.float32),  # (T, 3) -> m
+            labels=np.asarray(group["label"], dtype=np.int64),
+            valid=np.asarray(group["valid"], dtype=bool),
+            timestamps=np.asarray(group["t"], dtype=np.float64),
+            subject=subject,
+            session=session,
+            kind=kind,
+            source=f"csv:{path.name}" + (f"#{key}" if "episode" in col else ""),
+        ))
+    return episodes

@@ -1,0 +1,457 @@
+"""The dataset format: round trip, manifest, validation rules, bad folders and files, appending."""
+
+from __future__ import annotations
+
+import random
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+import taskgraph as tg
+from envs.dataset import (
+    ARRAYS,
+    FORMAT_VERSION,
+    MANIFEST_NAME,
+    DatasetError,
+    EpisodeRejected,
+    GraphMismatchError,
+    load_dataset,
+    open_writer,
+    read_manifest,
+    validate_episode,
+)
+from envs.episode import Episode
+
+
+def task_episode(graph, actions, frames_per=3, seed=0, **kw) -> Episode:
+    """A 'task' episode whose label segments are ``actions``, ``frames_per`` frames each, at 20 Hz."""
+    rng = np.random.default_rng(seed)
+    labels = np.repeat([graph.labels[graph.resolve(a)] for a in actions], frames_per)
+    frames = labels.size
+    return Episode(
+        positions=rng.normal(size=(frames, 1, 3)).astype(np.float32),
+        labels=labels,
+        valid=np.ones(frames, dtype=bool),
+        timestamps=np.arange(frames) / 20.0,
+        **{"kind": "task", "subject": "tester", "source": "test", **kw},
+    )
+
+
+def action_episode(label, frames=5, seed=0, **kw) -> Episode:
+    rng = np.random.default_rng(seed)
+    return Episode(
+        positions=rng.normal(size=(frames, 3)),
+        labels=np.full(frames, label),
+        valid=np.ones(frames, dtype=bool),
+        timestamps=np.arange(frames) / 20.0,
+        **{"kind": "action", "subject": "tester", "source": "test", **kw},
+    )
+
+
+def full_execution(graph, seed=0):
+    return tg.sample_execution(graph, random.Random(seed))
+
+
+# --- round trip -------------------------------------------------------------------------------
+def test_round_trip_is_bit_exact(tmp_path, card_graph):
+    first = task_episode(card_graph, full_execution(card_graph), subject="alice", session="s1",
+                         source="synthetic:alice", meta={"execution": ["x", "y"], "seed": np.int64(3)})
+    first.valid[4] = False
+    first.positions[4] = np.nan  # an invalid frame may hold NaN
+    first.timestamps[:] += 1e-9 * np.arange(first.frames)  # not exactly representable: must survive
+    second = action_episode(11, frames=7, seed=1, subject="bob", session="2", source="kinect:f.pkl#train/0")
+    with open_writer(tmp_path / "ds", card_graph) as writer:
+        e1 = writer.append(first)
+        e2 = writer.append(second)
+    assert e1["file"] == "episodes/000000.npz" and e2["file"] == "episodes/000001.npz"
+    ds = load_dataset(tmp_path / "ds", card_graph)
+    assert len(ds) == 2 and list(ds) == ds.episodes
+    for original, loaded in zip([first, second], ds.episodes):
+        for name in ARRAYS:
+            a, b = getattr(original, name), getattr(loaded, name)
+            assert a.dtype == b.dtype and a.shape == b.shape
+            assert a.tobytes() == b.tobytes()  # bit-exact, NaN payloads included
+        for name in ("subject", "session", "kind", "source"):
+            assert getattr(original, name) == getattr(loaded, name)
+    assert ds[0].meta == {"execution": ["x", "y"], "seed": 3}
+    assert ds[1].meta == {}
+
+
+def test_several_joints_round_trip(tmp_path, card_graph):
+    joints = ("right_wrist", "right_elbow")
+    ep = action_episode(2, frames=4)
+    ep = Episode(np.arange(24, dtype=np.float32).reshape(4, 2, 3), ep.labels, ep.valid, ep.timestamps, kind="action")
+    with open_writer(tmp_path / "ds", card_graph, joints=joints) as writer:
+        writer.append(ep)
+        with pytest.raises(DatasetError, match=r"the episode has 1 joints but the dataset records 2 \(right_wrist, "):
+            writer.append(action_episode(2))
+    ds = load_dataset(tmp_path / "ds")
+    assert ds.joints == list(joints)
+    assert np.array_equal(ds[0].positions, ep.positions)
+
+
+def test_manifest_holds_every_key(tmp_path, card_graph):
+    with open_writer(tmp_path / "ds", card_graph, fps=30.0, frame="table") as writer:
+        writer.append(action_episode(0, frames=6, source="here"))
+    manifest = yaml.safe_load((tmp_path / "ds" / MANIFEST_NAME).read_text())
+    assert manifest == {
+        "format_version": FORMAT_VERSION,
+        "task": "card_making",
+        "graph_hash": card_graph.canonical_hash,
+        "labels": dict(card_graph.labels),
+        "fps": 30.0,
+        "units": "m",
+        "frame": "table",
+        "joints": ["right_wrist"],
+        "episodes": [{"file": "episodes/000000.npz", "subject": "tester", "session": "0", "kind": "action",
+                      "frames": 6, "source": "here"}],
+    }
+    with np.load(tmp_path / "ds" / "episodes" / "000000.npz", allow_pickle=False) as archive:
+        assert sorted(archive.files) == sorted(ARRAYS)
+        assert archive["positions"].dtype == np.float32 and archive["positions"].shape == (6, 1, 3)
+        assert archive["labels"].dtype == np.int64
+        assert archive["valid"].dtype == bool
+        assert archive["timestamps"].dtype == np.float64
+
+
+def test_close_without_episodes_writes_an_empty_dataset(tmp_path, card_graph):
+    writer = open_writer(tmp_path / "ds", card_graph)
+    assert not (tmp_path / "ds").exists()  # opening writes nothing
+    writer.close()
+    ds = load_dataset(tmp_path / "ds", card_graph)
+    assert len(ds) == 0 and ds.entries == []
+
+
+# --- appending --------------------------------------------------------------------------------
+def test_append_keeps_every_earlier_episode(tmp_path, card_graph):
+    path = tmp_path / "ds"
+    with open_writer(path, card_graph) as writer:
+        writer.append(action_episode(0, seed=1))
+        writer.append(action_episode(1, seed=2))
+    before = {p.name: p.read_bytes() for p in (path / "episodes").iterdir()}
+    with open_writer(path, card_graph) as writer:
+        entry = writer.append(action_episode(2, seed=3))
+    assert entry["file"] == "episodes/000002.npz"
+    ds = load_dataset(path, card_graph)
+    assert [int(e.labels[0]) for e in ds] == [0, 1, 2]
+    for name, data in before.items():
+        assert (path / "episodes" / name).read_bytes() == data
+
+
+def test_append_refuses_other_settings(tmp_path, card_graph):
+    with open_writer(tmp_path / "ds", card_graph) as writer:
+        writer.append(action_episode(0))
+    with pytest.raises(DatasetError, match=r"the dataset records fps 20\.0, not 30\.0"):
+        open_writer(tmp_path / "ds", card_graph, fps=30)
+    with pytest.raises(DatasetError, match=r"the dataset records frame 'kinect_camera', not 'table'"):
+        open_writer(tmp_path / "ds", card_graph, frame="table")
+
+
+def test_append_with_validation(tmp_path, card_graph):
+    writer = open_writer(tmp_path / "ds", card_graph)
+    with pytest.raises(EpisodeRejected, match="label 12 is not an action"):
+        writer.append(action_episode(12), validate=True, graph=card_graph)
+    with pytest.raises(DatasetError, match="needs the task graph"):
+        writer.append(action_episode(1), validate=True)
+    with pytest.raises(DatasetError, match="append expects an Episode; got dict"):
+        writer.append({})
+    assert not (tmp_path / "ds").exists()  # nothing was written
+
+
+def test_orphan_episode_file_is_ignored_and_reused(tmp_path, card_graph):
+    """A kill between the episode file and the manifest leaves an unlisted file: harmless."""
+    path = tmp_path / "ds"
+    with open_writer(path, card_graph) as writer:
+        writer.append(action_episode(0))
+    (path / "episodes" / "000001.npz").write_bytes(b"half-written garbage")
+    (path / "episodes" / ".000002.npz.abc.tmp.npz").write_bytes(b"temp")
+    assert len(load_dataset(path)) == 1
+    with open_writer(path, card_graph) as writer:
+        assert writer.append(action_episode(3))["file"] == "episodes/000001.npz"
+    assert [int(e.labels[0]) for e in load_dataset(path)] == [0, 3]
+
+
+def test_failed_manifest_write_keeps_the_previous_dataset(tmp_path, card_graph, monkeypatch):
+    import envs.dataset as dataset_module
+
+    path = tmp_path / "ds"
+    with open_writer(path, card_graph) as writer:
+        writer.append(action_episode(0))
+        writer.append(action_episode(1))
+
+    def broken(target, text):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(dataset_module, "write_text", broken)
+    writer = open_writer(path, card_graph)
+    with pytest.raises(OSError, match="No space left"):
+        writer.append(action_episode(2))
+    assert [int(e.labels[0]) for e in load_dataset(path, card_graph)] == [0, 1]
+
+
+def test_failed_episode_write_lists_nothing(tmp_path, card_graph, monkeypatch):
+    """The episode file is written before the manifest: if it fails, the manifest does not list it."""
+    import envs.dataset as dataset_module
+
+    path = tmp_path / "ds"
+    with open_writer(path, card_graph) as writer:
+        writer.append(action_episode(0))
+
+    def broken(target, data):
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(dataset_module, "write_bytes", broken)
+    with pytest.raises(OSError, match="Input/output error"):
+        open_writer(path, card_graph).append(action_episode(1))
+    assert [e["file"] for e in load_dataset(path).entries] == ["episodes/000000.npz"]
+
+
+# --- bad folders and files --------------------------------------------------------------------
+def test_recording_into_a_file_is_refused(tmp_path, card_graph):
+    target = tmp_path / "notes.txt"
+    target.write_text("hello")
+    with pytest.raises(DatasetError, match=r"notes\.txt: error: is a file, not a dataset folder"):
+        open_writer(target, card_graph)
+    with pytest.raises(DatasetError, match=r"cannot be created: .*notes\.txt is a file"):
+        open_writer(target / "ds", card_graph)
+    with pytest.raises(DatasetError, match="is a file, not a dataset folder"):
+        load_dataset(target)
+    assert target.read_text() == "hello"
+
+
+def test_non_empty_folder_that_is_not_a_dataset_is_refused(tmp_path, card_graph):
+    (tmp_path / "ds").mkdir()
+    (tmp_path / "ds" / "thesis.tex").write_text("x")
+    with pytest.raises(DatasetError, match=r"the folder is not empty and is not a dataset \(no dataset\.yaml; "
+                                           r"it holds thesis\.tex\); choose a new folder"):
+        open_writer(tmp_path / "ds", card_graph)
+
+
+def test_missing_folder_or_manifest(tmp_path):
+    with pytest.raises(DatasetError, match=r"not a dataset: dataset\.yaml not found"):
+        load_dataset(tmp_path / "nowhere")
+
+
+def test_graph_hash_mismatch(tmp_path, card_graph, small_graph):
+    with open_writer(tmp_path / "ds", small_graph) as writer:
+        writer.append(action_episode(0))
+    message = (
+        rf"recorded for task 'small' with graph hash {re.escape(small_graph.canonical_hash)}, but task "
+        rf"'card_making' from .*card_making\.aog has graph hash {re.escape(card_graph.canonical_hash)}"
+    )
+    with pytest.raises(GraphMismatchError, match=message):
+        load_dataset(tmp_path / "ds", card_graph)
+    with pytest.raises(GraphMismatchError, match=message):
+        open_writer(tmp_path / "ds", card_graph)
+    assert len(load_dataset(tmp_path / "ds", small_graph)) == 1
+
+
+def test_comments_do_not_change_the_hash(tmp_path, card_graph):
+    text = Path(card_graph.source).read_text()
+    other = tg.parse("# another comment\n\n" + text, "copy.aog")
+    with open_writer(tmp_path / "ds", card_graph) as writer:
+        writer.append(action_episode(0))
+    assert len(load_dataset(tmp_path / "ds", other)) == 1
+
+
+@pytest.fixture
+def recorded(tmp_path, card_graph):
+    path = tmp_path / "ds"
+    with open_writer(path, card_graph) as writer:
+        for label in range(3):
+            writer.append(action_episode(label, frames=40, seed=label))
+    return path
+
+
+def test_truncated_episode_file(recorded):
+    victim = recorded / "episodes" / "000001.npz"
+    victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
+    with pytest.raises(DatasetError, match=r"episodes/000001\.npz: error: corrupt or truncated episode file"):
+        load_dataset(recorded)
+
+
+def test_garbage_episode_file(recorded):
+    (recorded / "episodes" / "000002.npz").write_bytes(b"\x80\x04not a zip at all")
+    with pytest.raises(DatasetError, match=r"000002\.npz: error: corrupt or truncated episode file"):
+        load_dataset(recorded)
+
+
+def test_pickled_array_is_refused(recorded):
+    victim = recorded / "episodes" / "000000.npz"
+    np.savez(victim, positions=np.zeros((40, 1, 3), np.float32), labels=np.array([object()] * 40),
+             valid=np.ones(40, bool), timestamps=np.arange(40.0))
+    with pytest.raises(DatasetError, match=r"000000\.npz: error: corrupt or truncated .*allow_pickle"):
+        load_dataset(recorded)
+
+
+def test_episode_file_lacking_an_array(recorded):
+    np.savez(recorded / "episodes" / "000000.npz", positions=np.zeros((40, 1, 3), np.float32))
+    with pytest.raises(DatasetError, match=r"lacks array\(s\): labels, valid, timestamps"):
+        load_dataset(recorded)
+
+
+def test_episode_file_with_other_frame_count(recorded):
+    ep = action_episode(0, frames=39)
+    np.savez(recorded / "episodes" / "000000.npz", positions=ep.positions, labels=ep.labels, valid=ep.valid,
+             timestamps=ep.timestamps)
+    with pytest.raises(DatasetError, match=r"holds 39 frames but dataset\.yaml says 40"):
+        load_dataset(recorded)
+
+
+def test_missing_episode_file(recorded):
+    (recorded / "episodes" / "000001.npz").unlink()
+    with pytest.raises(DatasetError, match=r"000001\.npz: error: episode file listed in dataset\.yaml is missing"):
+        load_dataset(recorded)
+
+
+def _edit_manifest(path, change):
+    manifest = yaml.safe_load((path / MANIFEST_NAME).read_text())
+    change(manifest)
+    (path / MANIFEST_NAME).write_text(yaml.safe_dump(manifest))
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda m: m.update(format_version=2),
+         r"format version 2 is not supported \(this aog-hrc reads version 1\)"),
+        (lambda m: m.pop("format_version"), r"missing key format_version"),
+        (lambda m: m.pop("fps"), r"missing key\(s\): fps"),
+        (lambda m: m.update(units="cm"), r"units must be 'm'; got 'cm'"),
+        (lambda m: m.update(fps=0), r"fps must be a positive number; got 0"),
+        (lambda m: m.update(joints=[]), r"joints must be a non-empty list"),
+        (lambda m: m.update(labels=["a"]), r"labels must map action names to integer labels"),
+        (lambda m: m["episodes"][1].pop("kind"), r"episode entry 1 lacks key\(s\): kind"),
+        (lambda m: m["episodes"][0].update(file="../../etc/passwd"),
+         r"episode entry 0: file must be a relative path inside the dataset"),
+        (lambda m: m["episodes"][0].update(kind="movie"), r"episode entry 0: kind must be one of"),
+        (lambda m: m["episodes"][2].update(frames=-1), r"episode entry 2: frames must be a non-negative integer"),
+    ],
+)
+def test_bad_manifest(recorded, change, message):
+    _edit_manifest(recorded, change)
+    with pytest.raises(DatasetError, match=message):
+        read_manifest(recorded)
+
+
+def test_unreadable_manifest(recorded):
+    (recorded / MANIFEST_NAME).write_text("format_version: [1\n")
+    with pytest.raises(DatasetError, match=r"dataset\.yaml: error: unreadable manifest"):
+        load_dataset(recorded)
+    (recorded / MANIFEST_NAME).write_text("- 1\n- 2\n")
+    with pytest.raises(DatasetError, match=r"the manifest must be a YAML mapping"):
+        load_dataset(recorded)
+
+
+def test_dataset_error_exit_code():
+    assert DatasetError.exit_code == 2 and issubclass(EpisodeRejected, DatasetError)
+
+
+# --- validation rules -------------------------------------------------------------------------
+def test_a_complete_execution_is_accepted(card_graph):
+    for seed in range(20):
+        validate_episode(card_graph, task_episode(card_graph, full_execution(card_graph, seed)))
+
+
+def test_every_kinect_style_clip_is_accepted(card_graph):
+    for label in range(12):
+        validate_episode(card_graph, action_episode(label))
+
+
+def _with(episode, **arrays):
+    for name, value in arrays.items():
+        getattr(episode, name)[...] = value
+    return episode
+
+
+def _cases(graph):
+    execution = full_execution(graph)
+    base = lambda: task_episode(graph, execution)
+    nan_at = base()
+    nan_at.positions[1, 0] = [np.nan, 0.25, -1.5]
+    inf_time = base()
+    inf_time.timestamps[2] = np.inf
+    back = base()
+    back.timestamps[3] = back.timestamps[2]
+    unknown = base()
+    unknown.labels[4] = 12
+    empty = Episode(np.zeros((0, 1, 3)), np.zeros(0), np.zeros(0, bool), np.zeros(0))
+    return [
+        ("no frames", empty, False, "the episode has no frames", None, None),
+        ("infinite time", inf_time, False, "frame 2: timestamp inf is not a finite number of seconds", 2, None),
+        ("time goes back", back, False,
+         "frame 3: timestamp 0.1 s is not after frame 2's 0.1 s; timestamps must strictly increase", 3, None),
+        ("unknown label", unknown, False,
+         "frame 4: label 12 is not an action of task 'card_making' (its labels are 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, "
+         "10, 11)", 4, 12),
+        ("nan where valid", nan_at, False,
+         "frame 1: joint 0 position (nan, 0.25, -1.5) is not finite although the frame is marked valid; "
+         "mark the frame invalid or drop it", 1, graph.labels[execution[0]]),
+        ("two actions in a clip", _with(action_episode(0, frames=6), labels=[0, 0, 0, 11, 11, 11]), False,
+         "frame 3: an 'action' episode holds one action, but the label changes from 'take_card' (0) to "
+         "'bring_back' (11); record it as kind 'task' or split it", 3, 11),
+        ("missing precondition", task_episode(graph, ["take_card", "bring_back", "draw_lines"]), False,
+         "frame 6: action 'draw_lines' (label 2) is not allowed here: the precondition of 'draw_lines' is not "
+         "satisfied: missing take_red_sharpie", 6, 2),
+        ("recurring action skipped", task_episode(graph, ["take_card", "take_red_sharpie"]), True,
+         "frame 3: action 'take_red_sharpie' (label 1) is not allowed here: 'bring_back' must come right after "
+         "'take_card'", 3, 1),
+        ("recurring action out of place", task_episode(graph, ["bring_back"]), True,
+         "frame 0: action 'bring_back' (label 11) is not allowed here: recurring action 'bring_back' may only "
+         "follow one of its triggers (take_card, take_red_sharpie, take_baymax, take_scissors, take_glue, "
+         "take_black_sharpie)", 0, 11),
+        ("repeated action", task_episode(graph, ["take_card", "bring_back", "take_card"]), True,
+         "frame 6: action 'take_card' (label 0) is not allowed here: 'take_card' was already done", 6, 0),
+        ("incomplete", task_episode(graph, ["take_card", "bring_back"]), False,
+         "frame 5: the execution ends incomplete (progress 0.09) after 'bring_back'; next allowed: "
+         "take_red_sharpie, take_baymax, take_scissors, take_glue, take_black_sharpie "
+         "(record partial executions with --allow-partial)", 5, 11),
+    ]
+
+
+RULES = [
+    "no frames", "infinite time", "time goes back", "unknown label", "nan where valid", "two actions in a clip",
+    "missing precondition", "recurring action skipped", "recurring action out of place", "repeated action",
+    "incomplete",
+]
+
+
+def test_every_rule_has_a_case(card_graph):
+    assert [case[0] for case in _cases(card_graph)] == RULES
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_validation_rule(card_graph, rule):
+    cases = {case[0]: case[1:] for case in _cases(card_graph)}
+    episode, allow_partial, message, frame, label = cases[rule]
+    with pytest.raises(EpisodeRejected, match=f"^{re.escape(message)}$") as info:
+        validate_episode(card_graph, episode, allow_partial=allow_partial)
+    assert info.value.reason == message and "\n" not in message
+    assert info.value.frame == frame
+    assert info.value.label == label
+
+
+def test_partial_execution_needs_allow_partial(card_graph):
+    partial = task_episode(card_graph, full_execution(card_graph)[:7])
+    with pytest.raises(EpisodeRejected, match="the execution ends incomplete"):
+        validate_episode(card_graph, partial)
+    validate_episode(card_graph, partial, allow_partial=True)
+
+
+def test_nan_in_an_invalid_frame_is_accepted(card_graph):
+    ep = task_episode(card_graph, full_execution(card_graph))
+    ep.positions[5] = np.nan
+    ep.valid[5] = False
+    validate_episode(card_graph, ep)
+
+
+def test_execution_ending_before_its_recurring_action():
+    graph = tg.parse('task tail "t"\naction a "A"\naction back "Back"\ngoal <- a\nrecur back after a\n', "tail.aog")
+    validate_episode(graph, task_episode(graph, ["a", "back"]))
+    with pytest.raises(EpisodeRejected, match=r"^frame 2: the execution ends right after 'a' but 'back' must "
+                                              r"follow it$"):
+        validate_episode(graph, task_episode(graph, ["a"]))
+    validate_episode(graph, task_episode(graph, ["a"]), allow_partial=True)

@@ -1,0 +1,192 @@
+"""Importers: the public Kinect dataset (actor A) and the CSV format, with every bad-CSV case."""
+
+from __future__ import annotations
+
+import re
+import time
+
+import numpy as np
+import pytest
+
+from envs.dataset import DatasetError, validate_episode
+from envs.importers import KINECT_FPS, import_csv, import_kinect
+
+
+# --- Kinect -----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def kinect_raw(kinect_path):
+    import joblib
+
+    return joblib.load(kinect_path)
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("split, count", [("train", 544), ("valid", 60)])
+def test_kinect_actor_a(kinect_path, kinect_raw, card_graph, split, count):
+    start = time.perf_counter()
+    episodes = import_kinect(kinect_path, split)
+    elapsed = time.perf_counter() - start
+    assert len(episodes) == count
+    raw = kinect_raw[split]
+    for i, (episode, traj, action, clip_id) in enumerate(zip(episodes, raw["traj"], raw["action"], raw["id"])):
+        frames = len(traj)
+        assert episode.positions.shape == (frames, 1, 3) and episode.positions.dtype == np.float32
+        # cm -> m: the float32 result of a float64 division, so within one float32 rounding of traj / 100
+        np.testing.assert_allclose(episode.positions[:, 0, :], np.asarray(traj, np.float64) / 100.0, rtol=6e-8)
+        assert np.array_equal(episode.timestamps, np.arange(frames) / 20.0)
+        assert np.all(episode.labels == action) and episode.valid.all()
+        assert (episode.subject, episode.session, episode.kind) == ("actorA", split, "action")
+        assert episode.source == f"kinect:{kinect_path.name}#{split}/{i}"
+        assert episode.meta == {"id": clip_id}
+        validate_episode(card_graph, episode)
+    # metres now: a table-top workspace within about 1 m of the camera
+    everything = np.concatenate([e.positions[:, 0] for e in episodes])
+    assert np.abs(everything).max() < 1.5 and everything[:, 2].min() > 0.3
+    assert KINECT_FPS == 20.0
+    print(f"import_kinect({split}): {len(episodes)} episodes in {elapsed:.3f} s")
+
+
+@pytest.mark.data
+def test_kinect_file_has_no_test_split(kinect_path):
+    with pytest.raises(DatasetError, match=r"no split 'test' in this file \(it has: train, valid\)"):
+        import_kinect(kinect_path, "test")
+
+
+def _fake_kinect(tmp_path, data):
+    import joblib
+
+    path = tmp_path / "fake.pkl"
+    joblib.dump(data, path)
+    return path
+
+
+def test_kinect_test_split_is_actor_b(tmp_path):
+    traj = np.array([[1.0, 2.0, 80.0], [1.5, 2.0, 79.0]], np.float32)
+    path = _fake_kinect(tmp_path, {"test": {"traj": [traj], "action": [np.int64(5)], "id": ["5_1.p"]}})
+    (episode,) = import_kinect(path, "test")
+    assert episode.subject == "actorB" and episode.session == "test"
+    assert np.allclose(episode.positions[:, 0], traj / 100.0)
+    assert episode.source == "kinect:fake.pkl#test/0"
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ([1, 2], r"expected a dict of splits; got list"),
+        ({"train": {"traj": []}}, r"split 'train' must be a dict with lists 'traj' and 'action'"),
+        ({"train": {"traj": [np.zeros((3, 3))], "action": [1, 2]}},
+         r"split 'train' has 1 trajectories, 2 actions and 1 ids; they must match"),
+        ({"train": {"traj": [np.zeros((3, 2))], "action": [1]}},
+         r"train/0: trajectory must be \(T, 3\) with T >= 1; got \(3, 2\)"),
+        ({"train": {"traj": [np.zeros((3, 3))], "action": ["cut"]}},
+         r"train/0: action must be an integer label; got 'cut'"),
+    ],
+)
+def test_kinect_bad_structure(tmp_path, data, message):
+    with pytest.raises(DatasetError, match=message):
+        import_kinect(_fake_kinect(tmp_path, data), "train")
+
+
+def test_kinect_bad_file(tmp_path):
+    with pytest.raises(DatasetError, match=r"missing\.pkl: error: no such file"):
+        import_kinect(tmp_path / "missing.pkl", "train")
+    (tmp_path / "junk.pkl").write_bytes(b"this is not a pickle")
+    with pytest.raises(DatasetError, match=r"junk\.pkl: error: cannot read it as a joblib pickle"):
+        import_kinect(tmp_path / "junk.pkl", "train")
+    with pytest.raises(DatasetError, match=r"unknown split 'dev'; expected one of: train, valid, test"):
+        import_kinect(tmp_path / "junk.pkl", "dev")
+
+
+# --- CSV --------------------------------------------------------------------------------------
+def write_csv(tmp_path, text, name="demo.csv"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("units, scale", [("m", 1.0), ("cm", 0.01), ("mm", 0.001)])
+def test_csv_units(tmp_path, card_graph, units, scale):
+    path = write_csv(tmp_path, "t,x,y,z,label\n0.0,10,20,30,take_card\n0.05,11,21,31,0\n")
+    (episode,) = import_csv(path, card_graph, units=units, kind="action")
+    expected = np.array([[10, 20, 30], [11, 21, 31]], np.float64) * scale
+    np.testing.assert_allclose(episode.positions[:, 0], expected, rtol=1e-7)  # float32 storage
+    assert episode.positions.dtype == np.float32
+    assert np.array_equal(episode.timestamps, [0.0, 0.05])
+
+
+def test_csv_names_ints_and_episode_column(tmp_path, card_graph):
+    text = (
+        "episode,label,t,x,y,z,comment\n"  # any column order; extra columns are ignored
+        "b,take_card,0.0,0,0,0,first\n"
+        "b,11,0.1,0,0,1,\n"
+        "a, 4 ,5.0,1,1,1,\n"
+        "b,bring_back,0.2,0,0,2,\n"
+        "a,take_scissors,5.1,1,1,2,\n"
+    )
+    episodes = import_csv(write_csv(tmp_path, text), card_graph, subject="me", session="s", kind="action")
+    assert [e.source for e in episodes] == ["csv:demo.csv#b", "csv:demo.csv#a"]  # order of first appearance
+    b, a = episodes
+    assert b.labels.tolist() == [0, 11, 11] and a.labels.tolist() == [4, 4]
+    assert b.positions[:, 0, 2].tolist() == [0, 1, 2]
+    assert a.timestamps.tolist() == [5.0, 5.1]
+    assert (b.subject, b.session, b.kind) == ("me", "s", "action")
+
+
+def test_csv_defaults_and_valid_column(tmp_path, card_graph):
+    text = "t,x,y,z,label,valid\n0,1,1,1,0,1\n0.05,,,,0,0\n0.1,nan,nan,nan,0,false\n0.15,1,1,2,0,true\n"
+    (episode,) = import_csv(write_csv(tmp_path, text, "alice.csv"), card_graph)
+    assert episode.subject == "alice" and episode.kind == "task" and episode.source == "csv:alice.csv"
+    assert episode.valid.tolist() == [True, False, False, True]
+    assert np.isnan(episode.positions[1:3]).all()
+
+
+def test_csv_with_bom_and_blank_lines(tmp_path, card_graph):
+    path = tmp_path / "bom.csv"
+    path.write_bytes("\ufeffT, X ,y,z,Label\n\n0,0,0,0,0\n\n".encode("utf-8"))
+    (episode,) = import_csv(path, card_graph)
+    assert episode.frames == 1
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("t,x,y,z,label\n0,0,0,0,0\n0.05,nan,0,0,0\n",
+         r"demo\.csv:3: error: column 'x': 'nan' is not finite; drop the row or add a 'valid' column with 0"),
+        ("t,x,y,z,label\n0,0,0,inf,0\n", r"demo\.csv:2: error: column 'z': 'inf' is not finite"),
+        ("t,x,z,lbl\n0,0,0,0\n",
+         r"demo\.csv:1: error: missing column\(s\) y, label; the header must name t,x,y,z,label \(optionally also "
+         r"episode and valid\); found t,x,z,lbl"),
+        ("t,x,y,z,label\n0,0,0,0,take_cake\n",
+         r"demo\.csv:2: error: label 'take_cake': 'take_cake' is not an action of task 'card_making'; expected one "
+         r"of: take_card \(=0\)"),
+        ("t,x,y,z,label\n0,0,0,0,12\n", r"demo\.csv:2: error: label '12': '12' is not an action of task"),
+        ("t,x,y,z,label\n0,0,0,0,0\n0.1,0,0,0,0\n0.1,0,0,0,0\n",
+         r"demo\.csv:4: error: t=0\.1 is not after the previous row's t=0\.1 \(line 3\); times must strictly "
+         r"increase"),
+        ("t,x,y,z,label,episode\n0,0,0,0,0,a\n5,0,0,0,0,b\n1,0,0,0,0,a\n0.5,0,0,0,0,a\n",
+         r"demo\.csv:5: error: t=0\.5 is not after the previous row's t=1 \(line 4\) in episode 'a'"),
+        ("t,x,y,z,label\nnan,0,0,0,0\n", r"demo\.csv:2: error: column 't': 'nan' is not a finite time"),
+        ("t,x,y,z,label\n0,zero,0,0,0\n", r"demo\.csv:2: error: column 'x': 'zero' is not a number"),
+        ("t,x,y,z,label\n0,0,0,0\n", r"demo\.csv:2: error: expected 5 fields as in the header; found 4"),
+        ("t,x,y,z,label,valid\n0,0,0,0,0,maybe\n", r"demo\.csv:2: error: column 'valid': 'maybe' is not 1/0"),
+        ("t,x,y,z,label,t\n0,0,0,0,0,1\n", r"demo\.csv:1: error: duplicate column\(s\): t"),
+        ("", r"demo\.csv: error: the file is empty; expected a header row t,x,y,z,label"),
+        ("t,x,y,z,label\n", r"demo\.csv: error: no data rows after the header"),
+    ],
+)
+def test_bad_csv(tmp_path, card_graph, text, message):
+    with pytest.raises(DatasetError, match=message):
+        import_csv(write_csv(tmp_path, text), card_graph)
+
+
+def test_csv_bad_arguments(tmp_path, card_graph):
+    path = write_csv(tmp_path, "t,x,y,z,label\n0,0,0,0,0\n")
+    with pytest.raises(DatasetError, match=re.escape("unknown units 'inch'; expected one of: m, cm, mm")):
+        import_csv(path, card_graph, units="inch")
+    with pytest.raises(DatasetError, match=r"kind must be one of \('task', 'action'\); got 'clip'"):
+        import_csv(path, card_graph, kind="clip")
+    with pytest.raises(DatasetError, match=r"nope\.csv: error: cannot read it"):
+        import_csv(tmp_path / "nope.csv", card_graph)
+    (tmp_path / "latin.csv").write_bytes(b"t,x,y,z,label\n0,0,0,0,caf\xe9\n")
+    with pytest.raises(DatasetError, match=r"latin\.csv: error: not UTF-8 text"):
+        import_csv(tmp_path / "latin.csv", card_graph)

@@ -1,0 +1,333 @@
+"""`aog record` and `aog demos`: exit codes, refusals, bad input, and a recording killed mid-way."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+import types
+
+import numpy as np
+import pytest
+
+import taskgraph as tg
+from aog.cli import main
+from envs.dataset import MANIFEST_NAME, load_dataset
+from envs.episode import Episode
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
+TASK = str(ROOT / "tasks" / "card_making.aog")
+
+
+def csv_text(graph, episodes: dict[str, list[str]], frames_per=3) -> str:
+    """CSV rows for episodes given as action sequences; positions encode (episode number, frame)."""
+    rows = ["t,x,y,z,label,episode"]
+    for number, (key, actions) in enumerate(episodes.items()):
+        frame = 0
+        for action in actions:
+            for _ in range(frames_per):
+                rows.append(f"{frame * 0.05:.2f},{number},{frame},0.5,{action},{key}")
+                frame += 1
+    return "\n".join(rows) + "\n"
+
+
+def execution(graph, seed=0):
+    return tg.sample_execution(graph, random.Random(seed))
+
+
+@pytest.fixture
+def good_and_bad_csv(tmp_path, card_graph):
+    path = tmp_path / "demo.csv"
+    path.write_text(csv_text(card_graph, {
+        "good": execution(card_graph, 0),
+        "bad": ["take_card", "bring_back", "draw_lines"],
+        "good2": execution(card_graph, 1),
+    }))
+    return path
+
+
+def test_record_csv_all_accepted(tmp_path, card_graph, capsys):
+    path = tmp_path / "one.csv"
+    path.write_text(csv_text(card_graph, {"e1": execution(card_graph, 3)}))
+    code = main(["record", TASK, "--from-csv", str(path), "--out", str(tmp_path / "ds")])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert err == ""  # no progress bar when stderr is not a terminal
+    assert out.startswith("recorded 1 of 1 episodes (") and out.count("\n") == 1
+    ds = load_dataset(tmp_path / "ds", card_graph)
+    assert len(ds) == 1 and ds[0].kind == "task" and ds[0].subject == "one"
+    assert ds.manifest["frame"] == "unspecified"
+
+
+def test_record_refuses_one_and_records_the_rest(tmp_path, card_graph, good_and_bad_csv, capsys):
+    code = main(["record", TASK, "--from-csv", str(good_and_bad_csv), "--out", str(tmp_path / "ds")])
+    out, err = capsys.readouterr()
+    assert code == 1
+    assert err == (
+        "refused episode 1 (csv:demo.csv#bad): frame 6: action 'draw_lines' (label 2) is not allowed here: the "
+        "precondition of 'draw_lines' is not satisfied: missing take_red_sharpie\n"
+    )
+    assert "recorded 2 of 3 episodes" in out and "refused 1 (reasons above)" in out
+    ds = load_dataset(tmp_path / "ds", card_graph)
+    assert [e.source for e in ds] == ["csv:demo.csv#good", "csv:demo.csv#good2"]
+
+
+def test_record_strict_records_nothing(tmp_path, good_and_bad_csv, capsys):
+    code = main(["record", TASK, "--from-csv", str(good_and_bad_csv), "--strict", "--out", str(tmp_path / "ds")])
+    out, _ = capsys.readouterr()
+    assert code == 1 and "--strict: nothing recorded" in out
+    assert not (tmp_path / "ds").exists()
+
+
+def test_record_allow_partial(tmp_path, card_graph, capsys):
+    path = tmp_path / "partial.csv"
+    path.write_text(csv_text(card_graph, {"p": execution(card_graph)[:5]}))
+    out_dir = str(tmp_path / "ds")
+    assert main(["record", TASK, "--from-csv", str(path), "--out", out_dir]) == 1
+    assert "the execution ends incomplete" in capsys.readouterr().err
+    assert main(["record", TASK, "--from-csv", str(path), "--allow-partial", "--out", out_dir]) == 0
+    assert len(load_dataset(out_dir)) == 1
+
+
+def test_record_appends_with_a_second_run(tmp_path, card_graph, capsys):
+    path = tmp_path / "one.csv"
+    path.write_text(csv_text(card_graph, {"e1": execution(card_graph, 3)}))
+    out_dir = str(tmp_path / "ds")
+    assert main(["record", TASK, "--from-csv", str(path), "--out", out_dir, "--frame", "table", "--fps", "20"]) == 0
+    assert main(["record", TASK, "--from-csv", str(path), "--out", out_dir]) == 0  # adopts fps and frame
+    assert "now holds 2 episodes" in capsys.readouterr().out
+    assert main(["record", TASK, "--from-csv", str(path), "--out", out_dir, "--frame", "camera"]) == 2
+    assert "the dataset records frame 'table', not 'camera'" in capsys.readouterr().err
+    assert len(load_dataset(out_dir)) == 2
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--split", "train"], "--split applies to --from-kinect only"),
+        (["--episodes", "3"], "--episodes applies to --synthetic only"),
+        (["--units", "cm", "--synthetic"], None),  # argparse: only one source
+    ],
+)
+def test_record_option_misuse(tmp_path, good_and_bad_csv, capsys, extra, message):
+    argv = ["record", TASK, "--from-csv", str(good_and_bad_csv), "--out", str(tmp_path / "ds"), *extra]
+    if message is None:
+        with pytest.raises(SystemExit) as info:
+            main(argv)
+        assert info.value.code == 2
+        assert "not allowed with argument" in capsys.readouterr().err
+    else:
+        assert main(argv) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "ds").exists()
+
+
+def test_record_invalid_input_exits_2(tmp_path, card_graph, small_graph, good_and_bad_csv, capsys):
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("keep me")
+    assert main(["record", TASK, "--from-csv", str(good_and_bad_csv), "--out", str(a_file)]) == 2
+    assert "file.txt: error: is a file, not a dataset folder" in capsys.readouterr().err
+    assert a_file.read_text() == "keep me"
+
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x,y,z,label\n0,0,0,0,0\n0.1,nan,0,0,0\n")
+    assert main(["record", TASK, "--from-csv", str(bad), "--out", str(tmp_path / "ds")]) == 2
+    assert "bad.csv:3: error: column 'x': 'nan' is not finite" in capsys.readouterr().err
+    assert not (tmp_path / "ds").exists()
+
+    small = tmp_path / "small.aog"
+    small.write_text(tg.to_aog(small_graph))
+    assert main(["record", TASK, "--from-csv", str(good_and_bad_csv), "--out", str(tmp_path / "ds")]) == 1
+    capsys.readouterr()
+    assert main(["record", str(small), "--from-csv", str(good_and_bad_csv), "--out", str(tmp_path / "ds")]) == 2
+    err = capsys.readouterr().err
+    assert card_graph.canonical_hash in err and small_graph.canonical_hash in err
+    assert len(load_dataset(tmp_path / "ds", card_graph)) == 2  # nothing lost
+
+    assert main(["record", str(tmp_path / "nope.aog"), "--from-csv", str(bad), "--out", str(tmp_path / "x")]) == 2
+
+
+def test_record_help_warns_about_pickles_and_exit_codes(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["record", "--help"])
+    assert info.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "loading a pickle can run arbitrary code: only load files you trust" in text
+    assert "exit status: 0 every episode recorded; 1 some episode was refused" in text
+    assert "2 invalid input" in text
+    assert "aog record tasks/card_making.aog --synthetic" in text
+
+
+@pytest.mark.data
+def test_record_kinect(tmp_path, kinect_path, card_graph, capsys):
+    out_dir = str(tmp_path / "kinect")
+    assert main(["record", TASK, "--from-kinect", str(kinect_path), "--split", "valid", "--out", out_dir]) == 0
+    assert "recorded 60 of 60 episodes" in capsys.readouterr().out
+    assert main(["record", TASK, "--from-kinect", str(kinect_path), "--split", "test", "--out", out_dir]) == 2
+    assert "no split 'test'" in capsys.readouterr().err
+    ds = load_dataset(out_dir, card_graph)
+    assert len(ds) == 60 and ds.manifest["frame"] == "kinect_camera" and ds.fps == 20.0
+
+
+def _fake_synthetic(graph):
+    """Stands in for envs.synthetic: whole-task episodes built here, each following a sampled execution."""
+
+    def synthesize_episodes(graph, *, subject, episodes, seed, layout=None):
+        out = []
+        for i in range(episodes):
+            actions = tg.sample_execution(graph, random.Random(seed + i))
+            labels = np.repeat([graph.labels[a] for a in actions], 4)
+            t = np.arange(labels.size) / 20.0
+            out.append(Episode(np.random.default_rng(seed + i).normal(size=(labels.size, 3)), labels,
+                               np.ones(labels.size, bool), t, subject=subject, kind="task",
+                               source=f"synthetic:{subject}#{seed}/{i}"))
+        if episodes > 2:  # one broken episode to exercise the refusal path
+            out[2].labels[:] = out[2].labels[::-1].copy()
+        return out
+
+    return types.SimpleNamespace(DEFAULT_SUBJECT="fake", SUBJECTS={"fake": None, "other": None},
+                                 synthesize_episodes=synthesize_episodes)
+
+
+def test_record_synthetic_path(tmp_path, card_graph, monkeypatch, capsys):
+    import envs
+
+    fake = _fake_synthetic(card_graph)
+    monkeypatch.setitem(sys.modules, "envs.synthetic", fake)
+    monkeypatch.setattr(envs, "synthetic", fake, raising=False)
+    out_dir = str(tmp_path / "syn")
+    assert main(["record", TASK, "--synthetic", "--episodes", "2", "--seed", "5", "--out", out_dir]) == 0
+    assert main(["record", TASK, "--synthetic", "--subject", "other", "--episodes", "4", "--out", out_dir]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("refused episode 2 (synthetic:other#0/2): frame 0: action ")
+    assert main(["record", TASK, "--synthetic", "--subject", "nobody", "--out", out_dir]) == 2
+    assert "unknown subject 'nobody'; known subjects: fake, other" in capsys.readouterr().err
+    ds = load_dataset(out_dir, card_graph)
+    assert [e.subject for e in ds] == ["fake", "fake", "other", "other", "other"]
+    assert ds[0].source == "synthetic:fake#5/0"
+
+
+def test_record_synthetic_real(tmp_path, card_graph, capsys):
+    synthetic = pytest.importorskip("envs.synthetic")
+    if not hasattr(synthetic, "synthesize_episodes"):
+        pytest.skip("envs.synthetic.synthesize_episodes is not written yet")
+    out_dir = str(tmp_path / "syn")
+    assert main(["record", TASK, "--synthetic", "--episodes", "2", "--seed", "0", "--out", out_dir]) == 0, \
+        capsys.readouterr().err
+    ds = load_dataset(out_dir, card_graph)
+    assert len(ds) == 2 and all(e.kind == "task" for e in ds)
+    assert ds[0].subject == synthetic.DEFAULT_SUBJECT
+
+
+# --- aog demos --------------------------------------------------------------------------------
+@pytest.fixture
+def small_dataset(tmp_path, card_graph, good_and_bad_csv):
+    out_dir = tmp_path / "ds"
+    assert main(["record", TASK, "--from-csv", str(good_and_bad_csv), "--out", str(out_dir), "-q"]) == 1
+    return out_dir
+
+
+def test_demos_summary(small_dataset, card_graph, capsys):
+    capsys.readouterr()
+    assert main(["demos", str(small_dataset), "--task", TASK]) == 0
+    out = capsys.readouterr().out
+    assert "task 'card_making', 2 episodes" in out
+    assert "demo" in out and "task 2" in out  # subject 'demo' (the CSV's stem) with 2 task episodes
+    assert "checked against the task: 2 of 2 episodes valid" in out
+    assert main(["demos", str(small_dataset), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["episodes"] == 2 and info["subjects"]["demo"]["episodes"] == 2
+    take_card = next(a for a in info["actions"] if a["action"] == "take_card")
+    assert take_card == {"label": 0, "action": "take_card", "episodes": 2, "segments": 2,
+                         "frames": {"mean": 3.0, "min": 3.0, "max": 3.0},
+                         "seconds": pytest.approx({"mean": 0.15, "min": 0.15, "max": 0.15})}
+
+
+def test_demos_plot(small_dataset, tmp_path, capsys):
+    picture = tmp_path / "demos.png"
+    assert main(["demos", str(small_dataset), "--plot", str(picture)]) == 0
+    assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and picture.stat().st_size > 10_000
+    from envs.dataset import open_writer
+
+    ep = Episode(np.random.default_rng(0).normal(size=(8, 3)), np.full(8, 4), np.ones(8, bool), np.arange(8) / 20,
+                 kind="action")
+    ep.valid[3] = False
+    ep.positions[3] = np.nan
+    with open_writer(tmp_path / "gaps", tg.load(TASK)) as writer:
+        writer.append(ep)
+    assert main(["demos", str(tmp_path / "gaps"), "--plot", str(tmp_path / "gaps.svg")]) == 0
+    assert b"<svg" in (tmp_path / "gaps.svg").read_bytes()[:1000]
+    assert main(["demos", str(small_dataset), "--plot", str(tmp_path / "demos.gif")]) == 2
+    assert "the plot must end in .png, .svg or .pdf" in capsys.readouterr().err
+
+
+def test_demos_bad_input(small_dataset, small_graph, tmp_path, capsys):
+    small = tmp_path / "small.aog"
+    small.write_text(tg.to_aog(small_graph))
+    assert main(["demos", str(small_dataset), "--task", str(small)]) == 2
+    assert "graph hash" in capsys.readouterr().err
+    assert main(["demos", str(tmp_path / "nothing")]) == 2
+    assert "not a dataset: dataset.yaml not found" in capsys.readouterr().err
+    victim = small_dataset / "episodes" / "000000.npz"
+    victim.write_bytes(victim.read_bytes()[:100])
+    assert main(["demos", str(small_dataset)]) == 2
+    assert "000000.npz: error: corrupt or truncated episode file" in capsys.readouterr().err
+
+
+# --- a recording killed mid-way ---------------------------------------------------------------
+def _listed(out_dir) -> int:
+    try:
+        return (out_dir / MANIFEST_NAME).read_text().count("\n  - ")
+    except FileNotFoundError:
+        return 0
+
+
+def _record_and_kill(csv_path, out_dir, at_least: int) -> None:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "aog", "record", TASK, "--from-csv", str(csv_path), "--kind", "action", "-q",
+         "--out", str(out_dir)],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while _listed(out_dir) < at_least:
+            if proc.poll() is not None:
+                pytest.fail(f"the recording ended before it could be killed: {proc.stderr.read().decode()}")
+            if time.monotonic() > deadline:
+                pytest.fail("the recording made no progress in 60 s")
+            time.sleep(0.002)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+
+
+def test_killed_recording_leaves_a_loadable_dataset(tmp_path, card_graph):
+    clips = 3000
+    rows = ["t,x,y,z,label,episode"]
+    for clip in range(clips):
+        rows += [f"{f * 0.05:.2f},{clip},{f},0.5,{clip % 12},{clip}" for f in range(3)]
+    csv_path = tmp_path / "many.csv"
+    csv_path.write_text("\n".join(rows) + "\n")
+    out_dir = tmp_path / "ds"
+
+    _record_and_kill(csv_path, out_dir, at_least=25)
+    first = load_dataset(out_dir, card_graph)  # loads although killed mid-way
+    assert 25 <= len(first) < clips
+    for number, episode in enumerate(first):
+        assert episode.labels.tolist() == [number % 12] * 3 and episode.positions[0, 0, 0] == number
+
+    _record_and_kill(csv_path, out_dir, at_least=len(first) + 25)  # appending, killed again
+    second = load_dataset(out_dir, card_graph)
+    assert len(second) >= len(first) + 25
+    assert second.entries[: len(first)] == first.entries  # every earlier episode kept, unchanged
+    for old, new in zip(first.episodes, second.episodes):
+        assert old.positions.tobytes() == new.positions.tobytes() and np.array_equal(old.labels, new.labels)
+    for number, episode in enumerate(second.episodes[len(first):]):
+        assert episode.positions[0, 0, 0] == number  # the second run starts again from clip 0

@@ -1,0 +1,398 @@
+"""The graph-aware intention decoder: against brute-force enumeration, its guarantees, its errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import taskgraph as tg
+from taskgraph.decoder import (
+    GraphDecoder,
+    decoder_tables,
+    frame_labels,
+    simulate_classifier,
+    stay_from_durations,
+)
+
+# Two 3-action tasks: one with a recurring action owed after a trigger, one with a choice (OR).
+RECUR_AOG = """
+task three_recur "three actions, one recurring"
+action a "A"
+action b "B"
+action back "Hand back"
+goal <- a & b
+recur back after a
+"""
+CHOICE_AOG = """
+task three_choice "three actions, a choice"
+action a "A"
+action b "B"
+action c "C"
+c <- a | b
+goal <- c
+"""
+
+
+# ---------------------------------------------------------------------------------------------
+# A slow, obvious reference: every path of hidden states, never merged
+# ---------------------------------------------------------------------------------------------
+def brute_force(graph, probs, *, stay, phases, escape, weight=1.0, floor=0.0, prior=None):
+    """Per frame: posterior over actions, expected progress (without / with the current action) and
+    the joint posterior {(done set, action): p}, by enumerating every state path of the model
+    described in taskgraph.decoder, with taskgraph's public semantics only."""
+    acts = graph.actions
+    k = len(acts)
+    sigma = np.broadcast_to(np.asarray(stay, dtype=float), (k,))
+    prior = np.full(k, 1.0 / k) if prior is None else np.asarray(prior, dtype=float)
+
+    def emission(t, a):
+        p = probs[t] / probs[t].sum()
+        return ((p[a] + floor) / prior[a]) ** weight
+
+    def handoff(done, c):
+        name = acts[c]
+        counted = name in graph.steps and name in tg.allowed_next(graph, done)
+        after = done | {name} if counted else done
+        return after, tg.allowed_next(graph, after, last=name)
+
+    def move(allowed):
+        return [(1 - escape) * (acts[a] in allowed) / len(allowed) + escape / k if allowed else escape / k
+                for a in range(k)]
+
+    start = move(tg.allowed_next(graph, []))
+    paths = [(q * emission(0, a), frozenset(), a, 0) for a, q in enumerate(start) if q > 0]
+    out = []
+    for t in range(len(probs)):
+        if t > 0:
+            grown = []
+            for w, done, c, j in paths:
+                s = sigma[c]
+                grown.append((w * s * emission(t, c), done, c, j))
+                if j < phases - 1:
+                    grown.append((w * (1 - s) * emission(t, c), done, c, j + 1))
+                    continue
+                after, allowed = handoff(done, c)
+                if not allowed:
+                    grown.append((w * (1 - s) * (1 - escape) * emission(t, c), done, c, j))
+                for a, q in enumerate(move(allowed)):
+                    if q > 0:
+                        grown.append((w * (1 - s) * q * emission(t, a), after, a, 0))
+            paths = grown
+        total = sum(w for w, *_ in paths)
+        posterior = np.zeros(k)
+        joint: dict = {}
+        progress = with_current = 0.0
+        for w, done, c, _ in paths:
+            posterior[c] += w / total
+            joint[(done, c)] = joint.get((done, c), 0.0) + w / total
+            progress += w / total * tg.progress(graph, done)
+            with_current += w / total * tg.progress(graph, handoff(done, c)[0])
+        out.append((posterior, progress, with_current, joint))
+    return out
+
+
+@pytest.mark.parametrize("source", [RECUR_AOG, CHOICE_AOG], ids=["recurring", "choice"])
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"escape": 0.0, "stay": 0.6, "phases": 1},
+        {"escape": 0.05, "stay": [0.5, 0.7, 0.3], "phases": 1},
+        {"escape": 0.1, "stay": 0.4, "phases": 2, "weight": 0.5, "floor": 1e-3, "prior": [0.5, 0.3, 0.2]},
+        {"escape": 0.0, "stay": [0.2, 0.5, 0.6], "phases": 2},
+    ],
+    ids=["geometric", "escape", "phases-weight-prior", "phases-no-escape"],
+)
+def test_filter_matches_brute_force_enumeration(source, options):
+    graph = tg.parse(source, "three.aog")
+    rng = np.random.default_rng(7)
+    probs = rng.dirichlet(np.ones(3), size=6)  # (T=6, K=3): a few frames, every path enumerated
+    reference = brute_force(graph, probs, **options)
+    decoder = GraphDecoder(graph, **{"floor": 0.0, "weight": 1.0, **options})
+    done_sets = decoder.tables.done_sets
+    for t, (posterior, progress, with_current, joint) in enumerate(reference):
+        r = decoder.step(probs[t])
+        # 1e-12: both are sums of a few thousand positive float64 products of O(1) factors.
+        np.testing.assert_allclose(r.posterior, posterior, rtol=0, atol=1e-12)
+        assert r.progress == pytest.approx(progress, abs=1e-12)
+        assert r.progress_with_current == pytest.approx(with_current, abs=1e-12)
+        states = decoder.state_posterior
+        mine = {(done_sets[l], c): states[l, c] for l in range(len(done_sets)) for c in range(3) if states[l, c] > 0}
+        assert set(mine) == set(joint)
+        for key, value in joint.items():
+            assert mine[key] == pytest.approx(value, abs=1e-12)
+        assert r.intention == int(np.argmax(posterior))
+
+
+# ---------------------------------------------------------------------------------------------
+# Guarantees
+# ---------------------------------------------------------------------------------------------
+def _graph_valid(graph, done: frozenset, action: str) -> bool:
+    """Whether some graph-valid execution is in ``action`` with ``done`` completed before it."""
+    if action in graph.recurring:  # right after one of its triggers, the last action counted
+        return any(x in done and x in tg.allowed_next(graph, done - {x}) for x in graph.node(action).triggers)
+    return action not in done and action in tg.allowed_next(graph, done)
+
+
+def test_no_escape_puts_mass_only_on_states_the_graph_allows(card_graph):
+    rng = np.random.default_rng(3)
+    probs = rng.dirichlet(np.full(12, 0.3), size=400)  # spiky random emissions, most of them off-graph
+    for escape, expect_invalid in ((0.0, False), (0.01, True)):
+        decoder = GraphDecoder(card_graph, escape=escape, phases=2)
+        done_sets, actions = decoder.tables.done_sets, card_graph.actions
+        valid: dict[tuple[int, int], bool] = {}
+        invalid_mass = 0.0
+        for p in probs:
+            r = decoder.step(p)
+            states = decoder.state_posterior
+            rows, cols = np.nonzero(states)
+            for key in zip(rows, cols):
+                if key not in valid:
+                    valid[key] = _graph_valid(card_graph, done_sets[key[0]], actions[key[1]])
+            bad = [key for key in zip(rows, cols) if not valid[key]]
+            invalid_mass = max(invalid_mass, sum(states[l, c] for l, c in bad))
+            if escape == 0.0:
+                assert not bad
+                support = {actions[c] for c in cols}
+                assert r.action in support
+            assert r.posterior.sum() == pytest.approx(1.0, abs=1e-12) and np.all(r.posterior >= 0)
+            assert 0.0 <= r.progress <= r.progress_with_current <= 1.0
+            assert r.masked.sum() == pytest.approx(1.0) and r.raw.sum() == pytest.approx(1.0)
+        assert bool(invalid_mass > 0.01) is expect_invalid  # the check can fail: escape does reach them
+
+
+def test_forbidden_action_is_never_decoded_without_escape(card_graph):
+    stick = card_graph.index["stick_baymax"]  # needs glue_baymax and draw_lines: a dozen actions first
+    probs = np.full((10, 12), 0.01)
+    probs[:, stick] = 0.89
+    never = GraphDecoder(card_graph, escape=0.0).decode(probs)
+    assert np.all(never.posterior[:, stick] == 0.0) and stick not in never.filtered
+    assert stick in GraphDecoder(card_graph, escape=0.01).decode(probs).filtered
+
+
+def test_clean_emissions_of_sampled_executions_decode_exactly(card_graph):
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        execution = tg.sample_execution(card_graph, seed)
+        labels = frame_labels(card_graph, execution, list(rng.integers(8, 30, len(execution))))
+        trace = GraphDecoder(card_graph).decode(np.eye(12)[labels])
+        np.testing.assert_array_equal(trace.filtered, labels)
+        assert trace.progress_with_current[-1] == pytest.approx(1.0)
+        # Everything but the last action is completed (it is left only after the stream ends).
+        # 1e-4: the emission floor leaves about 1e-6 of mass on other states.
+        assert trace.progress[-1] == pytest.approx(tg.progress(card_graph, execution[:-1]), abs=1e-4)
+
+
+def test_recovers_after_an_inserted_off_graph_action(card_graph):
+    execution = tg.sample_execution(card_graph, 5)
+    cut = execution.index("take_glue")  # insert 'stick_baymax' (glue_baymax missing) just before
+    inserted = execution[:cut] + ["stick_baymax"] + execution[cut:]
+    lengths = [20] * len(inserted)
+    labels = frame_labels(card_graph, inserted, lengths)
+    probs = np.full((len(labels), 12), 0.2 / 11)
+    probs[np.arange(len(labels)), labels] = 0.8
+    start, end = 20 * cut, 20 * (cut + 1)  # the inserted segment
+    stick = card_graph.index["stick_baymax"]
+    trace = GraphDecoder(card_graph, escape=1e-3).decode(probs)
+    assert np.all(trace.filtered[start + 8:end] == stick)  # decoded within 8 frames (measured: 6)
+    settled = np.arange(len(labels)) % 20 >= 3  # 3 frames into each action (latency measured: 1)
+    settled[:end] = False
+    np.testing.assert_array_equal(trace.filtered[settled], labels[settled])  # the execution is followed again
+    assert trace.progress_with_current[-1] == pytest.approx(1.0, abs=1e-3)
+    blind = GraphDecoder(card_graph, escape=0.0).decode(probs)
+    assert stick not in blind.filtered[start:end]  # without escape it cannot see the deviation
+
+
+def test_own_mask_matches_restrict_distribution_with_a_streaming_tracker(card_graph):
+    rng = np.random.default_rng(11)
+    probs = rng.dirichlet(np.full(12, 0.5), size=300)
+    decoder = GraphDecoder(card_graph, mask="own", confirm=1)
+    tracker = tg.ProgressTracker(card_graph, strict=False)
+    current = None
+    for p in probs:
+        r = decoder.step(p)
+        expected = tg.restrict_distribution(p, tracker, keep=(current,) if current else ())
+        np.testing.assert_allclose(r.masked, expected, rtol=0, atol=1e-12)
+        chosen = card_graph.actions[int(np.argmax(expected))]
+        assert r.masked_intention == card_graph.index[chosen]
+        if chosen != current:
+            assert tracker.observe(chosen) is None  # a hard mask never leaves the graph
+            current = chosen
+
+
+def test_filter_mask_follows_the_most_probable_state(card_graph):
+    decoder = GraphDecoder(card_graph, mask="filter")
+    p = np.full(12, 1 / 12)
+    first = decoder.step(p)
+    start = tg.allowed_next(card_graph, [])
+    assert {card_graph.actions[i] for i in np.flatnonzero(first.masked)} == set(start)
+    take = np.full(12, 0.01)
+    take[card_graph.index["take_card"]] = 0.89
+    for _ in range(30):
+        decoder.step(take)
+    r = decoder.step(take)
+    assert {card_graph.actions[i] for i in np.flatnonzero(r.masked)} == {"take_card", "bring_back"}
+
+
+def test_filtered_beats_raw_on_simulated_card_episodes(card_graph):
+    rng = np.random.default_rng(0)
+    raw = masked = filtered = 0
+    decoder = GraphDecoder(card_graph)
+    for seed in range(4):
+        execution = tg.sample_execution(card_graph, seed)
+        labels = frame_labels(card_graph, execution, list(rng.integers(20, 50, len(execution))))
+        trace = decoder.decode(simulate_classifier(card_graph, labels, rng))
+        raw += np.sum(trace.raw != labels)
+        masked += np.sum(trace.masked != labels)
+        filtered += np.sum(trace.filtered != labels)
+    assert filtered <= 0.7 * raw  # measured about 0.5 on these seeds; 0.7 leaves room for tuning
+
+
+def test_reset_forgets_the_stream(card_graph):
+    probs = np.random.default_rng(1).dirichlet(np.ones(12), size=20)
+    decoder = GraphDecoder(card_graph)
+    first = decoder.decode(probs)
+    decoder.step(probs[0])
+    again = decoder.decode(probs)  # decode resets by default
+    np.testing.assert_array_equal(first.posterior, again.posterior)
+    decoder.reset()
+    assert decoder.state_posterior is None and decoder.frames == 0
+
+
+def test_tables_are_built_once_per_graph_and_sized(card_graph, small_graph):
+    tables = decoder_tables(card_graph)
+    assert decoder_tables(card_graph) is tables and GraphDecoder(card_graph).tables is tables
+    assert len(tables.done_sets) == 124 and tables.n_states == 124 * 12
+    assert GraphDecoder(card_graph, phases=3).n_states == 3 * 124 * 12
+    assert tables.done_sets[0] == frozenset()
+    small = decoder_tables(small_graph)
+    assert set(small.done_sets) == {frozenset(), frozenset("a"), frozenset("b"), frozenset("ab"), frozenset("abc")}
+    with pytest.raises(tg.TaskGraphError, match=r"at least 4 reachable done sets: .* exceed 10 states"):
+        decoder_tables(tg.parse(CHOICE_AOG, "x.aog"), max_states=10)  # 5 done sets x 3 actions
+
+
+def test_stay_from_durations():
+    assert stay_from_durations(33.0, 4) == pytest.approx(1 - 4 / 33)
+    np.testing.assert_allclose(stay_from_durations([10, 20]), [0.9, 0.95])
+    with pytest.raises(tg.TaskGraphError, match=r"finite numbers of frames > 4"):
+        stay_from_durations(4, 4)
+    with pytest.raises(tg.TaskGraphError, match=r"phases must be a whole number >= 1"):
+        stay_from_durations(10, 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Bad input
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "probs, message",
+    [
+        (np.ones(11), r"must have shape \(12,\), one per action of task 'card_making'.*got shape \(11,\)"),
+        (np.ones((1, 12)), r"must have shape \(12,\).*got shape \(1, 12\)"),
+        (np.r_[np.nan, np.ones(11)], r"must be finite; got NaN or inf at frame 0"),
+        (np.r_[np.inf, np.ones(11)], r"must be finite"),
+        (np.r_[-0.1, np.ones(11)], r"must be non-negative; got -0.1 at frame 0"),
+        (np.zeros(12), r"must not all be zero"),
+        (["x"] * 12, r"must be a numeric vector of shape \(12,\)"),
+    ],
+    ids=["short", "2d", "nan", "inf", "negative", "zeros", "text"],
+)
+def test_bad_probability_vectors_raise(card_graph, probs, message):
+    decoder = GraphDecoder(card_graph)
+    with pytest.raises(tg.TaskGraphError, match=message):
+        decoder.step(probs)
+    assert decoder.frames == 0  # nothing was consumed
+
+
+def test_bad_sequence_shape_raises(card_graph):
+    with pytest.raises(tg.TaskGraphError, match=r"sequence must have shape \(T, 12\); got \(5,\)"):
+        GraphDecoder(card_graph).decode(np.ones(5))
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"escape": 1.0}, r"escape must be a probability in \[0, 1\); got 1.0"),
+        ({"escape": -0.1}, r"escape must be a probability"),
+        ({"escape": float("nan")}, r"escape must be a probability"),
+        ({"escape": "0.1"}, r"escape must be a probability"),
+        ({"floor": -1e-3}, r"floor must be a finite number >= 0"),
+        ({"weight": 0.0}, r"weight \(the exponent of the emissions\) must be a finite number > 0"),
+        ({"phases": 0}, r"phases must be a whole number >= 1; got 0"),
+        ({"phases": 1.5}, r"phases must be a whole number"),
+        ({"phases": True}, r"phases must be a whole number"),
+        ({"confirm": 0}, r"confirm must be a whole number of frames >= 1"),
+        ({"mask": "soft"}, r"mask must be 'own' or 'filter'; got 'soft'"),
+        ({"stay": 1.0}, r"stay must be in \[0, 1\)"),
+        ({"stay": [0.9] * 3}, r"stay must be a number or a vector of shape \(12,\); got shape \(3,\)"),
+        ({"stay": 0.9, "duration": 20}, r"give either stay or duration, not both"),
+        ({"duration": 4}, r"duration must exceed phases=4 frames for every action"),
+        ({"duration": -5.0}, r"duration must be in \[0, inf\)"),
+        ({"prior": np.r_[0.0, np.ones(11) / 11]}, r"prior must be positive for every action"),
+        ({"prior": np.ones(3)}, r"prior must be a number or a vector of shape \(12,\)"),
+    ],
+)
+def test_bad_options_raise(card_graph, options, message):
+    with pytest.raises(tg.TaskGraphError, match=message):
+        GraphDecoder(card_graph, **options)
+
+
+# ---------------------------------------------------------------------------------------------
+# Simulation helper
+# ---------------------------------------------------------------------------------------------
+def test_frame_labels(small_graph):
+    labels = frame_labels(small_graph, ["a", "back", 1], [2, 1, 3])
+    np.testing.assert_array_equal(labels, [0, 0, 3, 1, 1, 1])
+    np.testing.assert_array_equal(frame_labels(small_graph, ["a", "b"], 2), [0, 0, 1, 1])
+    np.testing.assert_array_equal(frame_labels(small_graph, ["b", "a"], {"a": 1, 1: 2}), [1, 1, 0])
+    with pytest.raises(tg.TaskGraphError, match=r"durations give no number of frames for: b"):
+        frame_labels(small_graph, ["a", "b"], {"a": 1})
+    with pytest.raises(tg.TaskGraphError, match=r"one length per step of the execution \(2\); got 3"):
+        frame_labels(small_graph, ["a", "b"], [1, 2, 3])
+    with pytest.raises(tg.TaskGraphError, match=r"duration of 'b' must be a whole number of frames >= 1; got 0"):
+        frame_labels(small_graph, ["a", "b"], [1, 0])
+    with pytest.raises(tg.UnknownActionError, match=r"'zz' is not an action"):
+        frame_labels(small_graph, ["zz"], 1)
+
+
+def test_simulated_classifier_is_seeded_and_follows_its_parameters(card_graph):
+    labels = frame_labels(card_graph, tg.sample_execution(card_graph, 0), 25)
+    probs = simulate_classifier(card_graph, labels, 4)
+    assert probs.shape == (len(labels), 12)
+    np.testing.assert_allclose(probs.sum(axis=1), 1.0)
+    np.testing.assert_array_equal(probs, simulate_classifier(card_graph, labels, 4))
+    # No noise and no errors: only the first `lag` frames of each action but the first are wrong.
+    clean = simulate_classifier(card_graph, labels, 0, accuracy=1.0, noise=0.0, lag=2).argmax(axis=1)
+    starts = np.flatnonzero(np.diff(labels)) + 1
+    wrong = np.flatnonzero(clean != labels)
+    np.testing.assert_array_equal(wrong, np.sort(np.r_[starts, starts + 1]))
+    np.testing.assert_array_equal(clean[starts], labels[starts - 1])
+    # Without lag or noise the error rate is 1 - accuracy (20000 frames: 3 sigma is about 0.01).
+    long = np.repeat(np.arange(12), 2000)
+    guess = simulate_classifier(card_graph, long, 1, accuracy=0.8, noise=0.0, lag=0, burst=3.0).argmax(axis=1)
+    assert np.mean(guess == long) == pytest.approx(0.8, abs=0.02)
+
+
+def test_simulated_classifier_confusion_matrix(card_graph):
+    confusion = np.zeros((12, 12))
+    confusion[:, 11] = 1.0
+    confusion[11, 0] = 1.0
+    labels = np.zeros(500, dtype=int)
+    guess = simulate_classifier(card_graph, labels, 2, accuracy=0.5, noise=0.0, confusion=confusion).argmax(axis=1)
+    assert set(guess) == {0, 11}
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"labels": np.array([0, 12])}, r"labels must be a \(T,\) vector of class indices in \[0, 12\)"),
+        ({"labels": np.array([0.5])}, r"labels must be a \(T,\) vector"),
+        ({"accuracy": 0.0}, r"accuracy must be in \(0, 1\]"),
+        ({"burst": 0.5}, r"burst .* must be >= 1"),
+        ({"lag": -1}, r"lag must be a whole number of frames >= 0"),
+        ({"confusion": np.ones((3, 3))}, r"confusion must be a non-negative \(12, 12\) matrix"),
+        ({"confusion": np.eye(12)}, r"with mass off the diagonal in every row"),
+    ],
+)
+def test_simulated_classifier_bad_options(card_graph, options, message):
+    labels = options.pop("labels", np.zeros(5, dtype=int))
+    with pytest.raises(tg.TaskGraphError, match=message):
+        simulate_classifier(card_graph, labels, 0, **options)
