@@ -24,6 +24,9 @@ COMMANDS = {
     "query": "query",
     "draw": "draw",
     "record": "record", "demos": "demos",
+    "train": "train", "evaluate": "evaluate", "reproduce": "reproduce",
+    "bench": "bench",
+    "progress": "progress",
     "demo": "demo",
 }
 

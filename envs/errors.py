@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
-__all__ = ["DatasetError", "GraphMismatchError", "EpisodeRejected"]
+__all__ = ["DatasetError", "GraphMismatchError", "MissingSplitError", "EpisodeRejected", "StreamError"]
 
 
 class DatasetError(Exception):
     """A dataset folder, manifest or episode file is unusable. The CLI maps it to exit 2."""
 
     exit_code = 2
+
+
+class MissingSplitError(DatasetError):
+    """The Kinect file has no split of that name (the shared actor A file has no ``test``)."""
 
 
 class GraphMismatchError(DatasetError):
@@ -27,3 +31,9 @@ class EpisodeRejected(DatasetError):
         self.reason = reason
         self.frame = frame
         self.label = label
+
+
+class StreamError(ValueError):
+    """Bad arguments or actions for a task-stream environment, or clips that cannot be chained."""
+
+    exit_code = 2

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import DatasetError
+from .errors import DatasetError, MissingSplitError
 from .episode import KINDS, Episode
 
 __all__ = [
@@ -69,7 +69,7 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
     if not isinstance(data, dict):
         raise DatasetError(f"{path}: error: expected a dict of splits; got {type(data).__name__}")
     if split not in data:
-        raise DatasetError(
+        raise MissingSplitError(
             f"{path}: error: no split {split!r} in this file (it has: {', '.join(map(str, data)) or 'nothing'})"
         )
     part = data[split]

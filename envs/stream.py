@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import os
-import random
 from pathlib import Path
 from typing import ClassVar
 
@@ -18,69 +17,11 @@ import gymnasium as gym
 import numpy as np
 
 from . import synthetic
+from .chain import ClipLibrary
+from .errors import StreamError
 from .spaces import observation_space, prediction_space
 
 __all__ = ["ClipLibrary", "StreamError", "TaskStreamEnv"]
-
-
-class StreamError(ValueError):
-    """Bad arguments or actions for a task-stream environment. The CLI maps it to exit 2."""
-
-    exit_code = 2
-
-
-class ClipLibrary:
-    """Recorded clips of every action of a task, for replay.
-
-    Every run of one label in every episode of the dataset whose frames are all valid and that
-    is at least 2 frames long is a clip of that action (both ``task`` and ``action`` episodes).
-
-    Raises
-    ------
-    StreamError
-        An action of the task has no clip in the dataset.
-    envs.dataset.DatasetError
-        The folder is not a dataset, or was recorded for another task graph.
-    """
-
-    def __init__(self, path: str | os.PathLike, graph):
-        from .dataset import load_dataset
-
-        self.path = Path(path)
-        dataset = load_dataset(self.path, graph)
-        names = {v: k for k, v in graph.labels.items()}
-        self.clips: dict[str, list[np.ndarray]] = {a: [] for a in graph.actions}
-        for episode in dataset.episodes:
-            wrist = episode.positions[:, 0, :].astype(np.float64)  # (T, 3)
-            for label, a, b in episode.segments():
-                if b - a >= 2 and label in names and episode.valid[a:b].all():
-                    self.clips[names[label]].append(wrist[a:b])
-        missing = [a for a, clips in self.clips.items() if not clips]
-        if missing:
-            raise StreamError(
-                f"{self.path}: the dataset has no usable clip (>= 2 valid frames) of action(s) "
-                f"{', '.join(missing)}; record some (aog record) or use a synthetic subject "
-                f"({', '.join(synthetic.SUBJECTS)})"
-            )
-        self.subjects = sorted({e.subject for e in dataset.episodes})
-
-    def episode(self, graph, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, list[str]]:
-        """An execution drawn uniformly from ``graph``, one random clip per action, each moved so it
-        starts where the hand is. Returns positions (T, 3), labels (T,), the execution and each
-        action's frame count."""
-        import taskgraph as tg
-
-        execution = tg.sample_execution(graph, random.Random(int(rng.integers(2**63))))
-        chunks, labels, hand = [], [], None
-        for name in execution:
-            clip = self.clips[name][int(rng.integers(len(self.clips[name])))]
-            # The first clip stays where it was recorded; a later one drops its first frame,
-            # which would repeat the hand's position, and shifts so that it continues from there.
-            moved = clip if hand is None else clip[1:] - clip[0] + hand  # (T_a, 3)
-            chunks.append(moved)
-            labels.append(np.full(len(moved), graph.labels[name], dtype=np.int64))
-            hand = moved[-1]
-        return np.concatenate(chunks), np.concatenate(labels), execution, [len(c) for c in chunks]
 
 
 class TaskStreamEnv(gym.Env):
@@ -140,7 +81,7 @@ class TaskStreamEnv(gym.Env):
             self.places = synthetic.subject_places(self.layout, self.subject)
             self.places["rest"] = synthetic.rest_position(self.layout, self.subject)
         elif isinstance(source, (str, os.PathLike)) and Path(source).is_dir():
-            self.clips = ClipLibrary(source, self.graph)
+            self.clips = ClipLibrary.from_dataset(source, self.graph)
             self.source_name = f"dataset:{Path(source).name}"
             self.layout = self._optional_layout(layout)
             self.places = dict(self.layout.places) if self.layout else {}

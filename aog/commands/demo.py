@@ -1,44 +1,186 @@
-"""aog demo: the main job, what `make demo` runs."""
+"""aog demo: the whole system on a fresh machine, what `make demo` runs."""
 
 from __future__ import annotations
 
-import random
+import json
+import time
 from pathlib import Path
 
-HELP = "walk through the card-making task: check it, draw it, follow an execution"
-DESCRIPTION = "Check tasks/card_making.aog, draw its graph into the output folder and follow one sampled execution."
-EXAMPLES = ["aog demo", "aog demo --out demo-output --seed 3"]
+HELP = "the main job: record demos, train a predictor, stream a new person with and without NRLS-PAA"
+DESCRIPTION = (
+    "Show the whole system with nothing downloaded: check and draw the card-making task, record synthetic\n"
+    "demonstrations of one subject, train the multi-task predictor, then stream whole-task episodes of a\n"
+    "different subject with and without NRLS-PAA and with raw vs graph-decoded intentions. Prints one table\n"
+    "(accuracy, MSE cm^2, progress error, ms per frame) and saves the plots into the output folder.\n"
+    "--data FILE.pkl does the same on the public Kinect dataset: train on its 'train' split and stream\n"
+    "whole-task episodes chained from its 'test' clips (a new person), or from 'valid' when it has no test.\n"
+    "Loading a pickle can run code: pass only a file you trust."
+)
+EXAMPLES = [
+    "aog demo",
+    "aog demo --out demo-output --train-subject steady --test-subject lefty",
+    "aog demo --data human_kinect.pkl",
+]
 
 DEFAULT_TASK = Path(__file__).resolve().parents[2] / "tasks" / "card_making.aog"
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("--task", default=str(DEFAULT_TASK), help="task file (default: the bundled card task)")
-    parser.add_argument("--out", default="demo-output", help="folder for the pictures (default: demo-output)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the sampled execution")
+    parser.add_argument("--out", default="demo-output", help="output folder (default: demo-output)")
+    parser.add_argument("--data", metavar="FILE.pkl", help="use the public Kinect dataset file instead of synthetic subjects")
+    parser.add_argument("--train-subject", default="steady", help="synthetic subject to learn from (default steady)")
+    parser.add_argument("--test-subject", default="lefty", help="the new person streamed online (default lefty)")
+    parser.add_argument("--train-episodes", type=int, default=40, help="synthetic demos recorded (default 40)")
+    parser.add_argument("--test-episodes", type=int, default=3, help="whole-task episodes streamed (default 3)")
+    parser.add_argument("--train-seconds", type=float, default=60.0, help="training time budget (default 60 s)")
+    parser.add_argument("--epochs", type=int, default=20, help="at most this many training epochs (default 20)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
+
+
+def _say(text: str) -> None:
+    print(text, flush=True)
 
 
 def run(args) -> int:
-    import json
+    import torch
 
     import taskgraph as tg
+    from envs.chain import chain_episodes
+    from envs.dataset import open_writer
+    from predictor.config import PredictorConfig, TrainConfig
+    from predictor.io import model_header, save_model
+    from predictor.online import OnlinePipeline, action_frames
+    from predictor.train import plot_training_curve, train_model
+    from predictor.whole_task import whole_task_metrics
+    from taskgraph.atomic import write_text
     from taskgraph.draw import draw_graph
 
     from .check import summary
-    from .query import bar
+    from .progress import plot_timeline
 
-    graph = tg.load(args.task)
-    print(f"== aog check {args.task}")
-    print(json.dumps(summary(graph), indent=2))
+    started = time.perf_counter()
+    torch.set_num_threads(2)
     out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    graph = tg.load(args.task)
+    info = summary(graph)
+    _say(f"== 1. task {graph.name}: {len(info['actions'])} actions, {info['plans']} plan, "
+         f"{info['executions']} executions")
     picture = out / f"{graph.name}_graph.png"
     draw_graph(graph, picture)
-    print(f"\n== aog draw: wrote {picture}")
-    print(f"\n== aog query along one execution sampled uniformly (seed {args.seed})")
-    tracker = tg.ProgressTracker(graph, strict=True)
-    for step, action in enumerate(tg.sample_execution(graph, random.Random(args.seed)), 1):
-        tracker.observe(action)
-        done = ", ".join(tracker.subtasks_satisfied()) or "-"
-        print(f"{step:>3} {action:<20} {bar(tracker.progress, 20)}  subtasks: {done}")
-    print(f"complete: {tracker.complete}")
+    _say(f"   wrote {picture}")
+
+    # 2. demonstrations
+    if args.data:
+        from envs.importers import import_kinect
+
+        train_eps = import_kinect(args.data, "train")
+        valid_eps = import_kinect(args.data, "valid")
+        from envs.errors import MissingSplitError
+
+        try:
+            test_clips, test_from = import_kinect(args.data, "test"), "test (actor B, a new person)"
+        except MissingSplitError:  # stream actor A's validation clips instead, and say so
+            test_clips, test_from = valid_eps, "valid (actor A: the file has no test split)"
+        test_eps = chain_episodes(test_clips, graph, args.test_episodes, args.seed)
+        source = f"Kinect file {args.data}: train {len(train_eps)} clips; streaming {test_from}"
+    else:
+        from envs.synthetic import synthesize_episodes
+
+        train_eps = synthesize_episodes(graph, subject=args.train_subject, episodes=args.train_episodes,
+                                        seed=args.seed)
+        valid_eps = None
+        test_eps = synthesize_episodes(graph, subject=args.test_subject, episodes=args.test_episodes,
+                                       seed=args.seed + 1000)
+        source = f"synthetic: learn from {args.train_subject!r}, stream the new person {args.test_subject!r}"
+    demos = out / "demos"
+    with open_writer(demos, graph) as writer:
+        if len(writer.entries) == 0:
+            for ep in train_eps:
+                writer.append(ep, validate=True, graph=graph)
+    _say(f"== 2. demonstrations ({source}): {len(train_eps)} episodes, "
+         f"{sum(e.frames for e in train_eps)} frames, in {demos}")
+
+    # 3. training
+    train_cfg = TrainConfig(epochs=args.epochs, max_seconds=args.train_seconds, seed=args.seed, threads=2)
+    result = train_model(train_eps, graph, PredictorConfig(), train_cfg, valid_episodes=valid_eps)
+    durations = action_frames(train_eps, graph)
+    model_path = out / "model.pt"
+    best = result.history[result.best_epoch - 1] if result.best_epoch else result.history[-1]
+    save_model(model_path, result.model, model_header(
+        graph, result.model, train_cfg, action_frames=durations.tolist(),
+        training={"epochs": len(result.history), "best_epoch": result.best_epoch, "seconds": round(result.seconds, 1),
+                  "val_acc": best["val_acc"], "val_mse_cm2": best["val_mse_cm2"], "history": result.history}))
+    curve = out / "training_curve.png"
+    plot_training_curve(result.history, curve, title=f"{graph.name}: training on {args.data or args.train_subject}")
+    _say(f"== 3. trained in {result.seconds:.0f} s ({len(result.history)} epochs, best {result.best_epoch}): "
+         f"validation accuracy {best['val_acc']:.3f}, MSE {best['val_mse_cm2']:.2f} cm^2; wrote {model_path}, {curve}")
+
+    # 4. streaming the new person
+    torch.set_num_threads(1)  # per-frame updates are chains of tiny ops: one thread is fastest
+    decoder = {"duration": durations}
+    runs = {}
+    for name, adapt, opts in (("none", "none", {}), ("nrls", "nrls", {"block": "neuron"})):
+        pipe = OnlinePipeline(result.model, graph, adapt=adapt, k=5, adapt_options=opts, decoder_options=decoder)
+        runs[name] = [pipe.run_episode(ep) for ep in test_eps]
+    metrics = {name: whole_task_metrics(traces, graph) for name, traces in runs.items()}
+    _say(f"== 4. streamed {len(test_eps)} whole-task episodes ({metrics['none']['frames']} frames) of the new person\n")
+    _say(_table(metrics))
+    timeline = out / "timeline.png"
+    plot_timeline(runs["nrls"][0], runs["none"][0], graph, timeline,
+                  title=f"{graph.name}: new person, NRLS-PAA k=5 (neuron blocks) vs none")
+    errors = out / "adaptation_error.png"
+    plot_adaptation_error(runs, errors)
+    summary_file = out / "summary.json"
+    write_text(summary_file, json.dumps({"source": source, "metrics": metrics,
+                                         "seconds": round(time.perf_counter() - started, 1)}, indent=2) + "\n")
+    _say(f"\nwrote {timeline}, {errors}, {summary_file}")
+    _say(f"done in {time.perf_counter() - started:.0f} s")
     return 0
+
+
+def _table(metrics: dict) -> str:
+    head = f"{'adaptation':<24}{'intention':<11}{'accuracy':>9}{'MSE cm^2':>10}{'progress err':>14}{'ms/frame':>10}"
+    rows = [head, "-" * len(head)]
+    names = {"none": "none", "nrls": "NRLS-PAA k=5 (neuron)"}
+    for name, m in metrics.items():
+        for kind, label in (("raw", "raw"), ("filtered", "graph")):
+            progress = f"{m['progress_mae_actions']:.2f} act" if kind == "filtered" else "-"
+            rows.append(f"{names[name]:<24}{label:<11}{m['intention_accuracy'][kind]:>9.3f}{m['mse_cm2']:>10.2f}"
+                        f"{progress:>14}{m['ms_per_frame']['median']:>10.2f}")
+    base, adapted = metrics["none"]["mse_cm2"], metrics["nrls"]["mse_cm2"]
+    rows.append(f"\nNRLS-PAA changes the trajectory MSE by {100 * (adapted / base - 1):+.1f}%; the graph decoder leaves "
+                f"{metrics['nrls']['filtered_error_ratio']:.2f} of the raw intention errors.")
+    return "\n".join(rows)
+
+
+def plot_adaptation_error(runs: dict, path) -> None:
+    """Running mean of the trajectory error over the stream, with and without adaptation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from taskgraph.atomic import atomic_path
+
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    colours = {"none": "tab:red", "nrls": "tab:blue"}
+    labels = {"none": "without adaptation", "nrls": "NRLS-PAA k=5"}
+    for name, traces in runs.items():
+        err = np.concatenate([t.error_cm2 for t in traces])
+        err = err[np.isfinite(err)]
+        window = min(100, len(err))
+        running = np.convolve(err, np.ones(window) / window, mode="valid")
+        ax.plot(np.arange(len(running)) + window, running, color=colours[name],
+                label=f"{labels[name]} (mean {err.mean():.2f} cm$^2$)")
+    ax.set_xlabel("scored prediction (the stream, episodes one after another)")
+    ax.set_ylabel("running MSE (cm$^2$, 100 predictions)")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.set_title("trajectory error on the new person")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)

@@ -1,0 +1,128 @@
+"""aog bench: performance benchmarks, one subcommand each (``adapt`` now; ``online`` will follow).
+
+Each benchmark is a module of the source tree's ``bench/`` folder with ``run_bench(**options) -> dict``
+and ``format_table(result) -> str``; :data:`BENCHMARKS` maps the subcommand to it and to the
+function that adds its options.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+HELP = "run a performance benchmark (adapt: the NRLS-PAA update)"
+DESCRIPTION = (
+    "Run one of the project's benchmarks and print its table (or JSON with --json).\n"
+    "  adapt   ms per sample of an NRLS-PAA update (Jacobian + gain + P update) for W^O (192 parameters)\n"
+    "          and the encoder's W_hh (12288), k = 1, 2, 5, dense and decoupled P, 1 and 2 threads, the\n"
+    "          memory of P, and a plain reference implementation timed in the same run (~3 min)."
+)
+EXAMPLES = [
+    "aog bench adapt",
+    "aog bench adapt --json > adapt.json",
+    "aog bench adapt --sizes 192 --threads 1 --quick",
+]
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+class BenchError(Exception):
+    """A benchmark cannot run (bad option, missing source tree). Exit code 2."""
+
+    exit_code = 2
+
+
+def _int_list(text: str, what: str, allowed=None) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        values = ()
+    if not values or (allowed is not None and any(v not in allowed for v in values)) or min(values) < 1:
+        choices = f" from {', '.join(map(str, allowed))}" if allowed is not None else " of integers >= 1"
+        raise BenchError(f"aog bench: error: {what} must be a comma-separated list{choices}; got {text!r}")
+    return values
+
+
+def _add_adapt(parser) -> None:
+    parser.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")
+    parser.add_argument("--sizes", default="192,12288",
+                        help="adapted layers by size: 192 (decoder.out.weight) and/or 12288 (encoder.weight_hh)")
+    parser.add_argument("--steps", default="1,2,5", help="k values (stacked steps), default 1,2,5")
+    parser.add_argument("--blocks", default="dense,neuron", help="P layouts: dense, tensor, neuron, unit, gate")
+    parser.add_argument("--threads", default="1,2", help="torch thread counts, default 1,2")
+    parser.add_argument("--samples", type=int, default=None, help="timed updates per setting (default: by size)")
+    parser.add_argument("--reference-samples", type=int, default=None,
+                        help="timed reference updates per setting (default: by size; 0 skips the reference)")
+    parser.add_argument("--compile", action="store_true",
+                        help="also build the Jacobian with torch.compile (about 25 s more per setting)")
+    parser.add_argument("--quick", action="store_true", help="a few samples per setting (a smoke run, ~30 s)")
+
+
+def _run_adapt(module, args) -> dict:
+    blocks = tuple(b.strip() for b in args.blocks.split(",") if b.strip())
+    bad = [b for b in blocks if b not in ("dense", "tensor", "neuron", "unit", "gate")]
+    if not blocks or bad:
+        raise BenchError(f"aog bench: error: --blocks must list some of dense, tensor, neuron, unit, gate; "
+                         f"got {args.blocks!r}")
+    for name in ("samples", "reference_samples"):
+        value = getattr(args, name)
+        if value is not None and value < (1 if name == "samples" else 0):
+            raise BenchError(f"aog bench: error: --{name.replace('_', '-')} must be >= "
+                             f"{1 if name == 'samples' else 0}; got {value}")
+    log = None if args.json else (lambda r: print(f"  {r['params']:>5} k={r['k']} {r['block']:<6} t={r['threads']}: "
+                                                  f"{r['median_ms']:.2f} ms", file=sys.stderr, flush=True))
+    return module.run_bench(sizes=_int_list(args.sizes, "--sizes", (192, 12288)),
+                            steps=_int_list(args.steps, "--steps", tuple(range(1, 11))), blocks=blocks,
+                            threads=_int_list(args.threads, "--threads"), samples=args.samples,
+                            reference_samples=args.reference_samples, quick=args.quick, compile=args.compile,
+                            log=log)
+
+
+#: subcommand -> (module in bench/, help, add-arguments function, run function)
+BENCHMARKS = {
+    "adapt": ("adapt_bench", "NRLS-PAA update speed: 192 and 12288 parameters, k = 1, 2, 5, dense and decoupled",
+              _add_adapt, _run_adapt),
+}
+
+
+def add_arguments(parser) -> None:
+    import argparse
+
+    sub = parser.add_subparsers(dest="benchmark", metavar="BENCHMARK", required=True)
+    for name, (_, help_text, add, _) in BENCHMARKS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text,
+                           formatter_class=argparse.RawDescriptionHelpFormatter,
+                           epilog="examples:\n" + "\n".join(f"  {e}" for e in EXAMPLES if f" {name}" in e))
+        p.add_argument("--traceback", action="store_true", default=argparse.SUPPRESS,
+                       help="show the full traceback of an error")
+        add(p)
+
+
+def load_benchmark(module_name: str):
+    """Import ``bench/<module_name>.py``: as a package module if ``bench`` is importable, else from the source tree."""
+    try:
+        return importlib.import_module(f"bench.{module_name}")
+    except ModuleNotFoundError:
+        pass
+    path = ROOT / "bench" / f"{module_name}.py"
+    if not path.is_file():
+        raise BenchError(f"aog bench: error: the benchmarks live in the source tree's bench/ folder, which is not "
+                         f"here ({path}); run aog bench from a checkout of the project")
+    spec = importlib.util.spec_from_file_location(f"_aog_bench_{module_name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def run(args) -> int:
+    module_name, _, _, runner = BENCHMARKS[args.benchmark]
+    module = load_benchmark(module_name)
+    result = runner(module, args)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(module.format_table(result))
+    return 0

@@ -1,0 +1,227 @@
+"""aog progress: task progress from predicted intentions, on whole-task streams."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+HELP = "stream whole-task episodes through predictor, adaptor and graph decoder; report progress"
+DESCRIPTION = (
+    "Stream whole-task episodes (a synthetic subject, or a dataset folder whose action clips are chained\n"
+    "in orders the graph allows) through the online pipeline: prediction, NRLS-PAA adaptation, graph\n"
+    "decoding of the intention, progress tracking. Prints per-frame intention accuracy raw / masked /\n"
+    "filtered, progress error (in actions), switch latency, trajectory MSE and ms per frame, and saves a\n"
+    "timeline plot (true vs decoded action, progress vs truth, trajectory error with and without adaptation)."
+)
+EXAMPLES = [
+    "aog progress tasks/card_making.aog --model model.pt --synthetic lefty --live",
+    "aog progress tasks/card_making.aog --model model.pt --episodes demos/ --chain 20 --json progress.json",
+    "aog progress tasks/card_making.aog --model model.pt --synthetic brisk --off-graph --adapt none",
+]
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("task", metavar="TASK.aog", help="the task file")
+    parser.add_argument("--model", required=True, help="a model trained for this task (aog train)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--episodes", metavar="DIR", help="a dataset folder: task episodes as they are, action clips chained")
+    source.add_argument("--synthetic", metavar="SUBJECT", help="a synthetic subject (see aog record --help)")
+    parser.add_argument("--chain", type=int, default=10, metavar="N",
+                        help="episodes to chain from action clips, or to synthesise (default 10)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the executions and clips (default 0)")
+    parser.add_argument("--off-graph", action="store_true",
+                        help="insert one action the graph does not allow into each episode (measures recovery)")
+    parser.add_argument("--adapt", default="nrls", choices=["nrls", "rls", "sgd", "adam", "none"],
+                        help="online adaptation (default nrls)")
+    parser.add_argument("--steps", type=int, default=5, metavar="K", help="k-step adaptation (default 5)")
+    parser.add_argument("--block", default="neuron", choices=["dense", "tensor", "neuron", "gate"],
+                        help="NRLS-PAA covariance blocks (default neuron: real time)")
+    parser.add_argument("--params", default=None, metavar="PATTERN", help="weights to adapt (default encoder W_hh)")
+    parser.add_argument("--live", action="store_true", help="a terminal view that updates as the stream plays")
+    parser.add_argument("--speed", type=float, default=1.0,
+                        help="with --live: playback speed, 1 = the recording's frame rate, 0 = as fast as possible")
+    parser.add_argument("--json", metavar="OUT", help="write the figures as JSON")
+    parser.add_argument("--plot", metavar="OUT.png", help="timeline plot (default: progress_timeline.png beside --json, "
+                        "else in the current folder)")
+    parser.add_argument("--no-baseline", action="store_true",
+                        help="skip the run without adaptation (the plot then shows one error curve)")
+
+
+def run(args) -> int:
+    import numpy as np
+    import torch
+
+    import taskgraph as tg
+    from envs.chain import task_episodes
+    from predictor.io import load_model
+    from predictor.online import OnlinePipeline
+    from predictor.whole_task import whole_task_metrics
+    from taskgraph.atomic import write_text
+
+    torch.set_num_threads(1)  # a per-frame update is a chain of tiny ops: one thread is fastest
+    graph = tg.load(args.task)
+    model, header = load_model(args.model, graph)
+    episodes = task_episodes(graph, args.episodes or args.synthetic, count=args.chain, seed=args.seed,
+                             off_graph=args.off_graph)
+    decoder_options = {"duration": header["action_frames"]} if header.get("action_frames") else {}
+    adapt_options = {}
+    if args.adapt == "nrls":
+        adapt_options["block"] = args.block
+    if args.params and args.adapt != "none":
+        adapt_options["params"] = args.params
+
+    def stream(adapt, live):
+        pipe = OnlinePipeline(model, graph, adapt=adapt, k=args.steps, adapt_options=adapt_options if adapt != "none"
+                              else {}, decoder_options=decoder_options)
+        if live:
+            return _live(pipe, episodes, graph, args.speed)
+        return [pipe.run_episode(ep) for ep in _bar(episodes, f"adapt={adapt}")]
+
+    traces = stream(args.adapt, args.live)
+    result = whole_task_metrics(traces, graph)
+    result.update({"task": graph.name, "model": str(args.model), "source": args.episodes or args.synthetic,
+                   "adapt": args.adapt, "steps": args.steps, "block": args.block if args.adapt == "nrls" else None})
+    baseline = None
+    if args.adapt != "none" and not args.no_baseline:
+        baseline = stream("none", False)
+        base = whole_task_metrics(baseline, graph)
+        result["without_adaptation"] = {k: base[k] for k in ("intention_accuracy", "mse_cm2", "progress_mae_actions")}
+    print(_report(result))
+    plot = args.plot or str(Path(args.json).with_name("progress_timeline.png") if args.json else "progress_timeline.png")
+    plot_timeline(traces[0], baseline[0] if baseline else None, graph, plot, title=f"{graph.name}: {result['source']}")
+    print(f"wrote {plot}")
+    if args.json:
+        write_text(args.json, json.dumps(result, indent=2, default=lambda x: x.tolist() if isinstance(x, np.ndarray)
+                                         else str(x)) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _bar(items, desc):
+    from tqdm import tqdm
+
+    return tqdm(items, desc=desc, unit="episode", file=sys.stderr, disable=not sys.stderr.isatty(), leave=False)
+
+
+def _report(r: dict) -> str:
+    acc, q = r["intention_accuracy"], r["intention_accuracy_first_quarter"]
+    lat = r["switch_latency_by_output"]
+    lines = [
+        f"{r['episodes']} episodes, {r['frames']} frames, adaptation {r['adapt']}"
+        + (f" (k={r['steps']}, {r['block']} blocks)" if r["adapt"] == "nrls" else ""),
+        f"{'intention':<12}{'accuracy':>10}{'1st quarter':>13}{'switch latency':>16}",
+    ]
+    for kind in ("raw", "masked", "filtered"):
+        latency = "-" if lat[kind] is None else f"{lat[kind]:.1f} fr"
+        lines.append(f"{kind:<12}{acc[kind]:>10.3f}{q[kind]:>13.3f}{latency:>16}")
+    ratio = r["filtered_error_ratio"]
+    lines.append(f"filtered errors / raw errors: {'-' if ratio is None else f'{ratio:.2f}'}")
+    lines.append(f"progress error: {r['progress_mae_actions']:.2f} actions (mean absolute)")
+    if r.get("recovery_frames") is not None:
+        lines.append(f"recovery after an off-graph action: {r['recovery_frames']:.1f} frames")
+    mse = "-" if r["mse_cm2"] is None else f"{r['mse_cm2']:.2f} cm^2"
+    base = r.get("without_adaptation")
+    if base and base["mse_cm2"] is not None and r["mse_cm2"] is not None:
+        mse += f" (without adaptation {base['mse_cm2']:.2f}, {100 * (r['mse_cm2'] / base['mse_cm2'] - 1):+.1f}%)"
+    lines.append(f"trajectory MSE: {mse}")
+    ms = r["ms_per_frame"]
+    lines.append(f"time per frame: median {ms['median']:.2f} ms, p90 {ms['p90']:.2f} ms")
+    return "\n".join(lines)
+
+
+def _live(pipe, episodes, graph, speed):
+    """Stream with a rich terminal view: actions raw/decoded/true, progress, subtasks, recent error."""
+    import numpy as np
+    from rich.console import Group
+    from rich.live import Live
+    from rich.progress_bar import ProgressBar
+    from rich.table import Table
+    from rich.text import Text
+
+    errors: list[float] = []
+    traces = []
+    frame_time = 0.0 if speed <= 0 else 1.0 / (20.0 * speed)
+
+    def view(ep_i, t, out, ep):
+        truth = graph.resolve(int(ep.labels[t]))
+        table = Table.grid(padding=(0, 2))
+        table.add_row("episode", f"{ep_i + 1}/{len(episodes)}  frame {t + 1}/{ep.frames}  ({ep.subject})")
+        table.add_row("true action", truth)
+        raw = graph.actions[out.raw_intention]
+        table.add_row("raw", Text(raw, style="green" if raw == truth else "red"))
+        dec = graph.actions[out.intention]
+        table.add_row("decoded", Text(dec, style="bold green" if dec == truth else "bold red"))
+        subtasks = set(pipe.tracker.subtasks_satisfied())
+        checklist = "  ".join(f"[{'x' if s in subtasks else ' '}] {graph.node(s).description or s}"
+                              for s in graph.subtasks)
+        table.add_row("subtasks", checklist)
+        recent = np.mean(errors[-20:]) if errors else float("nan")
+        table.add_row("recent error", f"{recent:.2f} cm^2 (last 20 scored predictions)")
+        return Group(table, Text(f"progress {100 * out.progress:5.1f}%"),
+                     ProgressBar(total=1.0, completed=out.progress, width=50))
+
+    with Live(refresh_per_second=10, transient=False) as live:
+        for ep_i, ep in enumerate(episodes):
+            def on_frame(out, t, ep_i=ep_i, ep=ep):
+                if out.error_cm2 is not None:
+                    errors.append(out.error_cm2)
+                if t % 2 == 0 or t == ep.frames - 1:
+                    live.update(view(ep_i, t, out, ep))
+                if frame_time:
+                    time.sleep(frame_time)
+
+            traces.append(pipe.run_episode(ep, on_frame=on_frame))
+    return traces
+
+
+def plot_timeline(trace, baseline, graph, path, title="") -> None:
+    """True vs decoded (and raw) action over time, progress vs truth, and the trajectory error."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from taskgraph.atomic import atomic_path
+
+    frames = np.arange(len(trace.truth))
+    fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True, gridspec_kw={"height_ratios": [3, 1.5, 1.5]})
+    ax = axes[0]
+    ax.plot(frames, trace.truth, color="black", lw=3, alpha=0.35, label="true", drawstyle="steps-post")
+    ax.plot(frames, trace.raw, ".", color="tab:orange", ms=2.5, label="raw classifier")
+    ax.plot(frames, trace.filtered, color="tab:blue", lw=1.3, label="decoded (graph filter)", drawstyle="steps-post")
+    ax.set_yticks(range(len(graph.actions)), [f"{i} {a}" for i, a in enumerate(graph.actions)], fontsize=7)
+    ax.set_ylabel("action")
+    ax.legend(loc="upper left", fontsize=8, ncol=3)
+    ax.set_title(title)
+    ax = axes[1]
+    ax.plot(frames, trace.true_progress, color="black", lw=2, alpha=0.4, label="true", drawstyle="steps-post")
+    ax.plot(frames, trace.progress, color="tab:green", lw=1.3, label="expected (decoder)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_ylabel("progress")
+    ax.legend(loc="upper left", fontsize=8)
+    ax = axes[2]
+
+    def smooth(err):
+        ok = np.isfinite(err)
+        out = np.full(len(err), np.nan)
+        vals = err[ok]
+        if len(vals):
+            kernel = np.ones(min(15, len(vals))) / min(15, len(vals))
+            out[ok] = np.convolve(vals, kernel, mode="same")
+        return out
+
+    if baseline is not None:
+        ax.plot(frames, smooth(baseline.error_cm2), color="tab:red", lw=1.2, label="without adaptation")
+    ax.plot(frames, smooth(trace.error_cm2), color="tab:blue", lw=1.2,
+            label="with adaptation" if baseline is not None else "trajectory error")
+    ax.set_ylabel("error (cm$^2$)")
+    ax.set_xlabel("frame (20 Hz)")
+    ax.set_yscale("log")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
+    plt.close(fig)

@@ -1,0 +1,57 @@
+"""aog reproduce: the paper's Table 1 (single-task vs multi-task) on the public Kinect file."""
+
+from __future__ import annotations
+
+HELP = "reproduce the paper's Table 1 on the public Kinect dataset file (trains three models)"
+DESCRIPTION = (
+    "Import the public dataset (a joblib pickle, through the same importer as 'aog record\n"
+    "--from-kinect'; loading a pickle can run code, so only use files you trust), train the\n"
+    "single-task intention model, the single-task trajectory model and the multi-task model on\n"
+    "'train' with early stopping on 'valid', and evaluate them on 'test' (actor B) when the file\n"
+    "has it, otherwise on 'valid' (it says so). Prints Table 1 beside the paper's numbers."
+)
+EXAMPLES = [
+    "aog reproduce --data ../shared/data/human_kinect_actorA.pkl",
+    "aog reproduce --data human_kinect.pkl --json table1.json --seeds 3",
+    "aog reproduce --data human_kinect.pkl --epochs 5 --quiet",
+]
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--data", required=True, metavar="FILE.pkl", help="the public Kinect dataset file")
+    parser.add_argument("--json", metavar="OUT", help="also write the results as JSON to OUT ('-' for stdout)")
+    parser.add_argument("--seeds", type=int, default=1, help="train each model with seeds 0..N-1 (default 1)")
+    parser.add_argument("--task", metavar="TASK.aog", help="task file (default: the bundled card-making task)")
+    parser.add_argument("--config", metavar="YAML", help="config file for all three models (as for 'aog train')")
+    parser.add_argument("--epochs", type=int, help="at most this many epochs per model")
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars or per-model lines")
+
+
+def run(args) -> int:
+    import dataclasses
+    import json
+    import sys
+
+    import taskgraph as tg
+    from predictor.config import PredictorConfig, TrainConfig, load_config
+    from predictor.reproduce import default_task_path, format_table1, reproduce_table1
+    from taskgraph.atomic import write_text
+
+    graph = tg.load(args.task or default_task_path())
+    config, train = load_config(args.config) if args.config else (PredictorConfig(), TrainConfig())
+    if args.epochs is not None:
+        train = dataclasses.replace(train, epochs=args.epochs)
+    if args.threads is not None:
+        train = dataclasses.replace(train, threads=args.threads)
+    log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    result = reproduce_table1(args.data, graph=graph, seeds=args.seeds, config=config, train=train,
+                              quiet=args.quiet, log=log)
+    text = json.dumps(result, indent=2)
+    if args.json == "-":
+        print(text)
+        return 0
+    print(format_table1(result))
+    if args.json:
+        write_text(args.json, text + "\n")
+    return 0

@@ -1,0 +1,135 @@
+"""aog train: train one intention-and-trajectory predictor for a task on a demonstration dataset."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "train the multi-task intention and trajectory predictor for a task on recorded demonstrations"
+DESCRIPTION = (
+    "Train the paper's encoder-decoder-classifier on a dataset folder of demonstrations of the task\n"
+    "(as written by 'aog record'). Defaults are the paper's (Adam, lr 0.01, batch 128, gamma 0.5),\n"
+    "plus gradient clipping, a plateau learning-rate schedule and early stopping on held-out episodes\n"
+    "(or on --valid DIR). Writes MODEL, and beside it MODEL_STEM.curve.png (training curves) and\n"
+    "MODEL_STEM.config.yaml (the resolved configuration). Config precedence: flags > --config > defaults."
+)
+EXAMPLES = [
+    "aog train tasks/card_making.aog --demos demos/card --out card.pt",
+    "aog train tasks/card_making.aog --demos demos/card --valid demos/card_valid --config train.yaml --out card.pt",
+    "aog train tasks/card_making.aog --demos demos/card --mode intention --no-augment --epochs 30 --out card_int.pt",
+]
+
+#: flag dest -> (config section, key)
+_OVERRIDES = {
+    "mode": ("model", "mode"), "score": ("model", "score"), "output": ("model", "output"),
+    "input_frame": ("model", "input_frame"), "hidden": ("model", "hidden"), "gamma": ("model", "gamma"),
+    "min_history": ("model", "min_history"),
+    "epochs": ("train", "epochs"), "lr": ("train", "lr"), "batch_size": ("train", "batch_size"),
+    "seed": ("train", "seed"), "patience": ("train", "patience"), "threads": ("train", "threads"),
+    "max_seconds": ("train", "max_seconds"),
+}
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("task", metavar="TASK.aog", help="the task file the demonstrations belong to")
+    parser.add_argument("--demos", required=True, metavar="DIR", help="dataset folder of training demonstrations")
+    parser.add_argument("--valid", metavar="DIR", help="dataset folder for early stopping (default: hold out "
+                        "a stratified 20%% of --demos episodes)")
+    parser.add_argument("--out", required=True, metavar="MODEL", help="model file to write (e.g. card.pt)")
+    parser.add_argument("--config", metavar="YAML", help="config file: keys of PredictorConfig/TrainConfig, "
+                        "flat or under model:/train:")
+    group = parser.add_argument_group("model (override --config)")
+    group.add_argument("--mode", choices=("multi", "intention", "trajectory"), help="multi (default) or a "
+                       "single-task baseline")
+    group.add_argument("--score", choices=("dot", "general", "cosine"), help="attention score (default general)")
+    group.add_argument("--output", choices=("velocity", "position"), help="what the decoder emits (default velocity)")
+    group.add_argument("--input-frame", dest="input_frame", choices=("absolute", "relative"),
+                       help="positions as observed or relative to the last observed one")
+    group.add_argument("--hidden", type=int, help="GRU units D (default 64)")
+    group.add_argument("--gamma", type=float, help="loss weight of the cross-entropy (default 0.5)")
+    group.add_argument("--min-history", dest="min_history", type=int,
+                       help="real frames a window needs; shorter histories are padded (default 10)")
+    group = parser.add_argument_group("training (override --config)")
+    group.add_argument("--epochs", type=int, help="at most this many epochs (default 20)")
+    group.add_argument("--lr", type=float, help="Adam learning rate (default 0.01)")
+    group.add_argument("--batch-size", dest="batch_size", type=int, help="default 128")
+    group.add_argument("--patience", type=int, help="early-stopping patience in epochs (default 6)")
+    group.add_argument("--seed", type=int, help="default 0")
+    group.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    group.add_argument("--max-seconds", dest="max_seconds", type=float, help="stop training after this long")
+    group.add_argument("--augment", action=argparse.BooleanOptionalAction, default=None,
+                       help="perturb training episodes each epoch: shift, rotation, scaling, time warping, bent "
+                       "arcs, moved items (default: on)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def resolve_config(args):
+    """PredictorConfig and TrainConfig from defaults, then --config, then the flags."""
+    from predictor.config import config_from_dict, config_to_dict, load_config
+
+    if args.config:
+        model, train = load_config(args.config)
+        values = config_to_dict(model, train)
+    else:
+        values = {"model": {}, "train": {}}
+    for dest, (section, key) in _OVERRIDES.items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            values[section][key] = value
+    if getattr(args, "augment", None) is not None:
+        augment = dict(values["train"].get("augment") or {})
+        augment["enabled"] = bool(args.augment)
+        values["train"]["augment"] = augment
+    return config_from_dict(values)
+
+
+def sidecar(model_path, suffix: str):
+    """``card.pt`` -> ``card.curve.png`` etc., beside the model."""
+    from pathlib import Path
+
+    path = Path(model_path)
+    return path.with_name(path.stem + suffix)
+
+
+def run(args) -> int:
+    import yaml
+
+    import taskgraph as tg
+    from envs.dataset import load_dataset
+    from predictor.config import config_to_dict
+    from predictor.io import model_header, save_model
+    from predictor.train import plot_training_curve, train_model
+    from taskgraph.atomic import write_text
+
+    graph = tg.load(args.task)
+    config, train = resolve_config(args)
+    demos = load_dataset(args.demos, graph)
+    valid = load_dataset(args.valid, graph).episodes if args.valid else None
+    print(f"training a {config.mode} model for task {graph.name!r} on {len(demos)} episodes from {args.demos}",
+          file=sys.stderr)
+    result = train_model(demos.episodes, graph, config, train, valid_episodes=valid, quiet=args.quiet)
+    best = result.history[result.best_epoch - 1] if result.best_epoch else result.history[-1]
+    training = {
+        "demos": str(args.demos), "valid": str(args.valid) if args.valid else f"held-out {train.valid_fraction:.0%}",
+        "train_episodes": result.train_episodes, "valid_episodes": result.valid_episodes,
+        "train_windows": result.train_windows, "valid_windows": result.valid_windows,
+        "epochs": len(result.history), "best_epoch": result.best_epoch, "stopped": result.stopped,
+        "seconds": round(result.seconds, 2), "val_acc": best["val_acc"], "val_mse_cm2": best["val_mse_cm2"],
+        "history": result.history,
+    }
+    save_model(args.out, result.model, model_header(graph, result.model, train, training=training))
+    curve = sidecar(args.out, ".curve.png")
+    plot_training_curve(result.history, curve, title=f"{graph.name}: {config.mode} model")
+    config_file = sidecar(args.out, ".config.yaml")
+    write_text(config_file, "# resolved configuration of " + str(args.out) + "\n"
+               + yaml.safe_dump(config_to_dict(config, train), sort_keys=False))
+    why = {"early": "stopped early", "time": "stopped at the time limit", "epochs": "all epochs"}[result.stopped]
+    lines = [(f"wrote {args.out} ({len(result.history)} epochs, {why}; best epoch {result.best_epoch}; "
+              f"{result.seconds:.1f} s)")]
+    if config.mode != "trajectory":
+        lines.append(f"validation intention accuracy: {best['val_acc']:.4f}")
+    if config.mode != "intention":
+        lines.append(f"validation MSE: {best['val_mse_cm2']:.3f} cm^2")
+    lines.append(f"wrote {curve} and {config_file}")
+    print("\n".join(lines))
+    return 0

@@ -1,0 +1,148 @@
+"""Whole-task episodes chained from single-action clips.
+
+The public recordings are one action per clip. A whole-task episode is built by drawing an
+execution uniformly from the task graph and, for each of its actions, a random clip of that
+action, moved so that it starts where the hand is.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+
+import numpy as np
+
+from .episode import Episode
+from .errors import StreamError
+
+__all__ = ["ClipLibrary", "chain_episodes"]
+
+
+class ClipLibrary:
+    """Clips of every action of a task: every run of one label, all frames valid, >= 2 frames long.
+
+    Raises :class:`StreamError` when an action of the task has no clip.
+    """
+
+    def __init__(self, episodes, graph, where: str = "clips"):
+        names = {v: k for k, v in graph.labels.items()}
+        self.clips: dict[str, list[np.ndarray]] = {a: [] for a in graph.actions}
+        for episode in episodes:
+            wrist = episode.positions[:, 0, :].astype(np.float64)  # (T, 3)
+            for label, a, b in episode.segments():
+                if b - a >= 2 and label in names and episode.valid[a:b].all():
+                    self.clips[names[label]].append(wrist[a:b])
+        missing = [a for a, clips in self.clips.items() if not clips]
+        if missing:
+            from . import synthetic
+
+            raise StreamError(
+                f"{where}: the dataset has no usable clip (>= 2 valid frames) of action(s) {', '.join(missing)}; "
+                f"record some (aog record) or use a synthetic subject ({', '.join(synthetic.SUBJECTS)})"
+            )
+        self.subjects = sorted({e.subject for e in episodes})
+
+    @classmethod
+    def from_dataset(cls, path: str | os.PathLike, graph) -> ClipLibrary:
+        """The clips of a dataset folder (refused if it was recorded for another graph)."""
+        from .dataset import load_dataset
+
+        return cls(load_dataset(path, graph).episodes, graph, where=str(path))
+
+    def episode(self, graph, rng: np.random.Generator, execution=None):
+        """An execution (drawn uniformly from ``graph`` unless given), one random clip per action,
+        each moved so it starts where the hand is. Returns positions (T, 3), labels (T,), the
+        execution and each action's frame count."""
+        import taskgraph as tg
+
+        if execution is None:
+            execution = tg.sample_execution(graph, random.Random(int(rng.integers(2**63))))
+        chunks, labels, hand = [], [], None
+        for name in execution:
+            clip = self.clips[name][int(rng.integers(len(self.clips[name])))]
+            # The first clip stays where it was recorded; a later one drops its first frame,
+            # which would repeat the hand's position, and shifts so that it continues from there.
+            moved = clip if hand is None else clip[1:] - clip[0] + hand  # (T_a, 3)
+            chunks.append(moved)
+            labels.append(np.full(len(moved), graph.labels[name], dtype=np.int64))
+            hand = moved[-1]
+        return np.concatenate(chunks), np.concatenate(labels), list(execution), [len(c) for c in chunks]
+
+
+def chain_episodes(episodes, graph, count: int, seed: int, *, fps: float = 20.0, off_graph: bool = False):
+    """``count`` whole-task episodes chained from the clips in ``episodes``.
+
+    With ``off_graph=True`` each episode gets one extra action inserted at a random point where
+    the graph does not allow it (a deviating person), recorded in ``meta["off_graph"]`` as
+    ``(action, first frame)``; such an episode is not a valid execution.
+    """
+    import taskgraph as tg
+
+    if count < 1:
+        raise StreamError(f"count must be >= 1; got {count}")
+    library = ClipLibrary(episodes, graph)
+    rng = np.random.default_rng(seed)
+    subject = "+".join(library.subjects) or "unknown"
+    out = []
+    for i in range(count):
+        execution = tg.sample_execution(graph, random.Random(int(rng.integers(2**63))))
+        meta = {}
+        if off_graph:
+            execution, meta["off_graph_index"] = _insert_off_graph(graph, execution, rng)
+        positions, labels, execution, lengths = library.episode(graph, rng, execution)
+        if off_graph:
+            at = meta.pop("off_graph_index")
+            meta["off_graph"] = (execution[at], int(sum(lengths[:at])))
+        out.append(Episode(positions, labels, np.ones(len(labels), bool), np.arange(len(labels)) / fps,
+                           subject=subject, session=str(i), kind="task", source=f"chained:{seed}/{i}", meta=meta))
+    return out
+
+
+def _insert_off_graph(graph, execution, rng):
+    """Insert one non-recurring action somewhere it is not allowed (not right after a trigger)."""
+    import taskgraph as tg
+
+    for _ in range(100):
+        at = int(rng.integers(1, len(execution)))
+        if execution[at - 1] in graph.recur_after:
+            continue
+        done = {a for a in execution[:at] if a not in graph.recurring}
+        forbidden = [a for a in graph.steps if a not in done and a not in tg.allowed_next(graph, done)]
+        if forbidden:
+            extra = forbidden[int(rng.integers(len(forbidden)))]
+            return execution[:at] + [extra] + execution[at:], at
+    raise StreamError(f"task {graph.name!r}: found no place to insert an off-graph action")
+
+
+def task_episodes(graph, source: str, *, count: int, seed: int, off_graph: bool = False) -> list[Episode]:
+    """Whole-task episodes to stream from ``source``: a synthetic subject's name, or a dataset folder
+    (its ``task`` episodes as they are, and ``count`` episodes chained from its ``action`` clips).
+
+    With ``off_graph=True`` one off-graph action is inserted into each synthesised or chained episode.
+    """
+    from . import synthetic
+
+    if os.path.isdir(source):
+        from .dataset import load_dataset
+
+        dataset = load_dataset(source, graph)
+        tasks = [ep for ep in dataset.episodes if ep.kind == "task"]
+        clips = [ep for ep in dataset.episodes if ep.kind == "action"]
+        return tasks + (chain_episodes(clips, graph, count, seed, off_graph=off_graph) if clips else [])
+    if source not in synthetic.SUBJECTS:
+        raise StreamError(f"{source!r} is neither a dataset folder nor a synthetic subject "
+                          f"({', '.join(synthetic.SUBJECTS)})")
+    if not off_graph:
+        return synthetic.synthesize_episodes(graph, subject=source, episodes=count, seed=seed)
+    import taskgraph as tg
+
+    layout = synthetic.resolve_layout(None, graph)
+    rng = np.random.default_rng([seed, 1])
+    out = []
+    for i in range(count):
+        execution = tg.sample_execution(graph, random.Random(int(rng.integers(2**63))))
+        execution, at = _insert_off_graph(graph, execution, rng)
+        ep = synthetic.synthesize_episode(graph, layout, source, rng, execution=execution, session=str(i))
+        ep.meta["off_graph"] = (execution[at], int(sum(ep.meta["action_frames"][:at])))
+        out.append(ep)
+    return out

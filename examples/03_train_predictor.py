@@ -1,0 +1,30 @@
+"""Train a predictor: the multi-task GRU encoder-decoder on one synthetic subject, evaluated on another.
+
+Run: .venv/bin/python examples/03_train_predictor.py   (about a minute on 2 cores)
+"""
+
+from pathlib import Path
+
+import torch
+
+import taskgraph as tg
+from envs.synthetic import synthesize_episodes
+from predictor.config import PredictorConfig, TrainConfig
+from predictor.evaluate import evaluate_model
+from predictor.io import model_header, save_model
+from predictor.online import action_frames
+
+torch.set_num_threads(2)
+graph = tg.load(Path(__file__).resolve().parents[1] / "tasks" / "card_making.aog")
+train = synthesize_episodes(graph, subject="steady", episodes=20, seed=0)
+from predictor.train import train_model  # noqa: E402
+
+result = train_model(train, graph, PredictorConfig(), TrainConfig(epochs=8, max_seconds=45, threads=2))
+out = Path("examples-output")
+out.mkdir(exist_ok=True)
+save_model(out / "card.pt", result.model,
+           model_header(graph, result.model, action_frames=action_frames(train, graph).tolist()))
+new_person = synthesize_episodes(graph, subject="lefty", episodes=3, seed=1)
+report = evaluate_model(result.model, new_person, graph)
+print(f"trained in {result.seconds:.0f} s; on a new person: accuracy {report['accuracy']:.3f}, "
+      f"MSE {report['mse_cm2']:.2f} cm^2; wrote {out / 'card.pt'}")

@@ -1,0 +1,384 @@
+"""The adaptor interface shared by NRLS-PAA and its baselines, and the network Jacobian they use.
+
+An adaptor owns a private copy of a trained predictor and changes some of its weights online:
+
+* :meth:`Adaptor.predict` ``(history) -> PredictorOutput`` with the current weights;
+* :meth:`Adaptor.update` ``(history_window, observed_future_k) -> bool``: the window whose
+  prediction was made k frames ago and the k positions observed since then (metres); returns
+  False when the update was skipped because it would have produced a non-finite value;
+* :meth:`Adaptor.reset` restores the trained weights (and the adaptor's state);
+* :attr:`Adaptor.skipped` counts skipped updates, :attr:`Adaptor.updates` accepted ones.
+
+Errors are measured in centimetres (``output_scale = 100`` times the model's metres): the paper
+adapted on the public dataset, whose positions are in cm, and its ``r = 0.95`` (the variance of
+the approximation error) only has its meaning in that unit.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+
+from ..errors import PredictorError, ShapeError
+
+__all__ = [
+    "ADAPTORS",
+    "CM_PER_M",
+    "Adaptor",
+    "AdaptorError",
+    "NoAdaptor",
+    "TrajectoryJacobian",
+    "make_adaptor",
+]
+
+CM_PER_M = 100.0
+
+
+class AdaptorError(PredictorError, ValueError):
+    """An adaptor was configured with an invalid value (unknown parameter pattern, block mode, ...)."""
+
+
+def _check_positive(name: str, value, *, allow_zero: bool = False, upper: float | None = None) -> float:
+    ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
+    ok = ok and np.isfinite(value) and (value >= 0 if allow_zero else value > 0)
+    ok = ok and (upper is None or value <= upper)
+    if not ok:
+        bound = ">= 0" if allow_zero else "> 0"
+        if upper is not None:
+            bound += f" and <= {upper}"
+        raise AdaptorError(f"{name} must be a finite number {bound}; got {value!r}")
+    return float(value)
+
+
+def _model_dtype(model):
+    import torch
+
+    for p in model.parameters():
+        return p.dtype
+    return torch.get_default_dtype()
+
+
+def as_window(history, mask=None, *, dtype=None):
+    """``history`` (T, F) or (1, T, F), ``mask`` (T,) / (1, T) / None -> tensors (1, T, F) and (1, T) or None."""
+    import torch
+
+    x = torch.as_tensor(np.asarray(history) if not isinstance(history, torch.Tensor) else history)
+    if x.ndim == 2:
+        x = x.unsqueeze(0)  # (1, T, F)
+    if x.ndim != 3 or x.shape[0] != 1:
+        raise ShapeError(f"an adaptation window must be (T, F) or (1, T, F); got {tuple(x.shape)}")
+    if dtype is not None:
+        x = x.to(dtype)
+    m = None
+    if mask is not None:
+        m = torch.as_tensor(np.asarray(mask) if not isinstance(mask, torch.Tensor) else mask).to(torch.bool)
+        if m.ndim == 1:
+            m = m.unsqueeze(0)  # (1, T)
+        if tuple(m.shape) != (1, x.shape[1]):
+            raise ShapeError(f"mask must be (T,) = ({x.shape[1]},) matching the window; got {tuple(m.shape)}")
+    return x, m
+
+
+def as_observed(observed, *, dtype=None):
+    """Observed future positions (k, 3) metres -> a float tensor (k, 3)."""
+    import torch
+
+    y = torch.as_tensor(np.asarray(observed) if not isinstance(observed, torch.Tensor) else observed)
+    if y.ndim == 3 and y.shape[0] == 1:
+        y = y[0]
+    if y.ndim != 2 or y.shape[1] != 3 or y.shape[0] < 1:
+        raise ShapeError(f"observed_future_k must be (k, 3) positions in metres with k >= 1; got {tuple(y.shape)}")
+    return y.to(dtype) if dtype is not None else y
+
+
+def _call(model, x, mask):
+    return model(x) if mask is None else model(x, mask=mask)
+
+
+def _trajectory(out):
+    return out.trajectory if hasattr(out, "trajectory") else out
+
+
+class Adaptor:
+    """Base class: holds the adapted copy of the model, the counters, and ``predict``.
+
+    Parameters
+    ----------
+    model : torch.nn.Module
+        A trained predictor (``predictor.model.MultiTaskPredictor`` or any module whose forward
+        ``(history (B, T, F)[, mask]) -> output`` has an output with ``.trajectory`` (B, H, 3) in metres).
+        It is deep-copied (the caller's model is never changed) and put in eval mode
+        (``copy_model=False``, for adaptors that never change weights, uses it as it is).
+    output_scale : float
+        Multiplies positions before errors are formed: 100 measures them in cm (see the module notes).
+    """
+
+    name = "base"
+    is_static = False
+
+    def __init__(self, model, *, output_scale: float = CM_PER_M, copy_model: bool = True):
+        import torch
+
+        if not isinstance(model, torch.nn.Module):
+            raise AdaptorError(f"model must be a torch.nn.Module (a trained predictor); got {type(model).__name__}")
+        self.output_scale = _check_positive("output_scale", output_scale)
+        if copy_model:
+            self.model = copy.deepcopy(model).eval()
+            for p in self.model.parameters():
+                p.requires_grad_(False)  # torch.func differentiates explicitly; no autograd graph on the weights
+        else:  # used as it is (NoAdaptor): never changed
+            self.model = model
+        self.dtype = _model_dtype(self.model)
+        self._initial = {n: p.detach().clone() for n, p in self.model.named_parameters()}
+        self.skipped = 0
+        self.updates = 0
+
+    # ------------------------------------------------------------------ interface
+    def predict(self, history, mask=None):
+        """The model's output for one window (T, F) or a batch (B, T, F), with the current weights."""
+        import torch
+
+        x = torch.as_tensor(np.asarray(history) if not isinstance(history, torch.Tensor) else history)
+        x = x.to(self.dtype)
+        single = x.ndim == 2
+        if single:
+            x = x.unsqueeze(0)  # (1, T, F)
+        m = None
+        if mask is not None:
+            m = torch.as_tensor(np.asarray(mask) if not isinstance(mask, torch.Tensor) else mask).to(torch.bool)
+            if m.ndim == 1:
+                m = m.unsqueeze(0)  # (1, T)
+        with torch.no_grad():
+            return _call(self.model, x, m)
+
+    def update(self, history_window, observed_future_k, mask=None) -> bool:
+        """Adapt on one window and its first k observed future positions (k, 3) metres.
+
+        Returns False (and counts it in :attr:`skipped`) when the update was skipped because it
+        would have produced a non-finite value; the weights are then unchanged.
+        """
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Restore the trained weights and the adaptor's initial state; zero the counters."""
+        with _no_grad():
+            for n, p in self.model.named_parameters():
+                p.copy_(self._initial[n])
+        self.skipped = 0
+        self.updates = 0
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        pass
+
+    def describe(self) -> dict:
+        """The settings, as plain data (for result tables and JSON)."""
+        return {"method": self.name}
+
+    def _skip(self) -> bool:
+        self.skipped += 1
+        return False
+
+
+class _no_grad:
+    def __enter__(self):
+        import torch
+
+        self._ctx = torch.no_grad()
+        self._ctx.__enter__()
+
+    def __exit__(self, *exc):
+        return self._ctx.__exit__(*exc)
+
+
+class NoAdaptor(Adaptor):
+    """No adaptation: the trained model as it is (the baseline every row is compared with)."""
+
+    name = "none"
+    is_static = True
+
+    def __init__(self, model, **kwargs):
+        super().__init__(model, copy_model=kwargs.pop("copy_model", False), **kwargs)
+
+    def update(self, history_window, observed_future_k, mask=None) -> bool:
+        as_window(history_window, mask)
+        as_observed(observed_future_k)
+        return True
+
+
+class TrajectoryJacobian:
+    r"""The stacked k-step output :math:`f(\theta, X)` of a predictor and its Jacobian in :math:`\theta`.
+
+    .. math::
+        f(\theta, X) = s\,[\hat y_1; \dots; \hat y_k] \in \mathbb{R}^{3k}, \qquad
+        H = \partial f / \partial \theta \in \mathbb{R}^{3k \times n}
+
+    where :math:`\hat y_j` is the model's j-th predicted position (metres), ``s`` the output scale
+    and :math:`\theta` the selected parameters flattened and concatenated (n values).
+
+    The Jacobian is one forward pass and one reverse pass vectorised over the 3k outputs
+    (``torch.func.vjp`` + ``vmap``), never 3k backward passes. When the model is a
+    ``MultiTaskPredictor`` (it has a dataclass ``config`` with ``horizon`` and ``mode``), the pass
+    runs on a view of it that stops the decoder after k steps and skips the classifier: the first
+    k positions do not depend on the later steps. The view is checked against the full model on a
+    probe window once and dropped if they differ.
+
+    With ``compile=True`` the Jacobian is built with ``torch.compile`` (once per k and per
+    masked/unmasked input; about 25 s each on 2 cores, then 3-10x faster for W^O and for k = 1; see
+    ``bench/adapt_bench.py --compile``). If compiling fails, it falls back to the eager pass with a warning.
+    """
+
+    def __init__(self, model, names: list[str], scale: float, *, compile: bool = False):
+        self.model = model
+        self.names = list(names)
+        self.scale = float(scale)
+        params = dict(model.named_parameters())
+        self.shapes = [(n, tuple(params[n].shape)) for n in self.names]
+        self.sizes = [params[n].numel() for n in self.names]
+        self.n = int(sum(self.sizes))
+        self.compile = bool(compile)
+        self._views: dict[int, object] = {}
+        self._fns: dict[tuple, object] = {}
+
+    def theta(self) -> dict:
+        params = dict(self.model.named_parameters())
+        return {n: params[n].detach() for n in self.names}
+
+    def flat(self) -> object:
+        import torch
+
+        return torch.cat([t.reshape(-1) for t in self.theta().values()])
+
+    def view(self, k: int):
+        """The model, or a cheaper view of it that computes only the first k steps."""
+        if k in self._views:
+            return self._views[k]
+        view = self.model
+        cfg = getattr(self.model, "config", None)
+        horizon = getattr(cfg, "horizon", None)
+        if dataclasses.is_dataclass(cfg) and isinstance(horizon, int) and k < horizon and hasattr(cfg, "mode"):
+            try:
+                mode = "trajectory" if cfg.mode == "multi" else cfg.mode
+                candidate = copy.copy(self.model)  # shares parameters and buffers
+                object.__setattr__(candidate, "config", dataclasses.replace(cfg, horizon=k, mode=mode))
+                if self._same_first_steps(candidate, k):
+                    view = candidate
+            except Exception:  # any failure just means: use the full model
+                view = self.model
+        self._views[k] = view
+        return view
+
+    def _same_first_steps(self, candidate, k: int) -> bool:
+        import torch
+
+        cfg = self.model.config
+        n_hist = int(getattr(cfg, "n_history", 20))
+        n_feat = int(getattr(cfg, "n_features", 6))
+        gen = torch.Generator().manual_seed(1234)
+        pos = torch.cumsum(0.01 * torch.randn(1, n_hist + 1, 3, generator=gen), dim=1)  # (1, T+1, 3) a random walk
+        x = torch.cat([pos[:, 1:], pos[:, 1:] - pos[:, :-1]], dim=-1).to(self.model_dtype())  # (1, T, 6)
+        if x.shape[-1] != n_feat:
+            return False
+        with torch.no_grad():
+            full = _trajectory(self.model(x))[:, :k]
+            short = _trajectory(candidate(x))
+        return tuple(short.shape) == tuple(full.shape) and torch.allclose(short, full, rtol=1e-5, atol=1e-7)
+
+    def model_dtype(self):
+        return _model_dtype(self.model)
+
+    def evaluate(self, x, mask, k: int):
+        """f(theta, X) at the current weights, without the Jacobian: (3k,)."""
+        import torch
+
+        with torch.no_grad():
+            return _trajectory(_call(self.view(k), x, mask))[0, :k].reshape(-1) * self.scale
+
+    def __call__(self, x, mask, k: int):
+        """Return ``(H, y_hat)``: H (3k, n) and y_hat (3k,) at the current weights."""
+        key = (k, mask is None)
+        fn = self._fns.get(key)
+        if fn is None:
+            fn = self._fns[key] = self._build(k)
+        return fn(self.theta(), x, mask)
+
+    def _build(self, k: int):
+        import torch
+        from torch.func import functional_call, vjp, vmap
+
+        view = self.view(k)
+        names, scale = self.names, self.scale
+
+        def jacobian(theta, x, mask):
+            kwargs = {} if mask is None else {"mask": mask}
+
+            def f(th):
+                return _trajectory(functional_call(view, th, (x,), kwargs))[0, :k].reshape(-1) * scale  # (3k,)
+
+            y_hat, pullback = vjp(f, theta)
+            m = y_hat.shape[0]
+            (rows,) = vmap(pullback)(torch.eye(m, dtype=y_hat.dtype))  # dict name -> (3k, *shape)
+            return torch.cat([rows[n].reshape(m, -1) for n in names], dim=1), y_hat  # (3k, n), (3k,)
+
+        if not self.compile:
+            return jacobian
+        compiled = torch.compile(jacobian, dynamic=False)
+        state = {"fn": None}
+
+        def first_call(theta, x, mask):
+            if state["fn"] is not None:
+                return state["fn"](theta, x, mask)
+            try:
+                out = compiled(theta, x, mask)
+                state["fn"] = compiled
+            except Exception as exc:  # no compiler, an unsupported op...: the eager pass gives the same numbers
+                import warnings
+
+                warnings.warn(f"torch.compile of the Jacobian failed ({type(exc).__name__}: {exc}); "
+                              f"using the eager pass", RuntimeWarning, stacklevel=3)
+                state["fn"] = jacobian
+                out = jacobian(theta, x, mask)
+            return out
+
+        return first_call
+
+    def apply(self, delta) -> None:
+        """theta <- theta + delta, delta (n,) in the model's dtype, written into the model's parameters."""
+        import torch
+
+        params = dict(self.model.named_parameters())
+        with torch.no_grad():
+            start = 0
+            for n, size in zip(self.names, self.sizes):
+                p = params[n]
+                p.add_(delta[start:start + size].reshape(p.shape).to(p.dtype))
+                start += size
+
+
+def make_adaptor(method: str, model, **options) -> Adaptor:
+    """Build an adaptor by name: ``none``, ``nrls``, ``rls``, ``sgd`` or ``adam``; options go to its class."""
+    if method not in ADAPTORS:
+        raise AdaptorError(f"adaptation method must be one of {', '.join(ADAPTORS)}; got {method!r}")
+    module_name, class_name = ADAPTORS[method]
+    if module_name == "base":
+        cls = globals()[class_name]
+    else:
+        import importlib
+
+        cls = getattr(importlib.import_module(f"predictor.adapt.{module_name}"), class_name)
+    try:
+        return cls(model, **options)
+    except TypeError as exc:
+        raise AdaptorError(f"{method}: {exc}") from exc
+
+
+#: method name -> (module, class)
+ADAPTORS = {
+    "none": ("base", "NoAdaptor"),
+    "nrls": ("nrls", "NrlsAdaptor"),
+    "rls": ("rls", "RlsAdaptor"),
+    "sgd": ("gradient", "SgdAdaptor"),
+    "adam": ("gradient", "AdamAdaptor"),
+}

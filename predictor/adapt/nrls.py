@@ -1,0 +1,443 @@
+r"""NRLS-PAA: the nonlinear recursive least-squares parameter adaptation of the paper (Algorithm 1).
+
+For the chosen weights :math:`\theta \in \mathbb{R}^n` of a trained network ``f`` and each new
+stacked sample (X: the window whose prediction was made k frames ago, Y: its k observed future
+positions, 3k values):
+
+.. math::
+    \hat Y = f(\theta, X), \quad H = \partial f / \partial \theta\,|_{\theta, X} \;(3k \times n), \\
+    K = P H^\top (H P H^\top + r I)^{-1}, \quad
+    P \leftarrow \tfrac{1}{\lambda}\,(P - K H P + \epsilon I), \quad
+    \theta \leftarrow \theta + K (Y - \hat Y)
+
+with :math:`P_0 = p_0 I` and the paper's :math:`p_0 = 0.01`, :math:`\lambda = 0.999`, :math:`r = 0.95`,
+:math:`\epsilon = 0`.
+
+How it is computed (identical in exact arithmetic):
+:math:`U = P H^\top` (n x 3k), :math:`S = H U + r I = L L^\top` (Cholesky, float64),
+:math:`Z = U L^{-\top}`, so :math:`K (Y - \hat Y) = Z\,L^{-1}(Y - \hat Y)` and
+:math:`K H P = Z Z^\top`; P is updated in place by a rank-3k product and no n x n x n product is
+ever formed.
+
+Covariance layouts (``block``):
+
+* ``dense`` — the exact algorithm. Up to 2048 parameters P is one matrix; above, only its upper
+  triangle is stored, in square tiles, and the update of step t is applied lazily during the pass
+  that computes :math:`U = P H^\top` at step t+1, so P is read and written once per step.
+* ``tensor`` / ``neuron`` / ``unit`` / ``gate`` — block-diagonal P (decoupled EKF, Puskorius &
+  Feldkamp 1991): one block per parameter tensor, per output neuron (row of a weight), per GRU
+  hidden unit (its r, z and n rows together) or per GRU gate. The gain of
+  each block uses the full innovation :math:`S = r I + \sum_b H_b P_b H_b^\top`, so with a single
+  block it is exactly the dense algorithm. Blocks of equal size are updated as one batch.
+
+Precision (``dtype="auto"``): a covariance part with at most 262144 stored entries (dense P of up
+to 512 parameters) is kept in float64 (cheap, and it matches the float64 reference to 1e-9); a
+larger one in float32 (dense 12288: 75M entries in the triangle, 302 MB instead of 604 MB; the 192
+neuron blocks of W_hh: 786K entries), which halves the memory traffic that bounds the update,
+while the innovation S, its Cholesky factor and the weight increment stay in float64. Rounding asymmetry is removed by
+symmetrising: every step for parts of up to 65536 entries, every 16 steps for larger ones (the
+192 neuron blocks of W_hh, the tiled diagonal; the tiled off-diagonal is symmetric by construction).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+from .base import Adaptor, AdaptorError, TrajectoryJacobian, _check_positive, as_observed, as_window
+from .select import BLOCKS, DEFAULT_PARAMS, parameter_blocks, select_parameters
+
+__all__ = ["DEFAULTS", "TILED_ABOVE", "NrlsAdaptor"]
+
+#: The paper's settings (Sec. IV-B).
+DEFAULTS = {"p0": 0.01, "forgetting_factor": 0.999, "measurement_noise": 0.95, "epsilon": 0.0}
+
+#: A covariance block larger than this many parameters is stored as the tiled upper triangle.
+TILED_ABOVE = 2048
+
+#: A covariance part with at most this many stored entries is float64 under dtype="auto".
+FLOAT64_MAX_ENTRIES = 1 << 18
+
+#: ``symmetrize=True`` symmetrises a covariance part with at most this many entries after every
+#: update, a larger one every :data:`SYMMETRIZE_EVERY_LARGE` updates: symmetrising reads and
+#: writes all of P (1.2 ms for the 192 neuron blocks of W_hh, as much as the rest of the update),
+#: while the asymmetry it removes is at the rounding level (the update Z Z^T is one product).
+SYMMETRIZE_EVERY_STEP_MAX = 1 << 16
+SYMMETRIZE_EVERY_LARGE = 16
+
+
+def _finite(t) -> bool:
+    """True when every entry of ``t`` is finite: one sum, which any NaN or inf makes non-finite.
+
+    (Also False when finite entries sum past the float range, ~1e38 in float32: such a step is
+    refused too.) Four times cheaper than ``isfinite(t).all()`` on the 184K entries of a k=5 Jacobian.
+    """
+    import torch
+
+    return bool(torch.isfinite(t.sum()))
+
+
+def _resolve_dtype(dtype: str, entries: int):
+    import torch
+
+    if dtype == "float64" or (dtype == "auto" and entries <= FLOAT64_MAX_ENTRIES):
+        return torch.float64
+    return torch.float32
+
+
+class _BatchedBlocks:
+    """``nb`` diagonal blocks of the same size ``s``: P is (nb, s, s), updated as one batch.
+
+    ``index`` (nb, s) holds each block's positions in theta.
+    """
+
+    def __init__(self, indices: list, p0: float, dtype: str):
+        import numpy as np
+        import torch
+
+        nb, s = len(indices), len(indices[0])
+        self.dtype = _resolve_dtype(dtype, nb * s * s)
+        index = np.stack(indices)  # (nb, s)
+        self.index = torch.from_numpy(index)
+        self.start = int(index[0, 0])
+        # one slice of theta, in order: take the columns by reshaping a slice instead of gathering them
+        self.contiguous = bool((index.reshape(-1) == self.start + np.arange(nb * s)).all())
+        self.p0 = float(p0)
+        self.P = torch.eye(s, dtype=self.dtype).mul_(self.p0).expand(nb, s, s).clone()  # (nb, s, s)
+        self._sym = torch.empty_like(self.P)
+        self.commits = 0
+
+    @property
+    def nbytes(self) -> int:
+        return self.P.numel() * self.P.element_size()
+
+    def take(self, H):
+        """H (m, n) -> this part's columns as (nb, m, s)."""
+        nb, s = self.index.shape
+        if self.contiguous:
+            Hc = H[:, self.start:self.start + nb * s].reshape(H.shape[0], nb, s)  # (m, nb, s)
+        else:
+            Hc = H[:, self.index]  # (m, nb, s)
+        return Hc.transpose(0, 1).to(self.dtype)  # (nb, m, s)
+
+    def project(self, Hb):
+        """U_b = P_b H_b^T (nb, s, m) and this part's share of S, sum_b H_b U_b (m, m)."""
+        nb, m, s = Hb.shape
+        U = self.P @ Hb.transpose(1, 2)  # (nb, s, m)
+        HU = Hb.transpose(0, 1).reshape(m, nb * s) @ U.reshape(nb * s, m)  # (m, m): one product, not nb
+        return U, HU
+
+    def scatter(self, delta, d) -> None:
+        """delta (n,) += this part's update d (nb, s)."""
+        delta[self.index.reshape(-1)] = d.reshape(-1).to(delta.dtype)
+
+    @property
+    def entries(self) -> int:
+        return self.P.numel()
+
+    def commit(self, Z, lam: float, eps: float, every: int) -> None:
+        """P_b <- (P_b - Z_b Z_b^T + eps I) / lam, in place; Z (nb, s, m); symmetrise every ``every`` commits."""
+        self.P.baddbmm_(Z, Z.transpose(1, 2), beta=1.0 / lam, alpha=-1.0 / lam)
+        if eps:
+            self.P.diagonal(dim1=-2, dim2=-1).add_(eps / lam)
+        self.commits += 1
+        if every and self.commits % every == 0:
+            import torch
+
+            torch.add(self.P, self.P.transpose(1, 2), out=self._sym)  # exactly symmetric: a + b == b + a
+            torch.mul(self._sym, 0.5, out=self.P)
+
+    def flush(self) -> None:
+        pass
+
+    def blocks(self):
+        return list(self.P.unbind(0))
+
+
+class _TiledBlock:
+    """One large block of size ``s`` stored as the tiles (i <= j) of its upper triangle.
+
+    The update of a step is kept as its factor Z (``pending``) and applied tile by tile during the
+    next :meth:`project`, which multiplies each freshly updated tile (still in cache) into
+    :math:`U = P H^\\top`: one read and one write of the triangle per step.
+    """
+
+    def __init__(self, index, p0: float, dtype: str, tile: int):
+        import numpy as np
+        import torch
+
+        s = len(index)
+        start = int(index[0])
+        self.index = torch.from_numpy(np.asarray(index))
+        self.contiguous = bool((np.asarray(index) == start + np.arange(s)).all())
+        bounds = list(range(0, s, tile)) + [s]
+        self.bounds = list(itertools.pairwise(bounds))
+        nt = len(self.bounds)
+        self.dtype = _resolve_dtype(dtype, sum((b - a) * (d - c) for i, (a, b) in enumerate(self.bounds)
+                                               for (c, d) in self.bounds[i:]))
+        self.start, self.size, self.p0 = int(start), s, float(p0)
+        self.tiles = []  # (i, j, tensor (rows of tile i, columns of tile j))
+        for i in range(nt):
+            a, b = self.bounds[i]
+            for j in range(i, nt):
+                c, d = self.bounds[j]
+                t = torch.zeros(b - a, d - c, dtype=self.dtype)
+                if i == j:
+                    t.diagonal().fill_(self.p0)
+                self.tiles.append((i, j, t))
+        self.pending = None  # (Z (s, m), lam, eps, symmetrise every) of the last accepted step
+        self.commits = 0
+        self.entries = sum(t.numel() for _, _, t in self.tiles)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(t.numel() * t.element_size() for _, _, t in self.tiles)
+
+    def take(self, H):
+        if self.contiguous:
+            return H[:, self.start:self.start + self.size].to(self.dtype)  # (m, s)
+        return H[:, self.index].to(self.dtype)  # (m, s)
+
+    def _run(self, part, HT, pend, U):
+        """Apply the pending update to the tiles of ``part`` and accumulate their share of U."""
+        if pend is not None:
+            Z, ZT, lam, eps = pend
+        for i, j, B in part:
+            a, b = self.bounds[i]
+            c, d = self.bounds[j]
+            if pend is not None:
+                B.addmm_(Z[a:b], ZT[:, c:d], beta=1.0 / lam, alpha=-1.0 / lam)  # P_ij <- (P_ij - Z_i Z_j^T) / lam
+                if i == j and eps:
+                    B.diagonal().add_(eps / lam)
+            if HT is not None:
+                U[a:b].addmm_(B, HT[c:d])  # U_i += P_ij H_j^T
+                if i != j:
+                    U[c:d].addmm_(B.T, HT[a:b])  # U_j += P_ij^T H_i^T  (P_ji = P_ij^T)
+
+    def _pass(self, HT):
+        import torch
+
+        pend = None
+        every = 0
+        if self.pending is not None:
+            Z, lam, eps, every = self.pending
+            pend = (Z, Z.T.contiguous(), lam, eps)
+        m = 0 if HT is None else HT.shape[1]
+        U = torch.zeros(self.size, m, dtype=self.dtype)
+        self._run(self.tiles, HT, pend, U)
+        if pend is not None:
+            self.pending = None
+            if every and self.commits % every == 0:
+                self._symmetrize_diagonal()
+        return U
+
+    def _symmetrize_diagonal(self) -> None:
+        import torch
+
+        for i, j, B in self.tiles:
+            if i == j:
+                B.copy_(torch.add(B, B.T).mul_(0.5))
+
+    def project(self, Hc):
+        """U = P H^T (s, m) after applying the pending update, and H U (m, m)."""
+        HT = Hc.T.contiguous()  # (s, m)
+        U = self._pass(HT)
+        return U, Hc @ U
+
+    def scatter(self, delta, d) -> None:
+        if self.contiguous:
+            delta[self.start:self.start + self.size] = d.to(delta.dtype)
+        else:
+            delta[self.index] = d.to(delta.dtype)
+
+    def commit(self, Z, lam: float, eps: float, every: int) -> None:
+        self.pending = (Z, float(lam), float(eps), int(every))
+        self.commits += 1
+
+    def flush(self) -> None:
+        """Apply the pending update now (so the stored tiles are P)."""
+        if self.pending is not None:
+            self._pass(None)
+
+    def matrix(self):
+        """The full (s, s) matrix P (for inspection and tests; allocates s^2 entries)."""
+        import torch
+
+        self.flush()
+        P = torch.empty(self.size, self.size, dtype=self.dtype)
+        for i, j, B in self.tiles:
+            a, b = self.bounds[i]
+            c, d = self.bounds[j]
+            P[a:b, c:d] = B
+            if i != j:
+                P[c:d, a:b] = B.T
+        return P
+
+    def blocks(self):
+        return [self.matrix()]
+
+
+class NrlsAdaptor(Adaptor):
+    r"""NRLS-PAA (Algorithm 1 of the paper) on any chosen weights, with dense or block-diagonal P.
+
+    Parameters
+    ----------
+    model : torch.nn.Module
+        The trained predictor (deep-copied).
+    params : str or list of str
+        Name patterns of the adapted weights (see :mod:`predictor.adapt.select`); default the
+        encoder GRU's hidden-to-hidden weights, as in the paper.
+    block : {"dense", "tensor", "neuron", "unit", "gate"}
+        Covariance layout (see the module notes and :func:`~predictor.adapt.select.parameter_blocks`).
+        ``dense`` is the exact algorithm.
+    p0 : float > 0
+        :math:`P_0 = p_0 I`.
+    forgetting_factor : float in (0, 1]
+        :math:`\lambda`.
+    measurement_noise : float > 0
+        :math:`r`, the variance of the approximation error, in ``output_scale`` units squared (cm^2).
+    epsilon : float >= 0
+        :math:`\epsilon`, added to P's diagonal each step (keeps P from collapsing).
+    output_scale : float
+        Positions are multiplied by it before errors are formed (100: centimetres).
+    dtype : {"auto", "float32", "float64"}
+        Precision of P (see the module notes).
+    symmetrize : bool or int
+        Symmetrise P: True every update for small parts and every 16 updates for large ones (see
+        :data:`SYMMETRIZE_EVERY_STEP_MAX`), an integer every that many updates, False never.
+    tile : int
+        Tile size of the triangle storage of a dense block above :data:`TILED_ABOVE` parameters.
+    compile : bool
+        Build the Jacobian with ``torch.compile`` (see :class:`~predictor.adapt.base.TrajectoryJacobian`).
+
+    Attributes
+    ----------
+    names : list of str
+        The adapted parameters. ``n`` their total size.
+    skipped, updates : int
+    """
+
+    name = "nrls"
+
+    def __init__(self, model, *, params=DEFAULT_PARAMS, block: str = "dense", p0: float = DEFAULTS["p0"],
+                 forgetting_factor: float = DEFAULTS["forgetting_factor"],
+                 measurement_noise: float = DEFAULTS["measurement_noise"], epsilon: float = DEFAULTS["epsilon"],
+                 output_scale: float = 100.0, dtype: str = "auto", symmetrize: bool | int = True, tile: int = 512,
+                 compile: bool = False, copy_model: bool = True):
+        if block not in BLOCKS:
+            raise AdaptorError(f"block must be one of {', '.join(BLOCKS)}; got {block!r}")
+        if dtype not in ("auto", "float32", "float64"):
+            raise AdaptorError(f"dtype must be auto, float32 or float64; got {dtype!r}")
+        self.p0 = _check_positive("p0", p0)
+        self.forgetting_factor = _check_positive("forgetting_factor", forgetting_factor, upper=1.0)
+        self.measurement_noise = _check_positive("measurement_noise", measurement_noise)
+        self.epsilon = _check_positive("epsilon", epsilon, allow_zero=True)
+        if not isinstance(tile, int) or isinstance(tile, bool) or tile < 1:
+            raise AdaptorError(f"tile must be an integer >= 1; got {tile!r}")
+        super().__init__(model, output_scale=output_scale, copy_model=copy_model)
+        self.block = block
+        self.cov_dtype = dtype
+        if not isinstance(symmetrize, (bool, int)) or (not isinstance(symmetrize, bool) and symmetrize < 1):
+            raise AdaptorError(f"symmetrize must be True, False or an integer >= 1 (every that many updates); "
+                               f"got {symmetrize!r}")
+        self.symmetrize = symmetrize
+        self.tile = tile
+        self.names = select_parameters(self.model, params)
+        self.jacobian = TrajectoryJacobian(self.model, self.names, self.output_scale, compile=compile)
+        self.n = self.jacobian.n
+        self._reset_state()
+
+    # ----------------------------------------------------------------- state
+    def _reset_state(self) -> None:
+        blocks = parameter_blocks(self.jacobian.shapes, self.block)
+        by_size: dict[int, list] = {}
+        self.parts = []
+        for index in blocks:
+            if index.size > TILED_ABOVE:
+                self.parts.append(_TiledBlock(index, self.p0, self.cov_dtype, self.tile))
+            else:
+                by_size.setdefault(int(index.size), []).append(index)
+        for indices in by_size.values():
+            self.parts.append(_BatchedBlocks(indices, self.p0, self.cov_dtype))
+        self.block_count = len(blocks)
+
+    @property
+    def P_bytes(self) -> int:
+        """Memory held by the covariance (bytes)."""
+        return sum(p.nbytes for p in self.parts)
+
+    def covariance(self):
+        """P as a dense (n, n) float64 tensor (block-diagonal for the decoupled layouts). For small n."""
+        import torch
+
+        P = torch.zeros(self.n, self.n, dtype=torch.float64)
+        for part in self.parts:
+            if isinstance(part, _TiledBlock):
+                idx = part.index
+                P[idx[:, None], idx[None, :]] = part.matrix().double()
+            else:
+                for idx, blk in zip(part.index, part.blocks()):
+                    P[idx[:, None], idx[None, :]] = blk.double()
+        return P
+
+    def describe(self) -> dict:
+        return {"method": self.name, "params": ",".join(self.names), "n": self.n, "block": self.block,
+                "blocks": self.block_count, "p0": self.p0, "forgetting_factor": self.forgetting_factor,
+                "measurement_noise": self.measurement_noise, "epsilon": self.epsilon,
+                "output_scale": self.output_scale, "P_bytes": self.P_bytes}
+
+    # ---------------------------------------------------------------- update
+    def update(self, history_window, observed_future_k, mask=None) -> bool:
+        """One step of Algorithm 1 on the stacked sample (window, its first k observed positions)."""
+        x, m = as_window(history_window, mask, dtype=self.dtype)
+        y = as_observed(observed_future_k, dtype=self.dtype)
+        k = y.shape[0]
+        H, y_hat = self.jacobian(x, m, k)  # (3k, n), (3k,)
+        err = (y.reshape(-1) * self.output_scale - y_hat).double()  # (3k,) Y - Y_hat
+        if not (_finite(err) and _finite(H)):
+            return self._skip()
+        return self._step(H, err)
+
+    def _step(self, H, err) -> bool:
+        """Gain, covariance and weight update for a Jacobian H (m, n) and an error (m,) (float64)."""
+        import torch
+
+        lam, r, eps = self.forgetting_factor, self.measurement_noise, self.epsilon
+        m = H.shape[0]
+        S = torch.eye(m, dtype=torch.float64) * r  # (m, m) innovation covariance H P H^T + r I
+        projected = []
+        for part in self.parts:
+            U, HU = part.project(part.take(H))
+            projected.append(U)
+            S += HU.double()
+        L, info = torch.linalg.cholesky_ex(S)
+        if int(info) != 0 or not _finite(L):
+            return self._skip()
+        L_inv = torch.linalg.solve_triangular(L, torch.eye(m, dtype=torch.float64), upper=False)  # (m, m)
+        v = L_inv @ err  # (m,) L^-1 (Y - Y_hat)
+        delta = torch.zeros(self.n, dtype=torch.float64)
+        factors = []
+        for part, U in zip(self.parts, projected):
+            Z = U @ L_inv.T.to(part.dtype)  # (.., s, m) = U L^-T: K H P = Z Z^T
+            part.scatter(delta, Z @ v.to(part.dtype))  # K (Y - Y_hat) = Z L^-1 (Y - Y_hat)
+            factors.append(Z)
+        if not (_finite(delta) and all(_finite(Z) for Z in factors)):
+            return self._skip()
+        if not _finite(self.jacobian.flat().double() + delta):
+            return self._skip()
+        for part, Z in zip(self.parts, factors):
+            part.commit(Z, lam, eps, self._symmetrize_every(part))
+        self.jacobian.apply(delta)
+        self.updates += 1
+        return True
+
+    def _symmetrize_every(self, part) -> int:
+        if self.symmetrize is False:
+            return 0
+        if self.symmetrize is True:
+            return 1 if part.entries <= SYMMETRIZE_EVERY_STEP_MAX else SYMMETRIZE_EVERY_LARGE
+        return int(self.symmetrize)
+
+    def flush(self) -> None:
+        """Apply any lazily kept covariance update (only the tiled dense layout keeps one)."""
+        for part in self.parts:
+            part.flush()

@@ -1,0 +1,195 @@
+"""Configuration of the predictor (model and windows) and of its offline training.
+
+Both are plain dataclasses. ``load_config`` reads a YAML file whose keys are either flat
+(``lr: 0.005``) or grouped (``model: {...}``, ``train: {...}``); command-line flags override
+the file, and the resolved configuration is saved next to every trained model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+
+__all__ = ["AugmentConfig", "PredictorConfig", "TrainConfig", "config_from_dict", "config_to_dict", "load_config"]
+
+SCORES = ("dot", "general", "cosine")
+MODES = ("multi", "intention", "trajectory")
+OUTPUTS = ("velocity", "position")
+INPUT_FRAMES = ("absolute", "relative")
+L2_UNITS = ("relative", "cm2")
+SCHEDULES = ("none", "plateau", "cosine")
+
+
+@dataclass
+class PredictorConfig:
+    """The model and the windows it reads. Defaults follow the paper (Sec. IV-A)."""
+
+    n_history: int = 20  # n: observed frames per window (paper: 20 at 20 Hz = 1 s)
+    horizon: int = 10  # m (H): predicted frames (paper: 10 = 0.5 s)
+    hidden: int = 64  # D: GRU units of the encoder and of the decoder (paper: 64)
+    classifier_hidden: int = 64  # first fully connected layer of the intention head (paper: 64)
+    score: str = "general"  # Luong attention score between decoder and encoder states: dot | general | cosine
+    mode: str = "multi"  # multi (the paper's model) | intention (encoder+classifier) | trajectory (encoder+decoder)
+    gamma: float = 0.5  # loss = gamma * CE + (1 - gamma) * L2 (paper: 0.5); multi mode only
+    output: str = "velocity"  # decoder emits per-frame velocities integrated from the last position, or positions
+    input_frame: str = "absolute"  # positions as observed, or relative to the last observed position
+    l2_units: str = "cm2"  # L2 in cm^2 (the metric's unit), or divided by the hold-still MSE (dimensionless)
+    min_history: int = 10  # a window needs this many real frames; the rest of n is padded and masked
+    n_features: int = 6  # F: x, y, z position (m) and velocity (m per frame) of the wrist
+
+    def __post_init__(self) -> None:
+        _check_choice("score", self.score, SCORES)
+        _check_choice("mode", self.mode, MODES)
+        _check_choice("output", self.output, OUTPUTS)
+        _check_choice("input_frame", self.input_frame, INPUT_FRAMES)
+        _check_choice("l2_units", self.l2_units, L2_UNITS)
+        for name in ("n_history", "horizon", "hidden", "classifier_hidden", "min_history"):
+            _check_positive_int(name, getattr(self, name))
+        if self.min_history > self.n_history:
+            raise ConfigError(f"min_history must be <= n_history ({self.n_history}); got {self.min_history}")
+        if not 0.0 < float(self.gamma) < 1.0:
+            raise ConfigError(f"gamma must be in (0, 1) (the paper uses 0.5); got {self.gamma!r}")
+        if self.n_features != 6:
+            raise ConfigError(f"n_features must be 6 (position and velocity of one joint); got {self.n_features!r}")
+
+
+@dataclass
+class AugmentConfig:
+    """Random perturbations of training episodes, drawn afresh every epoch.
+
+    On by default: trained on one synthetic subject and tested on four others, these settings cut
+    the new people's MSE about threefold (see the predictor's notes); they cost some accuracy
+    on the training person's own held-out data.
+    """
+
+    enabled: bool = True
+    rotate_deg: float = 10.0  # rotation about a random axis through the episode's first position
+    translate_m: float = 0.15  # shift of the whole episode, uniform in a ball of this radius (where one sits)
+    scale: float = 0.20  # isotropic scaling about the first position by a factor in [1-s, 1+s] (body size)
+    time_warp: float = 0.50  # replay speed factor in [1-w, 1+w] (linear resampling): slow and brisk people
+    noise_m: float = 0.0  # Gaussian jitter per frame (sensor noise), metres
+    arc_rotate_deg: float = 60.0  # each action's path turns about its start-to-end chord by up to this angle
+    arc_scale: float = 0.30  # and its bulge away from the chord scales by a factor in [1-a, 1+a]
+    arc_min_m: float = 0.05  # only actions whose chord is at least this long (reaches, not strokes in place)
+    place_jitter_m: float = 0.03  # each action's end point moves by N(0, this) per axis (items placed elsewhere)
+    valid: bool = False  # also validate on one fixed perturbed copy of each held-out episode
+
+    def __post_init__(self) -> None:
+        for name in ("rotate_deg", "translate_m", "scale", "time_warp", "noise_m", "arc_rotate_deg", "arc_scale",
+                     "arc_min_m", "place_jitter_m"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or value < 0:
+                raise ConfigError(f"augment.{name} must be a number >= 0; got {value!r}")
+        if self.scale >= 1 or self.time_warp >= 1 or self.arc_scale >= 1:
+            raise ConfigError(f"augment.scale, augment.time_warp and augment.arc_scale must be < 1; got "
+                              f"{self.scale}, {self.time_warp}, {self.arc_scale}")
+
+
+@dataclass
+class TrainConfig:
+    """Offline training. Adam, lr 0.01 and batch 128 are the paper's; the rest are additions that helped."""
+
+    lr: float = 0.01  # Adam learning rate (paper)
+    batch_size: int = 128  # (paper)
+    epochs: int = 20  # upper bound (keeps actor A training near a minute on 2 cores); early stopping may end sooner
+    patience: int = 6  # epochs without a better validation loss before stopping
+    schedule: str = "plateau"  # learning-rate schedule: none | plateau (halve after 3 flat epochs) | cosine
+    grad_clip: float = 1.0  # global gradient-norm clip; 0 disables (GRUs trained at lr 0.01 spike without it)
+    weight_decay: float = 0.0
+    valid_fraction: float = 0.2  # held-out share of episodes when no validation set is given
+    seed: int = 0
+    threads: int = 0  # torch threads; 0 leaves torch's default
+    max_seconds: float = 0.0  # stop after this many seconds of training; 0 means no limit
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.augment, dict):
+            self.augment = _build(AugmentConfig, self.augment, "augment.")
+        _check_choice("schedule", self.schedule, SCHEDULES)
+        for name in ("batch_size", "epochs"):
+            _check_positive_int(name, getattr(self, name))
+        if not isinstance(self.patience, int) or self.patience < 0:
+            raise ConfigError(f"patience must be an integer >= 0; got {self.patience!r}")
+        if not (isinstance(self.lr, (int, float)) and self.lr > 0):
+            raise ConfigError(f"lr must be a number > 0 (the paper uses 0.01); got {self.lr!r}")
+        if not 0.0 < float(self.valid_fraction) < 1.0:
+            raise ConfigError(f"valid_fraction must be in (0, 1); got {self.valid_fraction!r}")
+        for name in ("grad_clip", "weight_decay", "max_seconds"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or value < 0:
+                raise ConfigError(f"{name} must be a number >= 0; got {value!r}")
+        if not isinstance(self.threads, int) or self.threads < 0:
+            raise ConfigError(f"threads must be an integer >= 0; got {self.threads!r}")
+
+
+def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ConfigError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+
+
+def _check_positive_int(name: str, value: Any) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ConfigError(f"{name} must be an integer >= 1; got {value!r}")
+
+
+def _build(cls, values: dict, prefix: str = ""):
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ConfigError(f"unknown {cls.__name__} key(s) {', '.join(prefix + k for k in unknown)}; "
+                          f"expected some of: {', '.join(sorted(names))}")
+    try:
+        return cls(**values)
+    except TypeError as exc:
+        raise ConfigError(f"{cls.__name__}: {exc}") from exc
+
+
+def config_from_dict(values: dict | None) -> tuple[PredictorConfig, TrainConfig]:
+    """Build both configs from a dict: grouped under ``model`` / ``train``, or flat keys of either."""
+    if values is not None and not isinstance(values, dict):
+        raise ConfigError(f"a config must be a mapping; got {type(values).__name__}")
+    values = dict(values or {})
+    model_keys = {f.name for f in dataclasses.fields(PredictorConfig)}
+    train_keys = {f.name for f in dataclasses.fields(TrainConfig)}
+    model_values = dict(values.pop("model", None) or {})
+    train_values = dict(values.pop("train", None) or {})
+    for key, value in values.items():
+        if key in model_keys:
+            model_values[key] = value
+        elif key in train_keys:
+            train_values[key] = value
+        else:
+            raise ConfigError(f"unknown config key {key!r}; expected 'model', 'train' or one of: "
+                              f"{', '.join(sorted(model_keys | train_keys))}")
+    return _build(PredictorConfig, model_values, "model."), _build(TrainConfig, train_values, "train.")
+
+
+def config_to_dict(model: PredictorConfig, train: TrainConfig | None = None) -> dict:
+    """The resolved configuration as plain data (what is saved beside a model)."""
+    out = {"model": dataclasses.asdict(model)}
+    if train is not None:
+        out["train"] = dataclasses.asdict(train)
+    return out
+
+
+def load_config(path: str | Path) -> tuple[PredictorConfig, TrainConfig]:
+    """Read a YAML config file; a syntax error or an unknown key is a :class:`ConfigError` naming the file."""
+    import yaml
+
+    path = Path(path)
+    try:
+        values = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{path}: error: cannot read the config file: {exc.strerror or exc}") from exc
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: error: not valid YAML: {exc}") from exc
+    if values is not None and not isinstance(values, dict):
+        raise ConfigError(f"{path}: error: a config file must be a mapping of keys; got {type(values).__name__}")
+    try:
+        return config_from_dict(values)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: error: {exc}") from exc

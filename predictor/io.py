@@ -1,0 +1,164 @@
+"""Model files: a ``torch.save`` of plain tensors plus a JSON header string, never a pickled object.
+
+Layout: ``{"header": str (JSON), "tensors": {name: Tensor}}``, loaded with ``weights_only=True``
+(the restricted unpickler that only builds tensors and plain containers). The header holds the
+task name, the graph's canonical hash and text, the label vocabulary, the normalisation, the full
+config and a SHA-256 digest of the tensors, so a corrupted or foreign file is refused by name.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from .errors import ModelFileError
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "load_model", "model_header", "read_header", "save_model", "tensor_digest"]
+
+FORMAT = "aog-hrc-predictor"
+FORMAT_VERSION = 1
+_REQUIRED = ("task", "graph_hash", "actions", "labels")
+
+
+def tensor_digest(tensors: dict) -> str:
+    """``sha256:`` over every tensor's name, dtype, shape and bytes, in name order."""
+    import torch
+
+    h = hashlib.sha256()
+    for name in sorted(tensors):
+        t = tensors[name].detach().contiguous().cpu()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return "sha256:" + h.hexdigest()
+
+
+def model_header(graph, model, train_config=None, **extra) -> dict:
+    """The header of a model trained for ``graph``: task, graph hash and text, labels, config, normalisation."""
+    import dataclasses
+
+    config = {"model": dataclasses.asdict(model.config)}
+    if train_config is not None:
+        config["train"] = dataclasses.asdict(train_config)
+    header = {
+        "task": graph.name,
+        "graph_hash": graph.canonical_hash,
+        "graph_text": graph.canonical_text,
+        "actions": list(graph.actions),
+        "labels": dict(graph.labels),
+        "config": config,
+    }
+    header.update(extra)
+    return header
+
+
+def save_model(path, model, header: dict) -> None:
+    """Write ``model`` with ``header`` (see :func:`model_header`) to ``path`` atomically.
+
+    The format, the config, the number of actions, the normalisation and the tensors' digest
+    are added to the header here, so they always describe the tensors written.
+    """
+    import torch
+
+    from taskgraph.atomic import atomic_path
+
+    missing = [k for k in _REQUIRED if k not in header]
+    if missing:
+        raise ModelFileError(f"a model header needs {', '.join(_REQUIRED)}; missing {', '.join(missing)} "
+                             "(build it with predictor.io.model_header)")
+    if len(header["actions"]) != model.num_actions:
+        raise ModelFileError(f"the header names {len(header['actions'])} actions but the model has "
+                             f"{model.num_actions} outputs")
+    import dataclasses
+
+    tensors = {name: t.detach().cpu().clone() for name, t in model.state_dict().items()}
+    full = dict(header)
+    full.setdefault("config", {})
+    full["config"] = dict(full["config"], model=dataclasses.asdict(model.config))
+    full.update(format=FORMAT, format_version=FORMAT_VERSION, num_actions=model.num_actions,
+                normalisation=model.normalisation(), tensor_digest=tensor_digest(tensors))
+    try:
+        text = json.dumps(full, sort_keys=True)
+    except (TypeError, ValueError) as exc:
+        raise ModelFileError(f"the model header must be JSON-serialisable: {exc}") from exc
+    with atomic_path(path) as tmp:
+        torch.save({"header": text, "tensors": tensors}, tmp)
+
+
+def _read(path: Path) -> tuple[dict, dict]:
+    import torch
+
+    if not path.is_file():
+        raise ModelFileError(f"{path}: error: no such model file (train one with 'aog train')")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # truncated zip, wrong magic, a pickle with objects...: all mean a bad file
+        raise ModelFileError(f"{path}: error: not a readable predictor model file; it may be truncated or "
+                             f"corrupted ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}). "
+                             "Retrain it with 'aog train' or copy it again.") from exc
+    if not isinstance(blob, dict) or not isinstance(blob.get("header"), str) or not isinstance(blob.get("tensors"),
+                                                                                               dict):
+        raise ModelFileError(f"{path}: error: not a predictor model file (expected a header and tensors; "
+                             "was it written by 'aog train'?)")
+    try:
+        header = json.loads(blob["header"])
+    except json.JSONDecodeError as exc:
+        raise ModelFileError(f"{path}: error: the model header is not valid JSON ({exc}); the file is corrupted") from exc
+    found = header.get("format") if isinstance(header, dict) else None
+    if found != FORMAT:
+        raise ModelFileError(f"{path}: error: not a predictor model file (format {found!r}, expected {FORMAT!r})")
+    if header.get("format_version") != FORMAT_VERSION:
+        raise ModelFileError(f"{path}: error: model format version {header.get('format_version')!r} is not "
+                             f"supported (this version reads {FORMAT_VERSION}); retrain it with 'aog train'")
+    return header, blob["tensors"]
+
+
+def read_header(path) -> dict:
+    """The header of a model file, checked like :func:`load_model` does but without building the model."""
+    return _read(Path(path))[0]
+
+
+def load_model(path, graph=None):
+    """Load a model file written by :func:`save_model`.
+
+    Parameters
+    ----------
+    path : path-like
+    graph : taskgraph.AndOrGraph, optional
+        When given, the model must have been trained for this graph (same canonical hash).
+
+    Returns
+    -------
+    (MultiTaskPredictor, dict)
+        The model in eval mode and its header.
+
+    Raises
+    ------
+    ModelFileError
+        Missing, truncated or corrupted file, a digest mismatch, or a model for another graph.
+    """
+    from .config import config_from_dict
+    from .errors import PredictorError
+    from .model import MultiTaskPredictor
+
+    path = Path(path)
+    header, tensors = _read(path)
+    if any(not hasattr(t, "shape") for t in tensors.values()):
+        raise ModelFileError(f"{path}: error: the tensors section holds something other than tensors")
+    if tensor_digest(tensors) != header.get("tensor_digest"):
+        raise ModelFileError(f"{path}: error: the weights do not match the digest in the header; the file is "
+                             "corrupted. Retrain it with 'aog train' or copy it again.")
+    if graph is not None and header.get("graph_hash") != graph.canonical_hash:
+        raise ModelFileError(
+            f"{path}: error: this model was trained for task {header.get('task')!r} (graph "
+            f"{str(header.get('graph_hash'))[:19]}...), not for task {graph.name!r} (graph "
+            f"{graph.canonical_hash[:19]}...). Train a model for this task with 'aog train'."
+        )
+    try:
+        config, _ = config_from_dict({"model": header["config"]["model"]})
+        model = MultiTaskPredictor(config, int(header["num_actions"]))
+        model.load_state_dict(tensors, strict=True)
+    except (KeyError, TypeError, RuntimeError, PredictorError) as exc:
+        raise ModelFileError(f"{path}: error: the header's config does not match its tensors ({exc})") from exc
+    model.eval()
+    return model, header

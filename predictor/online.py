@@ -1,0 +1,265 @@
+"""The online pipeline: one object that consumes wrist frames and says what the person is doing.
+
+Each frame :meth:`OnlinePipeline.step`
+
+1. scores the prediction made ``horizon`` frames ago (its whole future is now observed);
+2. predicts the next ``horizon`` positions and the intention from the last ``n_history`` frames;
+3. adapts the network with the window that ended ``k`` frames ago and the ``k`` frames observed
+   since (NRLS-PAA by default): that window's prediction was made, and scored, before this update;
+4. decodes the intention against the task graph (:class:`taskgraph.GraphDecoder`) and feeds
+   each newly decoded action to a streaming :class:`taskgraph.ProgressTracker`.
+
+The order predict-then-update matches :func:`predictor.adapt.stream.run_stream`, so the two give
+the same errors on the same stream.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import DataError
+
+__all__ = ["OnlinePipeline", "FrameOutput", "EpisodeTrace", "action_frames"]
+
+CM2_PER_M2 = 1e4
+
+
+@dataclass(frozen=True)
+class FrameOutput:
+    """What the pipeline knows after one frame. Class indices are in ``graph.actions`` order.
+
+    ``trajectory`` is None until the history holds ``min_history`` valid frames; then ``raw``
+    is the classifier's distribution, otherwise uniform. ``error_cm2`` scores the prediction made
+    ``horizon`` frames ago (None when there was none).
+    """
+
+    frame: int
+    trajectory: np.ndarray | None  # (H, 3) metres
+    raw: np.ndarray  # (K,)
+    masked: np.ndarray  # (K,)
+    posterior: np.ndarray  # (K,) filtered
+    raw_intention: int
+    masked_intention: int
+    intention: int  # filtered, decoded against the graph
+    progress: float  # expected progress of the completed actions
+    error_cm2: float | None
+    updated: bool
+    ms: float
+
+
+@dataclass
+class EpisodeTrace:
+    """Per-frame outputs of one episode, as arrays, with the truth beside them."""
+
+    truth: np.ndarray  # (T,) class indices
+    raw: np.ndarray
+    masked: np.ndarray
+    filtered: np.ndarray
+    progress: np.ndarray  # (T,) expected progress
+    true_progress: np.ndarray  # (T,)
+    error_cm2: np.ndarray  # (T,) error of the prediction scored at each frame, NaN where none
+    ms: np.ndarray  # (T,)
+    meta: dict = field(default_factory=dict)
+
+
+def action_frames(episodes, graph) -> np.ndarray:
+    """Mean frames per action segment in ``episodes`` (K,), in ``graph.actions`` order.
+
+    The graph decoder's dwell times; an action absent from the episodes gets the overall mean.
+    """
+    sums, counts = np.zeros(len(graph.actions)), np.zeros(len(graph.actions))
+    lookup = {graph.labels[a]: i for i, a in enumerate(graph.actions)}
+    for ep in episodes:
+        for label, a, b in ep.segments():
+            if label in lookup:
+                sums[lookup[label]] += b - a
+                counts[lookup[label]] += 1
+    if not counts.any():
+        raise DataError("no action segments to measure durations from")
+    mean = np.where(counts > 0, sums / np.maximum(counts, 1), sums.sum() / counts.sum())
+    return mean
+
+
+class OnlinePipeline:
+    """Prediction, adaptation, graph decoding and progress tracking for one person's stream.
+
+    Parameters
+    ----------
+    model : MultiTaskPredictor
+        A trained predictor for ``graph`` (it is not changed: the adaptor works on a copy).
+    graph : taskgraph.AndOrGraph
+    adapt : str, Adaptor or None
+        ``"nrls"`` (default), ``"rls"``, ``"sgd"``, ``"adam"``, ``"none"``/None, or a built adaptor.
+    k : int
+        Steps stacked per update.
+    adapt_options : dict
+        Options of the adaptor (e.g. ``{"block": "neuron"}``).
+    decoder_options : dict
+        Options of :class:`taskgraph.GraphDecoder` (e.g. ``{"duration": action_frames(...)}``).
+    """
+
+    def __init__(self, model, graph, *, adapt="nrls", k: int = 5, adapt_options: dict | None = None,
+                 decoder_options: dict | None = None):
+        import taskgraph as tg
+
+        from .adapt import Adaptor, make_adaptor
+
+        cfg = model.config
+        self.graph = graph
+        self.n, self.horizon, self.min_history = int(cfg.n_history), int(cfg.horizon), int(cfg.min_history)
+        if not isinstance(k, int) or not 1 <= k <= self.horizon:
+            raise DataError(f"k must be an integer in 1..{self.horizon} (the horizon); got {k!r}")
+        self.k = k
+        if isinstance(adapt, Adaptor):
+            self.adaptor = adapt
+        else:
+            self.adaptor = make_adaptor(adapt or "none", model, **(adapt_options or {}))
+        self.decoder = tg.GraphDecoder(graph, **(decoder_options or {}))
+        self.tracker = tg.ProgressTracker(graph, strict=False)
+        self._uniform = np.full(len(graph.actions), 1.0 / len(graph.actions))
+        self.reset()
+
+    def reset(self, *, adaptor: bool = False) -> None:
+        """Start a new episode: clear the history, the decoder and the tracker.
+
+        The adaptation carries over (the same person) unless ``adaptor=True``.
+        """
+        # the update's window needs the frame before its first; scoring needs the last H frames
+        keep = max(self.n + self.k + 1, self.horizon + 1)
+        self._pos = np.zeros((keep, 3))
+        self._ok = np.zeros(keep, dtype=bool)
+        self._t = -1
+        self._predictions: dict[int, np.ndarray] = {}
+        self._decoded: int | None = None
+        self.decoder.reset()
+        self.tracker.reset()
+        if adaptor:
+            self.adaptor.reset()
+
+    # ------------------------------------------------------------------ one frame
+    def _local(self, t: int) -> tuple[np.ndarray, int]:
+        """The buffered positions in time order and the index of frame ``t`` in them."""
+        keep = self._pos.shape[0]
+        start = max(0, self._t - keep + 1)
+        frames = np.arange(start, self._t + 1)
+        return self._pos[frames % keep], t - start
+
+    def _window(self, t: int):
+        """History (n, 6) and mask (n,) ending at frame ``t``, or None without enough valid frames."""
+        from .data import history_window
+
+        keep = self._pos.shape[0]
+        frames = np.arange(max(0, t - self.n + 1), t + 1)
+        if not self._ok[frames % keep].all() or len(frames) < self.min_history:
+            return None
+        local, i = self._local(t)
+        return history_window(local, i, self.n)
+
+    def step(self, position, valid: bool = True) -> FrameOutput:
+        """Consume the wrist position (3,) in metres of the next frame."""
+        import torch
+
+        start = time.perf_counter()
+        position = np.asarray(position, dtype=np.float64)
+        if position.shape != (3,):
+            raise DataError(f"a frame is one wrist position (3,) in metres; got shape {position.shape}")
+        valid = bool(valid) and bool(np.isfinite(position).all())
+        t = self._t = self._t + 1
+        keep = self._pos.shape[0]
+        self._pos[t % keep] = position if valid else self._pos[(t - 1) % keep]
+        self._ok[t % keep] = valid
+
+        # 1. score the prediction whose future is now complete
+        error = None
+        made = t - self.horizon
+        if made in self._predictions:
+            local, i = self._local(t)
+            future_ok = self._ok[np.arange(made + 1, t + 1) % keep].all()
+            if future_ok:
+                truth = local[i - self.horizon + 1 : i + 1]  # (H, 3)
+                diff = self._predictions.pop(made) - truth
+                error = float((diff**2).sum(-1).mean() * CM2_PER_M2)
+            else:
+                self._predictions.pop(made)
+
+        # 2. predict
+        trajectory, raw = None, self._uniform
+        window = self._window(t) if valid else None
+        if window is not None:
+            hist, mask = window
+            out = self.adaptor.predict(torch.from_numpy(hist), torch.from_numpy(mask))
+            trajectory = out.trajectory[0].detach().double().numpy()  # (H, 3)
+            raw = out.probs[0].detach().double().numpy()  # (K,)
+            self._predictions[t] = trajectory
+
+        # 3. adapt with the window that ended k frames ago and the k frames seen since
+        updated = False
+        s = t - self.k
+        if s >= 0 and not self.adaptor.is_static and self._ok[np.arange(s + 1, t + 1) % keep].all():
+            past = self._window(s)
+            if past is not None:
+                local, i = self._local(t)
+                observed = local[i - self.k + 1 : i + 1].astype(np.float32)  # (k, 3)
+                updated = bool(self.adaptor.update(torch.from_numpy(past[0]), torch.from_numpy(observed),
+                                                   torch.from_numpy(past[1])))
+
+        # 4. decode against the graph, track the decoded actions
+        decoded = self.decoder.step(raw)
+        if decoded.intention != self._decoded:
+            self._decoded = decoded.intention
+            self.tracker.observe(self.graph.actions[decoded.intention])
+        return FrameOutput(
+            frame=t, trajectory=trajectory, raw=decoded.raw, masked=decoded.masked, posterior=decoded.posterior,
+            raw_intention=decoded.raw_intention, masked_intention=decoded.masked_intention,
+            intention=decoded.intention, progress=decoded.progress, error_cm2=error, updated=updated,
+            ms=(time.perf_counter() - start) * 1e3,
+        )
+
+    # ------------------------------------------------------------------ a whole episode
+    def run_episode(self, episode, *, joint: int = 0, on_frame=None) -> EpisodeTrace:
+        """Stream one episode (the adaptation carries over from earlier ones); ``on_frame(out, t)`` sees each frame."""
+        from taskgraph.algorithms import progress
+
+        self.reset()
+        lookup = {self.graph.labels[a]: i for i, a in enumerate(self.graph.actions)}
+        unknown = sorted(set(np.unique(episode.labels).tolist()) - set(lookup))
+        if unknown:
+            raise DataError(f"episode {episode.source or episode.subject}: label(s) {unknown} are not actions of "
+                            f"task {self.graph.name!r}")
+        outs = []
+        for t in range(episode.frames):
+            out = self.step(episode.positions[t, joint], bool(episode.valid[t]))
+            outs.append(out)
+            if on_frame is not None:
+                on_frame(out, t)
+        truth = np.array([lookup[int(label)] for label in episode.labels], dtype=np.int64)
+        true_progress = np.array([progress(self.graph, done) for done in completed_sets(self.graph, episode)])
+        return EpisodeTrace(
+            truth=truth,
+            raw=np.array([o.raw_intention for o in outs]),
+            masked=np.array([o.masked_intention for o in outs]),
+            filtered=np.array([o.intention for o in outs]),
+            progress=np.array([o.progress for o in outs]),
+            true_progress=true_progress,
+            error_cm2=np.array([np.nan if o.error_cm2 is None else o.error_cm2 for o in outs]),
+            ms=np.array([o.ms for o in outs]),
+            meta=dict(episode.meta),
+        )
+
+
+def completed_sets(graph, episode) -> list[frozenset]:
+    """The true set of completed actions at each frame: an action completes when the person
+    leaves it, if the graph allows it then (the decoder's rule; off-graph actions never count)."""
+    import taskgraph as tg
+
+    done: set[str] = set()
+    out: list[frozenset] = []
+    for label, a, b in episode.segments():
+        out.extend([frozenset(done)] * (b - a))
+        name = graph.resolve(label)
+        if name in graph.steps and name not in done and name in tg.allowed_next(graph, done):
+            done.add(name)
+    return out

@@ -1,0 +1,278 @@
+"""Offline training of one predictor for one task, as functions (no globals).
+
+``train_model`` windows the episodes, fits the normalisation on the training split only, and
+runs Adam (lr 0.01, batch 128, the paper's) with gradient clipping, a plateau learning-rate
+schedule and early stopping on held-out episodes, keeping the best validation epoch.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import PredictorConfig, TrainConfig
+from .data import Windows, augment_episode, make_windows, split_episodes
+from .errors import DataError
+
+__all__ = ["TrainResult", "plot_training_curve", "predict_windows", "score_windows", "seed_everything", "train_model"]
+
+
+@dataclass
+class TrainResult:
+    """A trained model (best validation epoch restored, in eval mode) and how it got there."""
+
+    model: object
+    history: list[dict] = field(default_factory=list)  # one dict per epoch: loss, val_loss, val_acc, val_mse_cm2, lr
+    best_epoch: int = 0
+    seconds: float = 0.0
+    stopped: str = "epochs"  # epochs | early | time
+    train_episodes: int = 0
+    valid_episodes: int = 0
+    train_windows: int = 0
+    valid_windows: int = 0
+    valid_indices: list[int] | None = None  # held-out episode indices when the split was made here
+
+
+def seed_everything(seed: int) -> None:
+    import random
+
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def predict_windows(model, windows: Windows, batch_size: int = 2048):
+    """Run the model on every window: returns probs (N, K) and trajectory (N, H, 3) as numpy arrays."""
+    import torch
+
+    history, _, _, mask = windows.tensors()
+    probs, trajs = [], []
+    was_training = model.training
+    model.eval()
+    with torch.no_grad():
+        for start in range(0, len(windows), batch_size):
+            out = model(history[start : start + batch_size], mask[start : start + batch_size])
+            probs.append(out.probs.numpy())
+            trajs.append(out.trajectory.numpy())
+    model.train(was_training)
+    K, H = model.num_actions, model.config.horizon
+    if not probs:
+        return np.zeros((0, K), np.float32), np.zeros((0, H, 3), np.float32)
+    return np.concatenate(probs), np.concatenate(trajs)
+
+
+def score_windows(model, windows: Windows, batch_size: int = 2048) -> dict:
+    """Loss terms, accuracy and MSE (cm^2) of the model on windows (used for validation)."""
+    import torch
+
+    from .metrics import mse_cm2
+
+    history, future, labels, mask = windows.tensors()
+    totals = {"loss": 0.0, "ce": 0.0, "l2": 0.0}
+    correct, n = 0, len(windows)
+    sq = []
+    was_training = model.training
+    model.eval()
+    with torch.no_grad():
+        for start in range(0, n, batch_size):
+            sl = slice(start, start + batch_size)
+            out = model(history[sl], mask[sl])
+            terms = model.loss(out, future[sl], labels[sl])
+            b = out.logits.shape[0]
+            totals["loss"] += float(terms.total) * b
+            totals["ce"] += float(terms.ce) * b
+            totals["l2"] += float(terms.l2) * b
+            correct += int((out.logits.argmax(-1) == labels[sl]).sum())
+            sq.append(out.trajectory.numpy())
+    model.train(was_training)
+    result = {k: v / max(n, 1) for k, v in totals.items()}
+    result["accuracy"] = correct / max(n, 1)
+    result["mse_cm2"] = mse_cm2(np.concatenate(sq), windows.future) if sq else float("nan")
+    return result
+
+
+def _windows(episodes, graph, config: PredictorConfig, what: str) -> Windows:
+    windows = make_windows(episodes, graph, config.n_history, config.horizon, min_history=config.min_history)
+    if len(windows) == 0:
+        raise DataError(f"the {what} episodes give no windows: each needs at least min_history + horizon = "
+                        f"{config.min_history + config.horizon} frames")
+    return windows
+
+
+def train_model(episodes, graph, config: PredictorConfig | None = None, train: TrainConfig | None = None, *,
+                valid_episodes=None, quiet: bool = False, log=None) -> TrainResult:
+    """Train one predictor for ``graph`` on ``episodes``.
+
+    Parameters
+    ----------
+    episodes : list of envs.episode.Episode
+        Training episodes (whole tasks or single-action clips), positions in metres.
+    graph : taskgraph.AndOrGraph
+        The task: its actions are the K classes.
+    config, train : PredictorConfig, TrainConfig
+        Model and training settings (defaults: the paper's).
+    valid_episodes : list of Episode, optional
+        Early-stopping set. Without it a stratified ``train.valid_fraction`` of ``episodes`` is held out.
+    quiet : bool
+        No progress bar (it is also off when stderr is not a terminal).
+    log : callable, optional
+        Called with each epoch's record (a dict).
+
+    Returns
+    -------
+    TrainResult
+    """
+    import torch
+
+    from .model import MultiTaskPredictor
+
+    config = config or PredictorConfig()
+    train = train or TrainConfig()
+    episodes = list(episodes)
+    if not episodes:
+        raise DataError("no training episodes")
+    held = None
+    if valid_episodes is None:
+        train_idx, held = split_episodes(episodes, train.valid_fraction, train.seed)
+        valid_episodes = [episodes[i] for i in held]
+        episodes = [episodes[i] for i in train_idx]
+    valid_episodes = list(valid_episodes)
+    if not valid_episodes:
+        raise DataError("no validation episodes for early stopping")
+
+    threads_before = torch.get_num_threads()
+    if train.threads:
+        torch.set_num_threads(train.threads)
+    try:
+        seed_everything(train.seed)
+        rng = np.random.default_rng(train.seed)
+        base = _windows(episodes, graph, config, "training")
+        if train.augment.enabled and train.augment.valid:  # a fixed perturbed copy, drawn once
+            valid_rng = np.random.default_rng([train.seed, 1])
+            valid_episodes = valid_episodes + [augment_episode(ep, valid_rng, train.augment) for ep in valid_episodes]
+        valid = _windows(valid_episodes, graph, config, "validation")
+        model = MultiTaskPredictor(config, len(graph.actions))
+        history_t, future_t, _, mask_t = base.tensors()
+        model.fit_normalisation(history_t, future_t, mask_t)  # training split only
+        opt = torch.optim.Adam(model.parameters(), lr=train.lr, weight_decay=train.weight_decay)
+        if train.schedule == "plateau":
+            sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=2)
+        elif train.schedule == "cosine":
+            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=train.epochs)
+        else:
+            sched = None
+
+        show = not quiet and sys.stderr.isatty()
+        from tqdm import tqdm
+
+        bar = tqdm(range(1, train.epochs + 1), desc=f"train {config.mode}", unit="epoch", disable=not show,
+                   file=sys.stderr, leave=False)
+        result = TrainResult(model=model, train_episodes=len(episodes), valid_episodes=len(valid_episodes),
+                             train_windows=len(base), valid_windows=len(valid), valid_indices=held)
+        best_loss, best_state, bad_epochs = math.inf, None, 0
+        start = time.perf_counter()
+        for epoch in bar:
+            if train.augment.enabled:
+                windows = _windows([augment_episode(ep, rng, train.augment) for ep in episodes], graph, config,
+                                   "augmented training")
+            else:
+                windows = base
+            history, future, labels, mask = windows.tensors()
+            # an epoch is as many windows as the unperturbed set: time warping must not lengthen it
+            order = torch.from_numpy(rng.permutation(len(windows))[: len(base)])
+            model.train()
+            running, seen = 0.0, 0
+            for begin in range(0, len(order), train.batch_size):
+                idx = order[begin : begin + train.batch_size]
+                out = model(history[idx], mask[idx])
+                terms = model.loss(out, future[idx], labels[idx])
+                opt.zero_grad(set_to_none=True)
+                terms.total.backward()
+                if train.grad_clip > 0:
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), train.grad_clip)
+                opt.step()
+                running += float(terms.total.detach()) * len(idx)
+                seen += len(idx)
+            scores = score_windows(model, valid)
+            record = {"epoch": epoch, "loss": running / max(seen, 1), "val_loss": scores["loss"],
+                      "val_acc": scores["accuracy"], "val_mse_cm2": scores["mse_cm2"],
+                      "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - start}
+            result.history.append(record)
+            if log is not None:
+                log(record)
+            postfix = {"loss": f"{record['loss']:.3f}"}
+            if config.mode != "trajectory":
+                postfix["val_acc"] = f"{record['val_acc']:.3f}"
+            if config.mode != "intention":
+                postfix["val_mse"] = f"{record['val_mse_cm2']:.2f}cm2"
+            bar.set_postfix(postfix)
+            if not math.isfinite(record["loss"]):
+                raise DataError(f"training diverged at epoch {epoch} (loss {record['loss']}); "
+                                "lower lr or keep grad_clip on")
+            if scores["loss"] < best_loss - 1e-6:
+                best_loss, bad_epochs, result.best_epoch = scores["loss"], 0, epoch
+                best_state = copy.deepcopy(model.state_dict())
+            else:
+                bad_epochs += 1
+            if train.schedule == "plateau":
+                sched.step(scores["loss"])
+            elif sched is not None:
+                sched.step()
+            if train.patience and bad_epochs >= train.patience:
+                result.stopped = "early"
+                break
+            if train.max_seconds and time.perf_counter() - start > train.max_seconds:
+                result.stopped = "time"
+                break
+        bar.close()
+        if best_state is not None:
+            model.load_state_dict(best_state)
+        model.eval()
+        result.seconds = time.perf_counter() - start
+        return result
+    finally:
+        torch.set_num_threads(threads_before)
+
+
+def plot_training_curve(history: list[dict], path, title: str = "") -> None:
+    """Training and validation loss, validation accuracy and MSE per epoch, written atomically to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from taskgraph.atomic import atomic_path
+
+    epochs = [r["epoch"] for r in history]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    axes[0].plot(epochs, [r["loss"] for r in history], label="train")
+    axes[0].plot(epochs, [r["val_loss"] for r in history], label="validation")
+    axes[0].set_yscale("log")
+    axes[0].set_title("loss")
+    axes[0].legend()
+    axes[1].plot(epochs, [r["val_acc"] for r in history], color="C2")
+    axes[1].set_title("validation intention accuracy")
+    axes[1].set_ylim(0, 1.02)
+    axes[2].plot(epochs, [r["val_mse_cm2"] for r in history], color="C3")
+    axes[2].set_title("validation MSE (cm$^2$)")
+    axes[2].set_yscale("log")
+    best = min(history, key=lambda r: r["val_loss"])["epoch"] if history else None
+    for ax in axes:
+        ax.set_xlabel("epoch")
+        ax.grid(alpha=0.3)
+        if best is not None:
+            ax.axvline(best, color="0.5", ls=":", lw=1)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+

@@ -1,0 +1,56 @@
+"""Whole-task episodes chained from single-action clips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import taskgraph as tg
+from envs.chain import chain_episodes
+from envs.episode import Episode
+from envs.errors import StreamError
+
+
+def clips(graph, per_action=3, seed=0):
+    """Straight-line clips of every action, each recorded somewhere else in the room."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for name in graph.actions:
+        for _ in range(per_action):
+            frames = int(rng.integers(5, 12))
+            start, step = rng.normal(size=3), rng.normal(scale=0.01, size=3)
+            pos = start + np.arange(frames)[:, None] * step
+            out.append(Episode(pos, np.full(frames, graph.labels[name]), np.ones(frames, bool),
+                               np.arange(frames) / 20, kind="action", subject="actorA"))
+    return out
+
+
+def test_chained_episodes_are_continuous_valid_executions(card_graph):
+    episodes = chain_episodes(clips(card_graph), card_graph, count=4, seed=1)
+    assert len(episodes) == 4
+    for ep in episodes:
+        steps = np.linalg.norm(np.diff(ep.positions[:, 0], axis=0), axis=1)
+        # Within a clip a step is ~0.017 m; a jump between clips would be ~1 m.
+        assert steps.max() < 0.05
+        tracker = tg.ProgressTracker(card_graph, strict=True)
+        tracker.observe_all(label for label, _, _ in ep.segments())
+        assert tracker.complete and ep.kind == "task" and ep.subject == "actorA"
+        assert np.all(np.diff(ep.timestamps) > 0)
+    again = chain_episodes(clips(card_graph), card_graph, count=4, seed=1)
+    assert all(np.array_equal(a.positions, b.positions) for a, b in zip(episodes, again))
+
+
+def test_off_graph_insertion_breaks_the_execution_where_it_says(card_graph):
+    (ep,) = chain_episodes(clips(card_graph), card_graph, count=1, seed=3, off_graph=True)
+    action, frame = ep.meta["off_graph"]
+    labels = ep.labels
+    assert card_graph.resolve(int(labels[frame])) == action
+    tracker = tg.ProgressTracker(card_graph, strict=False)
+    tracker.observe_all(label for label, _, _ in ep.segments())
+    assert [v.action for v in tracker.violations][:1] == [action]
+
+
+def test_missing_action_clips_are_refused(card_graph):
+    few = [c for c in clips(card_graph) if c.labels[0] != card_graph.labels["glue_baymax"]]
+    with pytest.raises(StreamError, match="no usable clip .* of action\\(s\\) glue_baymax"):
+        chain_episodes(few, card_graph, count=1, seed=0)

@@ -1,0 +1,64 @@
+"""`aog bench adapt`: its JSON contract, its option errors, and its reference against the fast update."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from aog.cli import main
+from aog.commands.bench import load_benchmark
+
+KEYS = {"params", "k", "block", "threads", "median_ms", "p90_ms", "P_bytes", "reference_median_ms"}
+
+
+def test_bench_adapt_json(capsys):
+    code = main(["bench", "adapt", "--sizes", "192", "--steps", "1,2", "--blocks", "dense,neuron", "--threads", "1",
+                 "--samples", "2", "--reference-samples", "1", "--json"])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    rows = out["results"]
+    assert [(r["k"], r["block"]) for r in rows] == [(1, "dense"), (2, "dense"), (1, "neuron"), (2, "neuron")]
+    for r in rows:
+        assert KEYS <= set(r) and r["params"] == 192 and r["threads"] == 1
+        assert r["median_ms"] > 0 and r["reference_median_ms"] > 0 and r["skipped"] == 0
+    assert rows[0]["P_bytes"] == 192 * 192 * 8  # dense float64
+    assert rows[2]["P_bytes"] == 3 * 64 * 64 * 8  # one 64 x 64 block per output neuron of W^O
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--sizes", "100"], "--sizes must be a comma-separated list from 192, 12288; got '100'"),
+    (["--steps", "1,x"], "--steps must be a comma-separated list from 1, 2"),
+    (["--threads", "0"], "--threads must be a comma-separated list of integers >= 1; got '0'"),
+    (["--blocks", "dense,diag"], "--blocks must list some of dense, tensor, neuron, unit, gate; got 'dense,diag'"),
+    (["--samples", "0"], "--samples must be >= 1; got 0"),
+])
+def test_bench_adapt_bad_options(capsys, argv, message):
+    assert main(["bench", "adapt", *argv]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_reference_implementation_agrees_with_the_adaptor():
+    # the plain reference (3k backward passes on the full model, textbook products) is the same algorithm
+    from predictor.adapt import NrlsAdaptor
+
+    bench = load_benchmark("adapt_bench")
+    import numpy as np
+
+    model = bench.make_model()
+    rng = np.random.default_rng(0)
+    for block in ("dense", "neuron"):
+        fast = NrlsAdaptor(model, params="decoder.out.weight", block=block)
+        blocks = [np.arange(192)] if block == "dense" else [np.arange(64) + 64 * i for i in range(3)]
+        ref = bench.ReferenceNrls(model, ["decoder.out.weight"], blocks, torch.float64)
+        for _ in range(3):
+            x, fut = bench.random_window(rng)
+            fast.update(x, fut[:2])
+            ref.update(x, fut[:2])
+        a = fast.model.decoder.out.weight
+        b = ref.model.decoder.out.weight
+        moved = (a - model.decoder.out.weight).abs().max()
+        assert moved > 1e-4
+        assert (a - b).abs().max() < 1e-3 * moved  # float32 Jacobians: agreement to rounding

@@ -1,0 +1,117 @@
+"""RLS-PAA on W^O: the kernel against the closed-form ridge solution, and the adaptor on a shifted stream."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from predictor.adapt import AdaptorError, RlsAdaptor, rls_update
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_rls_with_lambda_one_is_ridge_regression(k):
+    # 1e-8 in float64: 40 recursive steps against one solve, a well-conditioned problem (cond ~ 10)
+    rng = np.random.default_rng(0)
+    D, C, steps, p0, r = 5, 3, 40, 0.5, 0.7
+    Phi = torch.from_numpy(rng.normal(size=(steps * k, D)))
+    Y = torch.from_numpy(rng.normal(size=(steps * k, C)))
+    theta = torch.zeros(D, C, dtype=torch.float64)
+    P = p0 * torch.eye(D, dtype=torch.float64)
+    for i in range(steps):
+        theta, P = rls_update(theta, P, Phi[i * k:(i + 1) * k], Y[i * k:(i + 1) * k], lam=1.0, r=r)
+    ridge = torch.linalg.solve(Phi.T @ Phi + (r / p0) * torch.eye(D, dtype=torch.float64), Phi.T @ Y)
+    assert torch.allclose(theta, ridge, rtol=0, atol=1e-8)
+    # and P is the inverse of the regularised Gram matrix, divided by r
+    assert torch.allclose(P, r * torch.linalg.inv(Phi.T @ Phi + (r / p0) * torch.eye(D, dtype=torch.float64)),
+                          rtol=0, atol=1e-8)
+    assert torch.equal(P, P.T)
+
+
+def test_rls_forgetting_weights_recent_samples():
+    # lambda < 1 is weighted ridge: P_N^-1 = lambda^N / p0 I + sum_i lambda^(N-i) phi_i phi_i^T / r
+    # (Algorithm 1 divides by lambda after each step), i.e. weights lambda^(N-1-i), prior lambda^(N-1) r / p0
+    rng = np.random.default_rng(1)
+    D, N, p0, r, lam = 4, 30, 0.3, 0.5, 0.9
+    Phi = torch.from_numpy(rng.normal(size=(N, D)))
+    Y = torch.from_numpy(rng.normal(size=(N, 2)))
+    theta, P = torch.zeros(D, 2, dtype=torch.float64), p0 * torch.eye(D, dtype=torch.float64)
+    for i in range(N):
+        theta, P = rls_update(theta, P, Phi[i:i + 1], Y[i:i + 1], lam=lam, r=r)
+    w = lam ** torch.arange(N - 1, -1, -1, dtype=torch.float64)
+    A = Phi.T @ (w[:, None] * Phi) + (lam ** (N - 1)) * (r / p0) * torch.eye(D, dtype=torch.float64)
+    assert torch.allclose(theta, torch.linalg.solve(A, Phi.T @ (w[:, None] * Y)), rtol=0, atol=1e-9)
+
+
+def _walk(rng, T, H):
+    pos = np.cumsum(rng.normal(0.0, 0.01, size=(T + H + 1, 3)), axis=0) + np.array([0.3, -0.1, 1.2])
+    hist = np.concatenate([pos[1:T + 1], pos[1:T + 1] - pos[:T]], axis=-1)
+    return torch.from_numpy(hist.astype(np.float32))
+
+
+def _stream(model, count, seed, shift):
+    true = copy.deepcopy(model)
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        w = true.decoder.out.weight
+        w.add_(shift * w.abs().mean() * torch.randn(w.shape, generator=g))
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        X = _walk(rng, model.config.n_history, model.config.horizon)
+        with torch.no_grad():
+            out.append((X, true(X[None]).trajectory[0]))
+    return out
+
+
+def _mse(model, samples):
+    with torch.no_grad():
+        return float(np.mean([float(((model(X[None]).trajectory[0] - Y) * 100).pow(2).sum(-1).mean())
+                              for X, Y in samples]))
+
+
+@pytest.mark.parametrize("output", ["velocity", "position"])
+def test_rls_lowers_error_on_shifted_output_layer(tiny_config, output):
+    import dataclasses
+
+    from predictor.model import MultiTaskPredictor
+
+    torch.manual_seed(0)
+    model = MultiTaskPredictor(dataclasses.replace(tiny_config, output=output), 4).eval()
+    with torch.no_grad():
+        model.input_std.fill_(0.02)  # outputs of a few cm, as a trained model's
+    samples = _stream(model, 150, seed=3, shift=1.0)
+    ad = RlsAdaptor(model, p0=1.0, measurement_noise=1e-3)
+    before = _mse(ad.model, samples[100:])
+    for X, Y in samples[:100]:
+        assert ad.update(X, Y[:2])
+    after = _mse(ad.model, samples[100:])
+    assert before > 1e-2
+    # W^O also feeds back into the decoder, which RLS ignores: not exact, but much better
+    assert after < 0.2 * before
+    assert ad.P.shape == (8, 8) and ad.P_bytes == 8 * 8 * 8
+
+
+def test_rls_non_finite_is_skipped(tiny_predictor):
+    ad = RlsAdaptor(tiny_predictor)
+    X = _walk(np.random.default_rng(0), 6, 4)
+    Y = torch.zeros(2, 3)
+    Y[1, 1] = float("nan")
+    before = ad.model.decoder.out.weight.clone()
+    assert ad.update(X, Y) is False and ad.skipped == 1
+    assert torch.equal(ad.model.decoder.out.weight, before) and torch.equal(ad.P, ad.p0 * torch.eye(8).double())
+
+
+def test_rls_needs_an_output_layer(tiny_net):
+    with pytest.raises(AdaptorError, match=r"RLS-PAA adapts 'decoder.out.weight' \(3, D\)"):
+        RlsAdaptor(tiny_net)
+
+
+def test_rls_refuses_bad_settings(tiny_predictor):
+    with pytest.raises(AdaptorError, match="forgetting_factor must be a finite number > 0 and <= 1.0"):
+        RlsAdaptor(tiny_predictor, forgetting_factor=0.0)
+    with pytest.raises(AdaptorError, match="p0 must be a finite number > 0"):
+        RlsAdaptor(tiny_predictor, p0=-1)

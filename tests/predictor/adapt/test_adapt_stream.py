@@ -1,0 +1,162 @@
+"""The stream: k-step stacking indices, predict-score-update order, the scored windows, resets, validation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from envs.episode import Episode
+from predictor.adapt import Adaptor, AdaptorError, NrlsAdaptor, run_stream
+from predictor.model import PredictorOutput
+
+STEP = 0.01  # x = frame * STEP: every position names its frame
+
+
+def _episode(T=20, invalid=(), label=0):
+    t = np.arange(T)
+    pos = np.stack([t * STEP, np.zeros(T), np.ones(T)], axis=-1)  # (T, 3)
+    valid = np.ones(T, dtype=bool)
+    valid[list(invalid)] = False
+    return Episode(positions=pos, labels=np.full(T, label), valid=valid, timestamps=t / 20.0)
+
+
+def _frame(x) -> int:
+    return round(float(x) / STEP)
+
+
+class Recorder(Adaptor):
+    """Logs every call; predicts the hold-still trajectory."""
+
+    name = "recorder"
+
+    def __init__(self, model):
+        super().__init__(model, copy_model=False)
+        self.log = []
+        self.resets = 0
+
+    def predict(self, history, mask=None):
+        h = torch.as_tensor(history)
+        self.log.append(("predict", _frame(h[-1, 0])))
+        H = 4
+        traj = h[-1, :3].reshape(1, 1, 3).expand(1, H, 3).double()
+        probs = torch.tensor([[0.1, 0.7, 0.1, 0.1]])
+        return PredictorOutput(traj, probs.log(), probs, torch.zeros(1, H, 8))
+
+    def update(self, history_window, observed_future_k, mask=None) -> bool:
+        h = torch.as_tensor(history_window)
+        self.log.append(("update", _frame(h[-1, 0]), [_frame(v) for v in observed_future_k[:, 0]]))
+        return True
+
+    def _reset_state(self):
+        self.resets += 1
+
+
+@pytest.mark.parametrize("k", [1, 2, 4])
+def test_stacking_indices_and_no_prediction_sees_its_future(tiny_predictor, small_graph, k):
+    rec = Recorder(tiny_predictor)
+    result = run_stream(tiny_predictor, [_episode()], small_graph, rec, k)
+    predicted = [e[1] for e in rec.log if e[0] == "predict"]
+    updates = [e for e in rec.log if e[0] == "update"]
+    # scored windows: >= min_history (3) real frames and all H = 4 future frames inside the episode
+    assert predicted == list(range(2, 20 - 4))
+    assert result.frame.tolist() == predicted
+    # each update stacks the window that ended at s with exactly its k observed frames s+1..s+k
+    assert [u[1] for u in updates] == list(range(2, 20 - k))
+    for _, s, observed in updates:
+        assert observed == list(range(s + 1, s + k + 1))
+    # order: at frame t, predict(t) comes before the update of window t-k, and no update before a
+    # prediction has observed a frame after that prediction's last frame
+    seen = -1
+    for entry in rec.log:
+        if entry[0] == "update":
+            seen = max(seen, max(entry[2]))
+        else:
+            assert seen <= entry[1]
+    for i, entry in enumerate(rec.log):
+        if entry[0] == "update" and entry[1] + k in predicted:
+            assert rec.log[i - 1] == ("predict", entry[1] + k)
+    assert result.update_frame.tolist() == [u[1] for u in updates]
+    # the hold-still prediction's error: (1/H) sum_j (j * 1 cm)^2
+    assert np.allclose(result.sq_error_cm2, np.mean(np.arange(1, 5) ** 2.0))
+    assert result.accuracy == 0.0 and result.predicted.tolist() == [1] * len(predicted)
+
+
+def test_invalid_frames_are_neither_scored_nor_used(tiny_predictor, small_graph):
+    rec = Recorder(tiny_predictor)
+    run_stream(tiny_predictor, [_episode(T=30, invalid=[12])], small_graph, rec, 2)
+    for entry in rec.log:
+        if entry[0] == "predict":
+            t = entry[1]
+            assert not (t - 5 <= 12 <= t + 4)  # history (with the velocity's extra frame) and future
+        else:
+            s, observed = entry[1], entry[2]
+            assert 12 not in observed and not (s - 6 <= 12 <= s)
+
+
+def test_static_stream_equals_offline_evaluation(tiny_predictor, small_graph):
+    from predictor.data import make_windows
+
+    rng = np.random.default_rng(0)
+    episodes = []
+    for i in range(2):
+        pos = np.cumsum(rng.normal(0, 0.01, size=(25, 3)), axis=0)
+        episodes.append(Episode(positions=pos, labels=np.full(25, i), valid=np.ones(25, bool),
+                                timestamps=np.arange(25) / 20.0))
+    result = run_stream(tiny_predictor, episodes, small_graph, "none", 1)
+    w = make_windows(episodes, small_graph, 6, 4, min_history=3)
+    with torch.no_grad():
+        out = tiny_predictor(torch.from_numpy(w.history), torch.from_numpy(w.mask))
+    err = ((out.trajectory.double().numpy() - w.future) * 100) ** 2
+    assert result.samples == len(w)
+    assert np.allclose(result.sq_error_cm2, err.sum(-1).mean(-1), rtol=1e-6)
+    assert result.accuracy == pytest.approx(float((out.probs.argmax(-1).numpy() == w.labels).mean()))
+    assert result.updates == 0 and result.skipped == 0
+
+
+@pytest.mark.parametrize("reset, count", [("never", 0), ("state", 2), ("all", 2)])
+def test_reset_between_episodes(tiny_predictor, small_graph, reset, count):
+    rec = Recorder(tiny_predictor)
+    run_stream(tiny_predictor, [_episode(), _episode(), _episode()], small_graph, rec, 1, reset=reset)
+    assert rec.resets == count
+
+
+def test_nrls_stream_summary(tiny_predictor, small_graph):
+    rng = np.random.default_rng(1)
+    pos = np.cumsum(rng.normal(0, 0.01, size=(30, 3)), axis=0)
+    ep = Episode(positions=pos, labels=np.zeros(30, int), valid=np.ones(30, bool), timestamps=np.arange(30) / 20)
+    base = run_stream(tiny_predictor, [ep], small_graph, "none", 2)
+    res = run_stream(tiny_predictor, [ep], small_graph, "nrls", 2, block="neuron", keep_predictions=True)
+    row = res.summary(base)
+    assert row["method"] == "nrls" and row["block"] == "neuron" and row["k"] == 2
+    assert row["updates"] == 30 - 2 - 2 and row["skipped"] == 0
+    assert row["median_update_ms"] > 0 and row["ms_per_sample"] > 0
+    assert "mse_change" in row and res.trajectories.shape == (res.samples, 4, 3)
+    assert res.running_mse(5).shape == (res.samples,)
+
+
+def test_stream_refuses_bad_arguments(tiny_predictor, small_graph):
+    ep = _episode()
+    with pytest.raises(AdaptorError, match=r"k must be an integer in 1..4 \(the horizon\)"):
+        run_stream(tiny_predictor, [ep], small_graph, "none", 5)
+    with pytest.raises(AdaptorError, match="reset must be one of never, state, all"):
+        run_stream(tiny_predictor, [ep], small_graph, "none", 1, reset="sometimes")
+    with pytest.raises(AdaptorError, match="adaptation method must be one of none, nrls, rls, sgd, adam"):
+        run_stream(tiny_predictor, [ep], small_graph, "kalman", 1)
+    with pytest.raises(AdaptorError, match="adaptor must be an Adaptor or a method name"):
+        run_stream(tiny_predictor, [ep], small_graph, 3, 1)
+    with pytest.raises(AdaptorError, match=r"options \['block'\] only apply when adaptor is a method name"):
+        run_stream(tiny_predictor, [ep], small_graph, NrlsAdaptor(tiny_predictor), 1, block="gate")
+    with pytest.raises(AdaptorError, match=r"label\(s\) \[7\] are not actions of task"):
+        run_stream(tiny_predictor, [_episode(label=7)], small_graph, "none", 1)
+    with pytest.raises(AdaptorError, match="nrls: .*unexpected keyword"):
+        run_stream(tiny_predictor, [ep], small_graph, "nrls", 1, colour="red")
+
+
+def test_stream_threads_are_restored(tiny_predictor, small_graph):
+    torch.set_num_threads(1)
+    run_stream(tiny_predictor, [_episode()], small_graph, "none", 1, threads=2)
+    assert torch.get_num_threads() == 1
+    with pytest.raises(AdaptorError, match="threads must be an integer >= 1 or None; got 0"):
+        run_stream(tiny_predictor, [_episode()], small_graph, "none", 1, threads=0)

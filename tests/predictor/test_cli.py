@@ -1,0 +1,178 @@
+"""aog train, aog evaluate and aog reproduce end to end, on small synthetic data."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from aog.cli import main
+
+from ..conftest import CARD_TASK, SMALL_AOG
+
+TINY_FLAGS = ["--hidden", "8", "--epochs", "2", "--seed", "1", "--quiet", "--min-history", "5"]
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def card_demos(tmp_path_factory):
+    """Two dataset folders of synthetic card-making episodes (train: 3, test: 1 of another subject)."""
+    import taskgraph as tg
+    from envs.dataset import open_writer
+    from envs.synthetic import synthesize_episodes
+
+    graph = tg.load(CARD_TASK)
+    root = tmp_path_factory.mktemp("demos")
+    for name, subject, count in (("train", "steady", 3), ("test", "brisk", 1)):
+        with open_writer(root / name, graph) as writer:
+            for ep in synthesize_episodes(graph, subject=subject, episodes=count, seed=0):
+                writer.append(ep)
+    return root
+
+
+@pytest.fixture(scope="module")
+def trained(card_demos, tmp_path_factory):
+    out = tmp_path_factory.mktemp("model") / "card.pt"
+    code = main(["train", str(CARD_TASK), "--demos", str(card_demos / "train"), "--out", str(out), *TINY_FLAGS])
+    assert code == 0
+    return out
+
+
+def test_train_writes_the_model_the_curve_and_the_config(trained):
+    import yaml
+
+    from predictor.io import read_header
+
+    assert trained.is_file()
+    assert trained.with_name("card.curve.png").read_bytes()[:4] == b"\x89PNG"
+    config = yaml.safe_load(trained.with_name("card.config.yaml").read_text())
+    assert config["model"]["hidden"] == 8 and config["train"]["epochs"] == 2 and config["train"]["seed"] == 1
+    header = read_header(trained)
+    assert header["task"] == "card_making" and header["training"]["epochs"] == 2
+    assert len(header["training"]["history"]) == 2
+
+
+def test_train_flags_override_the_config_file(tmp_path, card_demos, capsys):
+    cfg = tmp_path / "train.yaml"
+    cfg.write_text("model:\n  hidden: 4\n  mode: intention\ntrain:\n  epochs: 1\n")
+    out = tmp_path / "m.pt"
+    code, stdout, err = run(capsys, "train", CARD_TASK, "--demos", card_demos / "train", "--out", out,
+                            "--config", cfg, "--hidden", "6", "--quiet")
+    assert code == 0, err
+    from predictor.io import read_header
+
+    model = read_header(out)["config"]["model"]
+    assert model["hidden"] == 6 and model["mode"] == "intention"
+    assert "validation intention accuracy" in stdout and "validation MSE" not in stdout
+
+
+def test_evaluate_prints_and_writes_json_and_plots(trained, card_demos, tmp_path, capsys):
+    out_json = tmp_path / "eval.json"
+    code, out, err = run(capsys, "evaluate", trained, "--demos", card_demos / "test", "--json", out_json,
+                         "--plots", tmp_path)
+    assert code == 0, err
+    assert "intention accuracy:" in out and "trajectory MSE:" in out and "per-action accuracy:" in out
+    result = json.loads(out_json.read_text())
+    assert 0.0 <= result["accuracy"] <= 1.0 and result["mse_cm2"] > 0
+    assert set(result["per_action"]) == set(result["actions"]) and len(result["confusion"]) == 12
+    for plot in result["plots"]:
+        with open(plot, "rb") as fh:
+            assert fh.read(4) == b"\x89PNG"
+
+
+def test_evaluate_refuses_a_dataset_of_another_task(trained, tmp_path, capsys):
+    import taskgraph as tg
+    from envs.dataset import open_writer
+
+    from .conftest import make_episode
+
+    graph = tg.parse(SMALL_AOG, "small.aog")
+    with open_writer(tmp_path / "small", graph) as writer:
+        writer.append(make_episode([0] * 40))
+    code, out, err = run(capsys, "evaluate", trained, "--demos", tmp_path / "small")
+    assert code == 2 and "Traceback" not in err
+    assert "graph" in err and out == ""
+
+
+def test_evaluate_refuses_a_truncated_model_with_exit_2(trained, card_demos, tmp_path, capsys):
+    bad = tmp_path / "bad.pt"
+    data = trained.read_bytes()
+    bad.write_bytes(data[: len(data) // 3])
+    code, _, err = run(capsys, "evaluate", bad, "--demos", card_demos / "test")
+    assert code == 2 and "may be truncated or corrupted" in err and "Traceback" not in err
+
+
+def test_train_with_a_bad_config_exits_2(tmp_path, card_demos, capsys):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("score: additive\n")
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", card_demos / "train", "--out", tmp_path / "m.pt",
+                       "--config", cfg)
+    assert code == 2 and "score must be one of dot, general, cosine" in err
+
+
+def _kinect_file(path, *, test: bool, clips_per_action=(3, 1, 1)):
+    """A small file in the public dataset's format: joblib dict of splits, trajectories in cm."""
+    import joblib
+
+    import taskgraph as tg
+    from envs.synthetic import load_layout, rest_position, synthesize_action
+
+    graph = tg.load(CARD_TASK)
+    layout = load_layout(None, graph)
+    rng = np.random.default_rng(0)
+    data = {}
+    for split, count in zip(("train", "valid", "test"), clips_per_action):
+        if split == "test" and not test:
+            continue
+        subject = "brisk" if split == "test" else "steady"
+        part = {"traj": [], "speed": [], "feature": [], "action": [], "id": []}
+        for action in graph.actions:
+            for k in range(count):
+                traj = synthesize_action(graph, layout, subject, action, rest_position(layout, subject), rng) * 100
+                part["traj"].append(traj.astype(np.float32))
+                part["speed"].append(np.diff(traj, axis=0, prepend=traj[:1]))
+                part["feature"].append(traj.astype(np.float32))
+                part["action"].append(graph.labels[action])
+                part["id"].append(f"{graph.labels[action]}_{k}")
+        data[split] = part
+    joblib.dump(data, path)
+    return path
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("with_test", [True, False])
+def test_reproduce_end_to_end_on_a_small_kinect_file(tmp_path, capsys, with_test):
+    data = _kinect_file(tmp_path / "kinect.pkl", test=with_test)
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text("model:\n  hidden: 8\n  classifier_hidden: 8\ntrain:\n  epochs: 1\n")
+    out_json = tmp_path / "table1.json"
+    seeds = 2 if with_test else 1
+    code, out, err = run(capsys, "reproduce", "--data", data, "--config", cfg, "--json", out_json, "--seeds", seeds,
+                         "--quiet")
+    assert code == 0, err
+    result = json.loads(out_json.read_text())
+    assert result["evaluated_on"] == ("test" if with_test else "valid")
+    table = result["table1"]
+    assert set(table) == {"single_intention", "single_trajectory", "multi"}
+    assert set(table["single_intention"]) == {"accuracy"} and set(table["single_trajectory"]) == {"mse_cm2"}
+    assert set(table["multi"]) == {"accuracy", "mse_cm2"}
+    assert 0 <= table["multi"]["accuracy"] <= 1 and table["multi"]["mse_cm2"] > 0
+    assert result["seconds"] > 0 and len(result["runs"]) == 3 * seeds and result["seeds"] == seeds
+    assert set(result["table1_full_history"]["multi"]) == {"accuracy", "mse_cm2"}
+    if seeds > 1:
+        assert "+-" in out and result["spread"]["multi"]["accuracy"] >= 0
+    assert "0.899" in out and "5.909" in out and "0.930" in out and "5.508" in out  # the paper's numbers beside
+    assert ("(actor B, a new person)" in out) == with_test
+    if not with_test:
+        assert "no test split" in out
+
+
+def test_reproduce_on_a_missing_file_exits_2(tmp_path, capsys):
+    code, _, err = run(capsys, "reproduce", "--data", tmp_path / "nope.pkl")
+    assert code == 2 and "no such file" in err

@@ -1,0 +1,77 @@
+"""Config validation and YAML files."""
+
+from __future__ import annotations
+
+import pytest
+
+from predictor.config import AugmentConfig, PredictorConfig, TrainConfig, config_from_dict, load_config
+from predictor.errors import ConfigError
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"score": "additive"}, "score must be one of dot, general, cosine; got 'additive'"),
+    ({"mode": "both"}, "mode must be one of multi, intention, trajectory"),
+    ({"output": "acceleration"}, "output must be one of velocity, position"),
+    ({"input_frame": "world"}, "input_frame must be one of absolute, relative"),
+    ({"l2_units": "m2"}, "l2_units must be one of relative, cm2"),
+    ({"hidden": 0}, "hidden must be an integer >= 1; got 0"),
+    ({"n_history": 2.5}, "n_history must be an integer >= 1; got 2.5"),
+    ({"min_history": 30}, r"min_history must be <= n_history \(20\); got 30"),
+    ({"gamma": 1.0}, r"gamma must be in \(0, 1\)"),
+    ({"n_features": 9}, "n_features must be 6"),
+])
+def test_bad_predictor_config(kw, message):
+    with pytest.raises(ConfigError, match=message):
+        PredictorConfig(**kw)
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"lr": 0}, "lr must be a number > 0"),
+    ({"batch_size": 0}, "batch_size must be an integer >= 1"),
+    ({"epochs": -1}, "epochs must be an integer >= 1"),
+    ({"patience": -1}, "patience must be an integer >= 0"),
+    ({"schedule": "step"}, "schedule must be one of none, plateau, cosine"),
+    ({"valid_fraction": 1.0}, r"valid_fraction must be in \(0, 1\)"),
+    ({"grad_clip": -1}, "grad_clip must be a number >= 0"),
+    ({"threads": -2}, "threads must be an integer >= 0"),
+    ({"augment": {"scale": 1.5}}, "augment.scale, augment.time_warp and augment.arc_scale must be < 1"),
+    ({"augment": {"rotate_deg": -1}}, "augment.rotate_deg must be a number >= 0"),
+    ({"augment": {"spin": 1}}, "unknown AugmentConfig key"),
+])
+def test_bad_train_config(kw, message):
+    with pytest.raises(ConfigError, match=message):
+        TrainConfig(**kw)
+
+
+def test_config_from_dict_accepts_flat_and_grouped_keys():
+    model, train = config_from_dict({"hidden": 16, "lr": 0.001, "model": {"score": "dot"},
+                                     "train": {"augment": {"enabled": True}}})
+    assert model.hidden == 16 and model.score == "dot" and train.lr == 0.001
+    assert isinstance(train.augment, AugmentConfig) and train.augment.enabled
+
+
+def test_config_from_dict_rejects_unknown_keys():
+    with pytest.raises(ConfigError, match="unknown config key 'hiden'"):
+        config_from_dict({"hiden": 16})
+    with pytest.raises(ConfigError, match="unknown PredictorConfig key.*model.depth"):
+        config_from_dict({"model": {"depth": 2}})
+    with pytest.raises(ConfigError, match="a config must be a mapping"):
+        config_from_dict([1, 2])
+
+
+def test_load_config_file(tmp_path):
+    path = tmp_path / "train.yaml"
+    path.write_text("model:\n  mode: intention\ntrain:\n  epochs: 3\n")
+    model, train = load_config(path)
+    assert model.mode == "intention" and train.epochs == 3
+    path.write_text("epochs: [\n")
+    with pytest.raises(ConfigError, match=f"{path}: error: not valid YAML"):
+        load_config(path)
+    path.write_text("- 1\n")
+    with pytest.raises(ConfigError, match="must be a mapping of keys; got list"):
+        load_config(path)
+    path.write_text("epochs: 0\n")
+    with pytest.raises(ConfigError, match=f"{path}: error: epochs must be an integer >= 1"):
+        load_config(path)
+    with pytest.raises(ConfigError, match="cannot read the config file"):
+        load_config(tmp_path / "missing.yaml")

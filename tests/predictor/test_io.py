@@ -1,0 +1,110 @@
+"""Model files: round trip, header, and every refusal."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from predictor.errors import ModelFileError
+from predictor.io import load_model, model_header, read_header, save_model
+
+
+@pytest.fixture
+def saved(tmp_path, small_graph, tiny_config, seed):
+    from predictor.model import MultiTaskPredictor
+
+    model = MultiTaskPredictor(tiny_config, len(small_graph.actions))
+    with torch.no_grad():
+        model.input_std.fill_(0.5)
+    path = tmp_path / "m.pt"
+    save_model(path, model, model_header(small_graph, model, training={"epochs": 3}))
+    return path, model
+
+
+def test_round_trip_gives_the_same_predictions(saved, small_graph):
+    path, model = saved
+    loaded, _ = load_model(path, small_graph)
+    history = torch.randn(3, 5, 6) * 0.01
+    a, b = model(history), loaded(history)
+    assert torch.equal(a.trajectory, b.trajectory) and torch.equal(a.logits, b.logits)
+    assert not loaded.training
+    assert loaded.config == model.config
+
+
+def test_header_holds_task_hash_labels_normalisation_and_config(saved, small_graph):
+    path, _ = saved
+    header = read_header(path)
+    assert header["task"] == "small" and header["graph_hash"] == small_graph.canonical_hash
+    assert header["actions"] == list(small_graph.actions) and header["labels"] == dict(small_graph.labels)
+    assert header["normalisation"]["input_std"] == [0.5] * 6
+    assert header["config"]["model"]["hidden"] == 8 and header["training"] == {"epochs": 3}
+    assert header["graph_text"] == small_graph.canonical_text
+
+
+def test_the_file_is_plain_tensors_and_a_json_string(saved):
+    path, _ = saved
+    blob = torch.load(path, weights_only=True)  # the restricted unpickler accepts it
+    assert set(blob) == {"header", "tensors"} and isinstance(blob["header"], str)
+    assert all(isinstance(t, torch.Tensor) for t in blob["tensors"].values())
+    json.loads(blob["header"])
+
+
+def test_a_model_for_another_graph_is_refused(saved, card_graph):
+    path, _ = saved
+    with pytest.raises(ModelFileError, match=r"trained for task 'small'.*not for task 'card_making'.*aog train"):
+        load_model(path, card_graph)
+
+
+def test_a_truncated_file_is_refused(saved):
+    path, _ = saved
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ModelFileError, match="may be truncated or corrupted"):
+        load_model(path)
+
+
+def test_flipped_weight_bytes_are_caught_by_the_digest(tmp_path, saved):
+    path, _ = saved
+    blob = torch.load(path, weights_only=True)
+    blob["tensors"]["encoder.weight_hh"][0, 0] += 1.0
+    torch.save(blob, tmp_path / "bad.pt")
+    with pytest.raises(ModelFileError, match="do not match the digest"):
+        load_model(tmp_path / "bad.pt")
+
+
+def test_a_corrupt_header_is_refused(tmp_path, saved):
+    path, _ = saved
+    blob = torch.load(path, weights_only=True)
+    torch.save({"header": blob["header"][:-5], "tensors": blob["tensors"]}, tmp_path / "bad.pt")
+    with pytest.raises(ModelFileError, match="header is not valid JSON"):
+        load_model(tmp_path / "bad.pt")
+
+
+def test_other_files_are_refused(tmp_path):
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "other.pt")
+    with pytest.raises(ModelFileError, match="not a predictor model file"):
+        load_model(tmp_path / "other.pt")
+    (tmp_path / "text.pt").write_text("hello")
+    with pytest.raises(ModelFileError, match="not a readable predictor model file"):
+        load_model(tmp_path / "text.pt")
+    with pytest.raises(ModelFileError, match="no such model file"):
+        load_model(tmp_path / "missing.pt")
+
+
+def test_a_newer_format_version_is_refused(tmp_path, saved):
+    path, _ = saved
+    blob = torch.load(path, weights_only=True)
+    header = json.loads(blob["header"])
+    header["format_version"] = 99
+    torch.save({"header": json.dumps(header), "tensors": blob["tensors"]}, tmp_path / "new.pt")
+    with pytest.raises(ModelFileError, match="format version 99 is not supported"):
+        load_model(tmp_path / "new.pt")
+
+
+def test_save_refuses_an_incomplete_header(tmp_path, tiny_model):
+    with pytest.raises(ModelFileError, match="missing graph_hash, actions, labels"):
+        save_model(tmp_path / "m.pt", tiny_model, {"task": "x"})
+    with pytest.raises(ModelFileError, match="names 2 actions but the model has 4 outputs"):
+        save_model(tmp_path / "m.pt", tiny_model, {"task": "x", "graph_hash": "h", "actions": ["a", "b"], "labels": {}})

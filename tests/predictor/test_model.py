@@ -1,0 +1,185 @@
+"""The predictor's shapes, masks, boundary checks, loss, and that it can learn at all."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from predictor.errors import PredictorError, ShapeError
+from predictor.model import MultiTaskPredictor
+
+
+def _history(B=2, T=5):
+    return torch.randn(B, T, 6) * 0.02 + torch.tensor([0.0, 0.0, 0.8, 0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("mode", ["multi", "intention", "trajectory"])
+@pytest.mark.parametrize("output", ["velocity", "position"])
+def test_output_shapes_in_every_mode(tiny_config, mode, output, seed):
+    import dataclasses
+
+    model = MultiTaskPredictor(dataclasses.replace(tiny_config, mode=mode, output=output), 4)
+    history = _history()
+    out = model(history)
+    assert out.trajectory.shape == (2, 3, 3)
+    assert out.logits.shape == (2, 4) and out.probs.shape == (2, 4)
+    assert out.decoder_states.shape == (2, 3, 8)
+    assert torch.allclose(out.probs.sum(-1), torch.ones(2))
+    if mode == "intention":  # no decoder: the hold-still prediction
+        assert torch.equal(out.trajectory, history[:, -1:, :3].expand(2, 3, 3))
+    if mode == "trajectory":  # no classifier: uniform
+        assert torch.allclose(out.probs, torch.full((2, 4), 0.25))
+    assert ("decoder.weight_hh" in dict(model.named_parameters())) == (mode != "intention")
+    assert ("classifier.fc2.weight" in dict(model.named_parameters())) == (mode != "trajectory")
+
+
+def test_velocity_output_starts_from_the_last_observed_position(tiny_model):
+    history = _history()
+    with torch.no_grad():
+        tiny_model.decoder.out.weight.zero_()  # W^O = 0: no predicted motion
+    out = tiny_model(history)
+    assert torch.allclose(out.trajectory, history[:, -1:, :3].expand(2, 3, 3))
+
+
+def test_velocity_trajectory_is_the_integral_of_W_O_times_decoder_states(tiny_model):
+    history = _history()
+    out = tiny_model(history)
+    steps = out.decoder_states @ tiny_model.decoder.out.weight.T * tiny_model.input_std[3:]  # (B, H, 3)
+    assert torch.allclose(out.trajectory, history[:, -1:, :3] + steps.cumsum(1), atol=1e-6)
+
+
+def test_padded_frames_do_not_change_the_prediction(tiny_model):
+    history = _history()
+    mask = torch.tensor([[False, False, True, True, True], [True] * 5])
+    other = history.clone()
+    other[0, :2] = 123.0  # garbage in the padding
+    a, b = tiny_model(history, mask), tiny_model(other, mask)
+    assert torch.allclose(a.trajectory, b.trajectory) and torch.allclose(a.logits, b.logits)
+    # and the mask matters: without it, the garbage changes the output
+    assert not torch.allclose(tiny_model(other).logits, a.logits)
+
+
+def test_a_full_mask_equals_no_mask(tiny_model):
+    history = _history()
+    full = torch.ones(2, 5, dtype=torch.bool)
+    assert torch.allclose(tiny_model(history, full).trajectory, tiny_model(history).trajectory)
+
+
+@pytest.mark.parametrize("bad, message", [
+    (torch.zeros(2, 5, 7), r"history must be \(B, T, F=6\).*got \(2, 5, 7\)"),
+    (torch.zeros(5, 6), r"history must be \(B, T, F=6\).*got \(5, 6\)"),
+    (torch.zeros(2, 0, 6), r"got \(2, 0, 6\)"),
+    (torch.zeros(2, 5, 6, dtype=torch.int64), "history must be a floating-point tensor; got torch.int64"),
+    ([[0.0] * 6], "history must be a torch.Tensor"),
+])
+def test_bad_history_is_a_shape_error(tiny_model, bad, message):
+    with pytest.raises(ShapeError, match=message):
+        tiny_model(bad)
+
+
+@pytest.mark.parametrize("mask, message", [
+    (torch.ones(2, 4, dtype=torch.bool), r"mask must be a bool tensor \(B, T\) = \(2, 5\).*got \(2, 4\)"),
+    (torch.ones(2, 5), r"got \(2, 5\) torch.float32"),
+])
+def test_bad_mask_is_a_shape_error(tiny_model, mask, message):
+    with pytest.raises(ShapeError, match=message):
+        tiny_model(_history(), mask)
+
+
+def test_shape_error_is_a_predictor_error_and_a_value_error():
+    assert issubclass(ShapeError, PredictorError) and issubclass(ShapeError, ValueError)
+    assert PredictorError.exit_code == 2
+
+
+def test_bad_targets_are_shape_errors(tiny_model):
+    out = tiny_model(_history())
+    with pytest.raises(ShapeError, match=r"future must be \(B, H, 3\) = \(2, 3, 3\)"):
+        tiny_model.loss(out, torch.zeros(2, 4, 3), torch.zeros(2, dtype=torch.int64))
+    with pytest.raises(ShapeError, match="labels must be an int64 tensor"):
+        tiny_model.loss(out, torch.zeros(2, 3, 3), torch.zeros(2))
+
+
+def test_num_actions_is_checked(tiny_config):
+    with pytest.raises(ShapeError, match="num_actions must be an integer >= 2"):
+        MultiTaskPredictor(tiny_config, 1)
+
+
+@pytest.mark.parametrize("units", ["relative", "cm2"])
+def test_multi_task_loss_is_gamma_ce_plus_one_minus_gamma_l2_by_hand(tiny_config, units, seed):
+    import dataclasses
+
+    model = MultiTaskPredictor(dataclasses.replace(tiny_config, gamma=0.3, l2_units=units), 4)
+    with torch.no_grad():
+        model.loss_scale.fill_(0.02)
+    history = _history()
+    future = history[:, -1:, :3] + torch.randn(2, 3, 3) * 0.01
+    labels = torch.tensor([1, 3])
+    with torch.no_grad():
+        out = model(history)
+        terms = model.loss(out, future, labels)
+    # by hand: cross-entropy = mean of -log softmax at the label; L2 = mean over windows of mean over steps
+    ce = -(math.log(out.probs[0, 1].item()) + math.log(out.probs[1, 3].item())) / 2
+    sq = 0.0
+    for b in range(2):
+        sq += sum(float(((out.trajectory[b, t] - future[b, t]) ** 2).sum()) for t in range(3)) / 3
+    sq /= 2  # m^2
+    l2 = sq / 0.02 ** 2 if units == "relative" else sq * 1e4
+    assert terms.ce.item() == pytest.approx(ce, rel=1e-5)
+    assert terms.l2.item() == pytest.approx(l2, rel=1e-5)
+    assert terms.total.item() == pytest.approx(0.3 * ce + 0.7 * l2, rel=1e-5)
+
+
+def test_single_task_losses_are_ce_alone_and_l2_alone(tiny_config, seed):
+    import dataclasses
+
+    history, future, labels = _history(), torch.randn(2, 3, 3), torch.tensor([0, 2])
+    m_int = MultiTaskPredictor(dataclasses.replace(tiny_config, mode="intention"), 4)
+    out = m_int(history)
+    assert m_int.loss(out, future, labels).total.item() == pytest.approx(F.cross_entropy(out.logits, labels).item())
+    m_traj = MultiTaskPredictor(dataclasses.replace(tiny_config, mode="trajectory"), 4)
+    terms = m_traj.loss(m_traj(history), future, labels)
+    assert terms.total.item() == pytest.approx(terms.l2.item())
+
+
+def test_fit_normalisation_ignores_padding(tiny_model):
+    history = _history(B=3)
+    mask = torch.ones(3, 5, dtype=torch.bool)
+    mask[0, :2] = False
+    history[0, :2] = 1000.0
+    future = history[:, -1:, :3] + 0.01
+    tiny_model.fit_normalisation(history, future, mask)
+    real = history[mask]
+    assert torch.allclose(tiny_model.input_mean, real.mean(0))
+    assert torch.allclose(tiny_model.input_std, real.std(0))
+    assert tiny_model.loss_scale.item() == pytest.approx(math.sqrt(3 * 0.01 ** 2), rel=1e-4)
+
+
+@pytest.mark.parametrize("mode", ["multi", "intention", "trajectory"])
+def test_a_tiny_model_overfits_a_tiny_dataset(tiny_config, mode, seed):
+    import dataclasses
+
+    model = MultiTaskPredictor(dataclasses.replace(tiny_config, mode=mode, hidden=16), 4)
+    gen = torch.Generator().manual_seed(0)
+    history = torch.zeros(8, 5, 6)
+    future = torch.zeros(8, 3, 3)
+    for i in range(8):  # eight straight motions in different directions, label = direction class
+        direction = torch.tensor([math.cos(i * 0.8), math.sin(i * 0.8), 0.3]) * 0.01
+        start = torch.randn(3, generator=gen) * 0.02
+        pos = start + direction * torch.arange(8).unsqueeze(1)  # (8, 3)
+        history[i, :, :3] = pos[:5]
+        history[i, 1:, 3:] = pos[1:5] - pos[:4]
+        future[i] = pos[5:]
+    labels = torch.arange(8) % 4
+    model.fit_normalisation(history, future)
+    opt = torch.optim.Adam(model.parameters(), lr=0.01)
+    first = None
+    for _ in range(150):  # seeds 0-2 reach 18x to 10000x within 150 steps
+        terms = model.loss(model(history), future, labels)
+        first = terms.total.item() if first is None else first
+        opt.zero_grad()
+        terms.total.backward()
+        opt.step()
+    assert terms.total.item() < first / 10, (first, terms.total.item())

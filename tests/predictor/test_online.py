@@ -1,0 +1,103 @@
+"""The online pipeline: the same numbers as the offline stream, graph decoding, whole-task scores."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import taskgraph as tg
+from envs.synthetic import synthesize_episodes
+from predictor.config import PredictorConfig
+from predictor.errors import DataError
+from predictor.model import MultiTaskPredictor
+from predictor.online import OnlinePipeline, action_frames, completed_sets
+from predictor.whole_task import switch_latency, whole_task_metrics
+
+
+@pytest.fixture
+def tiny_model(card_graph, seed):
+    import torch
+
+    model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8), len(card_graph.actions))
+    model.eval()
+    with torch.no_grad():  # a trained model is not needed to compare two streams; random weights differ from 0
+        for p in model.parameters():
+            p.normal_(0, 0.3)
+    return model
+
+
+@pytest.fixture
+def episode(card_graph):
+    return synthesize_episodes(card_graph, subject="lefty", episodes=1, seed=3)[0]
+
+
+def short(episode, frames=120):
+    from envs.episode import Episode
+
+    return Episode(episode.positions[:frames], episode.labels[:frames], episode.valid[:frames],
+                   episode.timestamps[:frames], subject=episode.subject, kind="task")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method,options", [("none", {}), ("nrls", {"block": "neuron"}), ("rls", {})])
+def test_pipeline_errors_equal_the_offline_stream(card_graph, tiny_model, episode, method, options):
+    from predictor.adapt.stream import run_stream
+
+    ep = short(episode)
+    offline = run_stream(tiny_model, [ep], card_graph, method, k=2, **options)
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt=method, k=2, adapt_options=options)
+    trace = pipe.run_episode(ep)
+    online = trace.error_cm2[np.isfinite(trace.error_cm2)]
+    # A prediction made at frame t is scored at t + H; the offline stream lists it at t.
+    assert len(online) == offline.samples
+    np.testing.assert_allclose(online, offline.sq_error_cm2, rtol=1e-4)
+
+
+def test_pipeline_never_scores_before_the_future_is_seen(card_graph, tiny_model, episode):
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    outs = [pipe.step(p) for p in episode.positions[:40, 0]]
+    first = next(o.frame for o in outs if o.trajectory is not None)
+    scored = [o.frame for o in outs if o.error_cm2 is not None]
+    assert first == tiny_model.config.min_history - 1
+    assert scored[0] == first + tiny_model.config.horizon
+
+
+def test_bad_frames_are_refused(card_graph, tiny_model):
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    with pytest.raises(DataError, match=r"one wrist position \(3,\) in metres; got shape \(2,\)"):
+        pipe.step([0.0, 1.0])
+    out = pipe.step([np.nan, 0.0, 0.0])  # a lost frame: no prediction, no crash
+    assert out.trajectory is None
+    with pytest.raises(DataError, match="k must be an integer in 1..10"):
+        OnlinePipeline(tiny_model, card_graph, k=11)
+
+
+def test_completed_sets_follow_the_decoder_rule(small_graph):
+    from envs.episode import Episode
+
+    labels = np.array([0, 0, 3, 2, 2, 1, 1, 2])  # a, back, c (off-graph: b missing), b, c
+    ep = Episode(np.zeros((8, 3)), labels, np.ones(8, bool), np.arange(8) / 20)
+    sets = completed_sets(small_graph, ep)
+    assert sets[0] == frozenset() and sets[2] == {"a"} and sets[5] == {"a"} and sets[7] == {"a", "b"}
+
+
+def test_switch_latency_and_metrics_on_a_hand_made_trace(card_graph):
+    truth = np.array([0, 0, 0, 0, 11, 11, 11, 1, 1, 1])
+    decoded = np.array([0, 0, 0, 0, 0, 11, 11, 1, 1, 1])
+    assert switch_latency(truth, decoded) == ([1, 0], 0)
+    assert switch_latency(truth, np.zeros(10, int)) == ([], 2)
+
+
+def test_action_frames(card_graph, episode):
+    frames = action_frames([episode], card_graph)
+    assert frames.shape == (12,) and np.all(frames > 0)
+    with pytest.raises(DataError, match="no action segments"):
+        action_frames([], card_graph)
+
+
+def test_whole_task_metrics_keys(card_graph, tiny_model, episode):
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    m = whole_task_metrics([pipe.run_episode(short(episode, 200))], card_graph)
+    assert set(m["intention_accuracy"]) == {"raw", "masked", "filtered"}
+    assert 0 <= m["progress_mae_actions"] <= 11 and m["frames"] == 200
+    assert m["switch_latency_frames"] == m["switch_latency_by_output"]["filtered"]

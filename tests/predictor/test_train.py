@@ -1,0 +1,120 @@
+"""Training as a function: seeded, normalised on the training split only, early stopping, evaluation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from predictor.config import PredictorConfig, TrainConfig
+from predictor.errors import DataError, ShapeError
+from predictor.train import train_model
+
+TINY = PredictorConfig(n_history=8, horizon=4, hidden=8, classifier_hidden=8, min_history=4)
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    import taskgraph as tg
+    from envs.synthetic import synthesize_episodes
+
+    from ..conftest import CARD_TASK
+
+    graph = tg.load(CARD_TASK)
+    return graph, synthesize_episodes(graph, subject="steady", episodes=3, seed=0)
+
+
+def test_training_is_seeded_and_records_each_epoch(episodes):
+    graph, eps = episodes
+    cfg = TrainConfig(epochs=2, batch_size=256, seed=3)
+    a = train_model(eps, graph, TINY, cfg, quiet=True)
+    b = train_model(eps, graph, TINY, cfg, quiet=True)
+    for (name, x), (_, y) in zip(a.model.state_dict().items(), b.model.state_dict().items()):
+        assert torch.equal(x, y), name
+    assert [r["epoch"] for r in a.history] == [1, 2]
+    assert set(a.history[0]) >= {"loss", "val_loss", "val_acc", "val_mse_cm2", "lr"}
+    assert a.valid_indices and a.train_episodes + a.valid_episodes == 3
+    assert 1 <= a.best_epoch <= 2 and not a.model.training
+
+
+def test_normalisation_comes_from_the_training_split_only(episodes):
+    from predictor.data import make_windows
+
+    graph, eps = episodes
+    result = train_model(eps[:2], graph, TINY, TrainConfig(epochs=1), valid_episodes=eps[2:], quiet=True)
+    w = make_windows(eps[:2], graph, 8, 4, min_history=4)
+    real = w.history[w.mask]  # (M, 6)
+    np.testing.assert_allclose(result.model.input_mean.numpy(), real.mean(0), rtol=1e-4, atol=1e-7)
+    w_all = make_windows(eps, graph, 8, 4, min_history=4)
+    assert not np.allclose(result.model.input_mean.numpy(), w_all.history[w_all.mask].mean(0), rtol=1e-4, atol=1e-7)
+
+
+def test_early_stopping_and_the_time_limit(episodes):
+    graph, eps = episodes
+    result = train_model(eps, graph, TINY, TrainConfig(epochs=50, patience=1, lr=0.5), quiet=True)
+    assert result.stopped == "early" and len(result.history) < 50
+    result = train_model(eps, graph, TINY, TrainConfig(epochs=50, max_seconds=1e-9), quiet=True)
+    assert result.stopped == "time" and len(result.history) == 1
+
+
+def test_augmented_training_runs(episodes):
+    from predictor.config import AugmentConfig
+
+    graph, eps = episodes
+    aug = AugmentConfig(enabled=True, arc_rotate_deg=90, arc_scale=0.2, valid=True)
+    result = train_model(eps, graph, TINY, TrainConfig(epochs=1, augment=aug), quiet=True)
+    assert result.valid_windows > 0 and np.isfinite(result.history[0]["loss"])
+
+
+def test_training_without_usable_episodes_is_a_data_error(episodes):
+    graph, eps = episodes
+    with pytest.raises(DataError, match="no training episodes"):
+        train_model([], graph, TINY)
+    short = [ep for ep in eps]
+    from envs.episode import Episode
+
+    tiny = [Episode(e.positions[:5], e.labels[:5], e.valid[:5], e.timestamps[:5]) for e in short]
+    with pytest.raises(DataError, match=r"the training episodes give no windows: each needs at least min_history \+ horizon = 8 frames"):
+        train_model(tiny, graph, TINY, valid_episodes=eps)
+
+
+def test_evaluate_model_reports_the_paper_s_metrics(episodes):
+    from predictor.evaluate import evaluate_model, format_report
+    from predictor.metrics import mse_cm2
+    from predictor.train import predict_windows
+
+    graph, eps = episodes
+    model = train_model(eps[:2], graph, TINY, TrainConfig(epochs=1), valid_episodes=eps[2:], quiet=True).model
+    result = evaluate_model(model, eps[2:], graph, keep_predictions=True)
+    w = result["_predictions"]["windows"]
+    probs, traj = predict_windows(model, w)
+    assert result["windows"] == len(w)
+    assert result["accuracy"] == pytest.approx(float((probs.argmax(1) == w.labels).mean()))
+    assert result["mse_cm2"] == pytest.approx(mse_cm2(traj, w.future), rel=1e-5)
+    assert np.mean(result["mse_cm2_by_step"]) == pytest.approx(result["mse_cm2"], rel=1e-5)
+    assert sum(r["windows"] for r in result["per_action"].values()) == len(w)
+    assert np.asarray(result["confusion"]).sum() == len(w)
+    assert "intention accuracy" in format_report(result)
+
+
+def test_evaluate_model_refuses_another_task_s_model(episodes, small_graph):
+    from predictor.evaluate import evaluate_model
+    from predictor.model import MultiTaskPredictor
+
+    graph, eps = episodes
+    with pytest.raises(ShapeError, match="predicts 4 actions but task 'card_making' has 12"):
+        evaluate_model(MultiTaskPredictor(TINY, 4), eps, graph)
+
+
+def test_plots_are_written(tmp_path, episodes):
+    from predictor.evaluate import evaluate_model, plot_confusion, plot_paths
+    from predictor.train import plot_training_curve
+
+    graph, eps = episodes
+    fit = train_model(eps[:2], graph, TINY, TrainConfig(epochs=2), valid_episodes=eps[2:], quiet=True)
+    result = evaluate_model(fit.model, eps[2:], graph, keep_predictions=True)
+    plot_confusion(result, tmp_path / "c.png")
+    plot_paths(result, tmp_path / "p.png", count=3)
+    plot_training_curve(fit.history, tmp_path / "t.png")
+    for name in ("c.png", "p.png", "t.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
