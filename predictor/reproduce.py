@@ -47,7 +47,7 @@ def _import_splits(path):
 
 
 def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, train=None, quiet: bool = False,
-                     log=None) -> dict:
+                     log=None, table2: bool = True, exact: bool = False) -> dict:
     """Train the three models of Table 1 for each seed and evaluate them.
 
     Parameters
@@ -86,6 +86,7 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
     evaluated_on = "test" if test_eps else "valid"
     eval_eps = test_eps if test_eps else valid_eps
     runs = []
+    adapted_model = None
     for seed in range(seeds):
         for row, (mode, metrics) in MODELS.items():
             cfg = dataclasses.replace(config, mode=mode)
@@ -99,15 +100,19 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
             run.update({m: scores[m] for m in metrics})
             run.update({f"full_history_{m}": full[m] for m in metrics})
             runs.append(run)
+            if mode == "multi" and seed == 0:
+                adapted_model = fit.model
             if log is not None:
                 shown = ", ".join(f"{m} {scores[m]:.4f}" for m in metrics)
                 log(f"seed {seed} {row}: {shown} ({fit.seconds:.1f} s, {len(fit.history)} epochs, "
                     f"best {fit.best_epoch})")
+    table2_rows = reproduce_table2(adapted_model, eval_eps, graph, exact=exact, log=log) if table2 else None
     table, spread = _summarise(runs, "")
     table_full, spread_full = _summarise(runs, "full_history_")
     return {
         "table1": table,
         "spread": spread,
+        **({"table2": table2_rows, "paper_table2": PAPER_TABLE2} if table2_rows else {}),
         "table1_full_history": table_full,
         "spread_full_history": spread_full,
         "windows": {"padded": runs[0]["windows"], "full_history": runs[0]["full_history_windows"],
@@ -120,6 +125,43 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
         "config": {"model": dataclasses.asdict(config), "train": dataclasses.asdict(train)},
         "runs": runs,
     }
+
+
+#: The paper's Table 2 (actor B, NRLS-PAA on the encoder's hidden weights).
+PAPER_TABLE2 = {"none": {"accuracy": 0.930, "mse_cm2": 5.508}, "k1": {"accuracy": 0.938, "mse_cm2": 4.919},
+                "k2": {"accuracy": 0.938, "mse_cm2": 4.488}, "k5": {"accuracy": 0.946, "mse_cm2": 3.964}}
+
+
+def reproduce_table2(model, episodes, graph, *, exact: bool = False, log=None) -> dict:
+    """No adaptation and 1-, 2-, 5-step NRLS-PAA on the evaluation person's clips, streamed in order.
+
+    The fast default uses neuron-decoupled P; ``exact`` uses the dense P of Algorithm 1.
+    """
+    from .adapt.stream import run_stream
+
+    block = "dense" if exact else "neuron"
+    base = run_stream(model, episodes, graph, "none", k=1)
+    rows = {"none": {"accuracy": base.accuracy, "mse_cm2": base.mse_cm2, "ms_per_sample": base.ms_per_sample,
+                     "method": "none", "block": None}}
+    for k in (1, 2, 5):
+        res = run_stream(model, episodes, graph, "nrls", k=k, block=block)
+        rows[f"k{k}"] = {"accuracy": res.accuracy, "mse_cm2": res.mse_cm2, "ms_per_sample": res.ms_per_sample,
+                         "method": "nrls", "block": block, "skipped": res.skipped,
+                         "mse_change": res.mse_cm2 / base.mse_cm2 - 1.0}
+        if log is not None:
+            log(f"table 2, NRLS-PAA k={k} ({block}): accuracy {res.accuracy:.4f}, MSE {res.mse_cm2:.3f} cm^2")
+    return rows
+
+
+def format_table2(rows: dict) -> str:
+    names = {"none": "No adaptation", "k1": "1-step NRLS-PAA", "k2": "2-step NRLS-PAA", "k5": "5-step NRLS-PAA"}
+    head = f"{'Table 2':<18} | {'Accuracy':>8} {'paper':>6} | {'MSE (cm^2)':>10} {'paper':>6} | {'ms/sample':>9}"
+    out = [head, "-" * len(head)]
+    for key, row in rows.items():
+        paper = PAPER_TABLE2[key]
+        out.append(f"{names[key]:<18} | {row['accuracy']:>8.3f} {paper['accuracy']:>6.3f} | {row['mse_cm2']:>10.3f} "
+                   f"{paper['mse_cm2']:>6.3f} | {row['ms_per_sample']:>9.2f}")
+    return "\n".join(out)
 
 
 def _summarise(runs: list[dict], prefix: str) -> tuple[dict, dict]:

@@ -13,17 +13,21 @@ import json
 import sys
 from pathlib import Path
 
-HELP = "run a performance benchmark (adapt: the NRLS-PAA update)"
+HELP = "run a performance benchmark (adapt: the NRLS-PAA update; online: the whole per-frame step)"
 DESCRIPTION = (
     "Run one of the project's benchmarks and print its table (or JSON with --json).\n"
     "  adapt   ms per sample of an NRLS-PAA update (Jacobian + gain + P update) for W^O (192 parameters)\n"
     "          and the encoder's W_hh (12288), k = 1, 2, 5, dense and decoupled P, 1 and 2 threads, the\n"
-    "          memory of P, and a plain reference implementation timed in the same run (~3 min)."
+    "          memory of P, and a plain reference implementation timed in the same run (~3 min).\n"
+    "  online  ms per frame of the full online step (prediction + NRLS-PAA + graph decoding + tracking)\n"
+    "          on a synthetic whole-task stream, 1 and 2 threads (target >= 100 frames per second)."
 )
 EXAMPLES = [
     "aog bench adapt",
     "aog bench adapt --json > adapt.json",
     "aog bench adapt --sizes 192 --threads 1 --quick",
+    "aog bench online",
+    "aog bench online --threads 1 --frames 300 --json",
 ]
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -81,10 +85,28 @@ def _run_adapt(module, args) -> dict:
                             log=log)
 
 
+def _add_online(parser) -> None:
+    parser.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")
+    parser.add_argument("--frames", type=int, default=600, help="timed frames per setting (default 600)")
+    parser.add_argument("--threads", default="1,2", help="torch thread counts, default 1,2")
+    parser.add_argument("--block", default="neuron", choices=("dense", "tensor", "neuron", "unit", "gate"),
+                        help="NRLS-PAA covariance blocks (default neuron)")
+    parser.add_argument("--steps", type=int, default=5, help="k (default 5)")
+
+
+def _run_online(module, args) -> dict:
+    if args.frames < 1 or not 1 <= args.steps <= 10:
+        raise BenchError(f"aog bench: error: --frames must be >= 1 and --steps in 1..10; got {args.frames}, {args.steps}")
+    return module.run_bench(frames=args.frames, threads=_int_list(args.threads, "--threads"), block=args.block,
+                            k=args.steps)
+
+
 #: subcommand -> (module in bench/, help, add-arguments function, run function)
 BENCHMARKS = {
     "adapt": ("adapt_bench", "NRLS-PAA update speed: 192 and 12288 parameters, k = 1, 2, 5, dense and decoupled",
               _add_adapt, _run_adapt),
+    "online": ("online_bench", "the full online step per frame: prediction + NRLS-PAA (k=5, decoupled) + graph "
+               "decoding + tracking", _add_online, _run_online),
 }
 
 

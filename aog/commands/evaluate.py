@@ -14,6 +14,8 @@ EXAMPLES = [
     "aog evaluate card.pt --demos demos/card_test",
     "aog evaluate card.pt --demos demos/card_test --json card_test.json",
     "aog evaluate card.pt --demos demos/card_test --plots eval/ --quiet",
+    "aog evaluate card.pt --demos demos/lefty --adapt nrls --steps 1,2,5 --block neuron --json adapt.json",
+    "aog evaluate card.pt --demos demos/lefty --adapt rls,sgd,adam,nrls --steps 5",
 ]
 
 
@@ -26,6 +28,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--min-history", dest="min_history", type=int,
                         help="real frames a window needs (default: the model's)")
     parser.add_argument("--quiet", action="store_true", help="print nothing but the results")
+    group = parser.add_argument_group("online adaptation (streams the episodes in order: predict, score, update)")
+    group.add_argument("--adapt", metavar="METHODS", help="comma list of nrls, rls, sgd, adam, none: one row per "
+                       "method and k, each beside no adaptation on the same stream")
+    group.add_argument("--steps", default="5", metavar="K,K", help="k-step adaptation, e.g. 1,2,5 (default 5)")
+    group.add_argument("--params", metavar="PATTERN", help="weights adapted by nrls/sgd/adam (default encoder.weight_hh)")
+    group.add_argument("--block", default="neuron", choices=("dense", "tensor", "neuron", "unit", "gate"),
+                       help="NRLS-PAA covariance blocks (default neuron, real time; dense is exact)")
 
 
 def plot_names(args, model_path, demos_path):
@@ -46,6 +55,8 @@ def run(args) -> int:
     from predictor.io import load_model, read_header
     from taskgraph.atomic import write_text
 
+    if args.adapt:
+        return run_adaptation(args)
     header = read_header(args.model)
     graph = tg.parse(header["graph_text"], f"{args.model}#graph")
     model, header = load_model(args.model, graph)
@@ -69,3 +80,99 @@ def run(args) -> int:
     if not args.quiet:
         print(f"wrote {', '.join(written + ([args.json] if args.json else []))}", file=sys.stderr)
     return 0
+
+
+def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", params=None, progress=False):
+    """One row per (method, k) on the same stream, each with its change against no adaptation."""
+    from predictor.adapt.stream import run_stream
+
+    baseline = run_stream(model, episodes, graph, "none", k=1)
+    rows = [dict(baseline.summary(), method="none", k=None, block=None)]
+    streams = {"none": baseline}
+    for method in methods:
+        if method == "none":
+            continue
+        for k in steps:
+            options = {}
+            if method == "nrls":
+                options["block"] = block
+            if params and method in ("nrls", "sgd", "adam"):
+                options["params"] = params
+            result = run_stream(model, episodes, graph, method, k=k, progress=progress, **options)
+            rows.append(dict(result.summary(baseline), method=method, k=k, block=options.get("block")))
+            streams[f"{method} k={k}"] = result
+    return rows, streams
+
+
+def run_adaptation(args) -> int:
+    import json
+    from pathlib import Path
+
+    import taskgraph as tg
+    from envs.dataset import load_dataset
+    from predictor.adapt.base import ADAPTORS
+    from predictor.io import load_model, read_header
+    from taskgraph.atomic import write_text
+
+    methods = [m.strip() for m in args.adapt.split(",") if m.strip()]
+    bad = [m for m in methods if m not in ADAPTORS]
+    try:
+        steps = [int(k) for k in args.steps.split(",") if k.strip()]
+    except ValueError:
+        steps = []
+    if bad or not methods or not steps or min(steps) < 1:
+        raise tg.TaskGraphError(f"aog evaluate: error: --adapt takes a comma list of {', '.join(ADAPTORS)} and "
+                                f"--steps a comma list of integers >= 1; got --adapt {args.adapt!r} --steps {args.steps!r}")
+    header = read_header(args.model)
+    graph = tg.parse(header["graph_text"], f"{args.model}#graph")
+    model, header = load_model(args.model, graph)
+    dataset = load_dataset(args.demos, graph)
+    rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, steps, block=args.block,
+                                    params=args.params, progress=not args.quiet)
+    print(format_rows(rows))
+    folder = Path(args.plots) if args.plots else Path(args.model).parent
+    plot = folder / f"{Path(args.model).stem}-{Path(args.demos).resolve().name}.adapt.png"
+    plot_stream_errors(streams, plot, title=f"{graph.name} on {args.demos}")
+    if args.json:
+        write_text(args.json, json.dumps({"model": str(args.model), "demos": str(args.demos), "rows": rows,
+                                          "plot": str(plot)}, indent=2, default=float) + "\n")
+    if not args.quiet:
+        print(f"wrote {plot}" + (f", {args.json}" if args.json else ""))
+    return 0
+
+
+def format_rows(rows) -> str:
+    head = (f"{'method':<8}{'k':>3} {'block':<7}{'accuracy':>9}{'MSE cm^2':>10}{'vs none':>9}{'skipped':>8}"
+            f"{'ms/sample':>10}")
+    out = [head, "-" * len(head)]
+    for r in rows:
+        change = "-" if r.get("mse_change") is None else f"{100 * r['mse_change']:+.1f}%"
+        accuracy = "-" if r.get("accuracy") is None else f"{r['accuracy']:.3f}"
+        out.append(f"{r['method']:<8}{'-' if r['k'] is None else r['k']:>3} {r['block'] or '-':<7}{accuracy:>9}"
+                   f"{r['mse_cm2']:>10.3f}{change:>9}{r.get('skipped', 0):>8}{r.get('ms_per_sample', 0.0):>10.2f}")
+    return "\n".join(out)
+
+
+def plot_stream_errors(streams: dict, path, title: str = "") -> None:
+    """Running MSE over the stream for each setting (error over time with and without adaptation)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from taskgraph.atomic import atomic_path
+
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    for name, result in streams.items():
+        running = result.running_mse(100)
+        ax.plot(running, label=f"{name} ({result.mse_cm2:.2f} cm$^2$)", lw=2 if name == "none" else 1.2,
+                color="black" if name == "none" else None)
+    ax.set_xlabel("scored window (the stream in order)")
+    ax.set_ylabel("running MSE (cm$^2$, 100 windows)")
+    ax.set_yscale("log")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)

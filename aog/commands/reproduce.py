@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-HELP = "reproduce the paper's Table 1 on the public Kinect dataset file (trains three models)"
+HELP = "reproduce the paper's Tables 1 and 2 on the public Kinect dataset file (trains three models, adapts one)"
 DESCRIPTION = (
     "Import the public dataset (a joblib pickle, through the same importer as 'aog record\n"
     "--from-kinect'; loading a pickle can run code, so only use files you trust), train the\n"
     "single-task intention model, the single-task trajectory model and the multi-task model on\n"
     "'train' with early stopping on 'valid', and evaluate them on 'test' (actor B) when the file\n"
-    "has it, otherwise on 'valid' (it says so). Prints Table 1 beside the paper's numbers."
+    "has it, otherwise on 'valid' (it says so). Prints Table 1 beside the paper's numbers, then Table 2:\n"
+    "the multi-task model streamed over the evaluation clips without adaptation and with 1-, 2- and\n"
+    "5-step NRLS-PAA (neuron-decoupled P by default; --exact for the dense P)."
 )
 EXAMPLES = [
     "aog reproduce --data ../shared/data/human_kinect_actorA.pkl",
@@ -26,6 +28,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--epochs", type=int, help="at most this many epochs per model")
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars or per-model lines")
+    parser.add_argument("--exact", action="store_true", help="Table 2 with the dense P of Algorithm 1 (slow) "
+                        "instead of the real-time neuron-decoupled P")
+    parser.add_argument("--no-table2", action="store_true", help="skip Table 2 (online adaptation)")
 
 
 def run(args) -> int:
@@ -35,7 +40,7 @@ def run(args) -> int:
 
     import taskgraph as tg
     from predictor.config import PredictorConfig, TrainConfig, load_config
-    from predictor.reproduce import default_task_path, format_table1, reproduce_table1
+    from predictor.reproduce import default_task_path, format_table1, format_table2, reproduce_table1
     from taskgraph.atomic import write_text
 
     graph = tg.load(args.task or default_task_path())
@@ -46,12 +51,15 @@ def run(args) -> int:
         train = dataclasses.replace(train, threads=args.threads)
     log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     result = reproduce_table1(args.data, graph=graph, seeds=args.seeds, config=config, train=train,
-                              quiet=args.quiet, log=log)
+                              quiet=args.quiet, log=log, table2=not args.no_table2, exact=args.exact)
     text = json.dumps(result, indent=2)
     if args.json == "-":
         print(text)
         return 0
     print(format_table1(result))
+    if result.get("table2"):
+        print()
+        print(format_table2(result["table2"]))
     if args.json:
         write_text(args.json, text + "\n")
     return 0

@@ -171,8 +171,42 @@ def test_reproduce_end_to_end_on_a_small_kinect_file(tmp_path, capsys, with_test
     assert ("(actor B, a new person)" in out) == with_test
     if not with_test:
         assert "no test split" in out
+    table2 = result["table2"]
+    assert set(table2) == {"none", "k1", "k2", "k5"}
+    for key in table2:
+        assert set(table2[key]) >= {"accuracy", "mse_cm2", "ms_per_sample", "method", "block"}
+    assert table2["k5"]["method"] == "nrls" and table2["k5"]["block"] == "neuron"
+    assert "5-step NRLS-PAA" in out and "3.964" in out  # Table 2 beside the paper's numbers
 
 
 def test_reproduce_on_a_missing_file_exits_2(tmp_path, capsys):
     code, _, err = run(capsys, "reproduce", "--data", tmp_path / "nope.pkl")
     assert code == 2 and "no such file" in err
+
+
+def test_evaluate_adapt_rows_and_refusals(tmp_path, capsys):
+    import taskgraph as tg
+    from envs.dataset import open_writer
+    from envs.synthetic import synthesize_episodes
+    from predictor.config import PredictorConfig
+    from predictor.io import model_header, save_model
+    from predictor.model import MultiTaskPredictor
+
+    graph = tg.load(CARD_TASK)
+    model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8), len(graph.actions)).eval()
+    save_model(tmp_path / "m.pt", model, model_header(graph, model))
+    ep = synthesize_episodes(graph, subject="lefty", episodes=1, seed=0)[0]
+    from envs.episode import Episode
+
+    with open_writer(tmp_path / "demos", graph) as writer:
+        writer.append(Episode(ep.positions[:80], ep.labels[:80], ep.valid[:80], ep.timestamps[:80], kind="task"))
+    out_json = tmp_path / "adapt.json"
+    code, out, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "rls,sgd",
+                         "--steps", "1,2", "--json", out_json, "--quiet")
+    assert code == 0, err
+    rows = json.loads(out_json.read_text())["rows"]
+    assert [(r["method"], r["k"]) for r in rows] == [("none", None), ("rls", 1), ("rls", 2), ("sgd", 1), ("sgd", 2)]
+    assert all("mse_change" in r for r in rows[1:]) and "vs none" in out
+    assert (tmp_path / "m-demos.adapt.png").stat().st_size > 1000
+    code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "magic")
+    assert code == 2 and "--adapt takes a comma list of" in err
