@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from taskgraph.atomic import save_figure
+
 from .errors import DataError, ShapeError
 
 __all__ = ["evaluate_model", "format_report", "plot_confusion", "plot_paths", "public_result"]
@@ -110,13 +112,6 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path) -> None:
-    from taskgraph.atomic import atomic_path
-
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-
-
 def plot_confusion(result: dict, path, title: str = "") -> None:
     """Row-normalised confusion matrix (true action down, predicted across) with counts, as a PNG."""
     plt = _pyplot()
@@ -140,8 +135,7 @@ def plot_confusion(result: dict, path, title: str = "") -> None:
     ax.set_title(title or (f"accuracy {acc:.3f}" if acc is not None else "confusion"))
     fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="share of the true action's windows")
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_paths(result: dict, path, count: int = 6, seed: int = 0) -> None:
@@ -181,5 +175,4 @@ def plot_paths(result: dict, path, count: int = 6, seed: int = 0) -> None:
                 ax.set_title(f"true {names[int(labels[i])]}\npred {guess_name}\n{err:.2f} cm$^2$", fontsize=8)
     axes[0, 0].legend(fontsize=7, loc="best")
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    save_figure(fig, path)

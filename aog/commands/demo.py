@@ -163,7 +163,7 @@ def plot_adaptation_error(runs: dict, path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from taskgraph.atomic import atomic_path
+    from taskgraph.atomic import save_figure
 
     fig, ax = plt.subplots(figsize=(9, 3.5))
     colours = {"none": "tab:red", "nrls": "tab:blue"}
@@ -181,6 +181,4 @@ def plot_adaptation_error(runs: dict, path) -> None:
     ax.legend()
     ax.set_title("trajectory error on the new person")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
+    save_figure(fig, path)

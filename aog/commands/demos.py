@@ -62,7 +62,6 @@ def plot_dataset(dataset, path, *, joint: int = 0) -> None:
     Three panels: a 3D view and the x-y and x-z projections, equal scales, metres. Each label
     segment is drawn in its action's colour; frames marked invalid break the line.
     """
-    from pathlib import Path
 
     import matplotlib
 
@@ -72,7 +71,7 @@ def plot_dataset(dataset, path, *, joint: int = 0) -> None:
     from matplotlib.collections import LineCollection
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
-    from taskgraph.atomic import atomic_path
+    from taskgraph.atomic import save_figure
 
     names = {v: k for k, v in dataset.labels.items()}
     order = sorted(names)
@@ -124,10 +123,7 @@ def plot_dataset(dataset, path, *, joint: int = 0) -> None:
     if handles:
         fig.legend(handles=[handles[k] for k in sorted(handles)], loc="outside right center", title="action",
                    fontsize=8)
-    suffix = Path(path).suffix.lower().lstrip(".")
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=suffix, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def run(args) -> int:

@@ -160,7 +160,7 @@ def plot_stream_errors(streams: dict, path, title: str = "") -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from taskgraph.atomic import atomic_path
+    from taskgraph.atomic import save_figure
 
     fig, ax = plt.subplots(figsize=(9, 3.8))
     for name, result in streams.items():
@@ -173,6 +173,4 @@ def plot_stream_errors(streams: dict, path, title: str = "") -> None:
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
+    save_figure(fig, path)

@@ -184,7 +184,7 @@ def plot_timeline(trace, baseline, graph, path, title="") -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from taskgraph.atomic import atomic_path
+    from taskgraph.atomic import save_figure
 
     frames = np.arange(len(trace.truth))
     fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True, gridspec_kw={"height_ratios": [3, 1.5, 1.5]})
@@ -222,6 +222,4 @@ def plot_timeline(trace, baseline, graph, path, title="") -> None:
     ax.set_yscale("log")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
-    plt.close(fig)
+    save_figure(fig, path)
