@@ -156,7 +156,7 @@ def _live(pipe, episodes, graph, speed):
         subtasks = set(pipe.tracker.subtasks_satisfied())
         checklist = "  ".join(f"[{'x' if s in subtasks else ' '}] {graph.node(s).description or s}"
                               for s in graph.subtasks)
-        table.add_row("subtasks", checklist)
+        table.add_row("subtasks", Text(checklist))  # Text: "[x]" is not markup
         recent = np.mean(errors[-20:]) if errors else float("nan")
         table.add_row("recent error", f"{recent:.2f} cm^2 (last 20 scored predictions)")
         return Group(table, Text(f"progress {100 * out.progress:5.1f}%"),
