@@ -140,23 +140,20 @@ class OnlinePipeline:
             self.adaptor.reset()
 
     # ------------------------------------------------------------------ one frame
-    def _local(self, t: int) -> tuple[np.ndarray, int]:
-        """The buffered positions in time order and the index of frame ``t`` in them."""
+    def _ordered(self) -> tuple[np.ndarray, np.ndarray]:
+        """The buffered positions (L, 3) and validity (L,) in time order; the last row is the newest frame."""
         keep = self._pos.shape[0]
-        start = max(0, self._t - keep + 1)
-        frames = np.arange(start, self._t + 1)
-        return self._pos[frames % keep], t - start
+        frames = np.arange(max(0, self._t - keep + 1), self._t + 1) % keep
+        return self._pos[frames], self._ok[frames]
 
-    def _window(self, t: int):
-        """History (n, 6) and mask (n,) ending at frame ``t``, or None without enough valid frames."""
+    def _window(self, local: np.ndarray, ok: np.ndarray, j: int):
+        """History (n, 6) and mask (n,) ending at row ``j`` of the buffer, or None without enough valid frames."""
         from .data import history_window
 
-        keep = self._pos.shape[0]
-        frames = np.arange(max(0, t - self.n + 1), t + 1)
-        if not self._ok[frames % keep].all() or len(frames) < self.min_history:
+        first = max(0, j - self.n + 1)  # the buffer starts at the stream's start until it is full
+        if not ok[first : j + 1].all() or j + 1 - first < self.min_history:
             return None
-        local, i = self._local(t)
-        return history_window(local, i, self.n)
+        return history_window(local, j, self.n)
 
     def step(self, position, valid: bool = True) -> FrameOutput:
         """Consume the wrist position (3,) in metres of the next frame."""
@@ -171,23 +168,21 @@ class OnlinePipeline:
         keep = self._pos.shape[0]
         self._pos[t % keep] = position if valid else self._pos[(t - 1) % keep]
         self._ok[t % keep] = valid
+        local, ok = self._ordered()  # gathered once: nothing below changes the buffer
+        i = len(local) - 1  # the row of frame t
 
         # 1. score the prediction whose future is now complete
         error = None
         made = t - self.horizon
         if made in self._predictions:
-            local, i = self._local(t)
-            future_ok = self._ok[np.arange(made + 1, t + 1) % keep].all()
-            if future_ok:
-                truth = local[i - self.horizon + 1 : i + 1]  # (H, 3)
-                diff = self._predictions.pop(made) - truth
+            predicted = self._predictions.pop(made)
+            if ok[i - self.horizon + 1 : i + 1].all():
+                diff = predicted - local[i - self.horizon + 1 : i + 1]  # (H, 3)
                 error = float((diff**2).sum(-1).mean() * CM2_PER_M2)
-            else:
-                self._predictions.pop(made)
 
         # 2. predict
         trajectory, raw = None, self._uniform
-        window = self._window(t) if valid else None
+        window = self._window(local, ok, i) if valid else None
         if window is not None:
             hist, mask = window
             out = self.adaptor.predict(torch.from_numpy(hist), torch.from_numpy(mask))
@@ -197,12 +192,11 @@ class OnlinePipeline:
 
         # 3. adapt with the window that ended k frames ago and the k frames seen since
         updated = False
-        s = t - self.k
-        if s >= 0 and not self.adaptor.is_static and self._ok[np.arange(s + 1, t + 1) % keep].all():
-            past = self._window(s)
+        j = i - self.k  # the row of frame t - k
+        if j >= 0 and not self.adaptor.is_static and ok[j + 1 : i + 1].all():
+            past = self._window(local, ok, j)
             if past is not None:
-                local, i = self._local(t)
-                observed = local[i - self.k + 1 : i + 1].astype(np.float32)  # (k, 3)
+                observed = local[j + 1 : i + 1].astype(np.float32)  # (k, 3)
                 updated = bool(self.adaptor.update(torch.from_numpy(past[0]), torch.from_numpy(observed),
                                                    torch.from_numpy(past[1])))
 
