@@ -8,7 +8,7 @@ from taskgraph.atomic import save_figure
 
 from .errors import DataError, ShapeError
 
-__all__ = ["evaluate_model", "format_report", "plot_confusion", "plot_paths", "public_result"]
+__all__ = ["evaluate_model", "format_report", "plot_confusion", "plot_paths", "plot_running_errors", "public_result"]
 
 
 def evaluate_model(model, episodes, graph, *, min_history: int | None = None, keep_predictions: bool = False,
@@ -174,5 +174,25 @@ def plot_paths(result: dict, path, count: int = 6, seed: int = 0) -> None:
                 guess_name = names[int(probs[i].argmax())] if result["mode"] != "trajectory" else "-"
                 ax.set_title(f"true {names[int(labels[i])]}\npred {guess_name}\n{err:.2f} cm$^2$", fontsize=8)
     axes[0, 0].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+def plot_running_errors(series: dict, path, *, title: str = "", window: int = 100, colours: dict | None = None) -> None:
+    """Running MSE over a stream, one line per setting: ``series`` maps a label to per-sample errors (cm^2)."""
+    from .metrics import running_mean
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    for label, errors in series.items():
+        errors = np.asarray(errors, dtype=np.float64)
+        errors = errors[np.isfinite(errors)]
+        ax.plot(running_mean(errors, window), label=f"{label} (mean {errors.mean():.2f} cm$^2$)",
+                color=(colours or {}).get(label))
+    ax.set_xlabel("scored prediction (the stream in order)")
+    ax.set_ylabel(f"running MSE (cm$^2$, {window} predictions)")
+    ax.set_yscale("log")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)

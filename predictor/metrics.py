@@ -6,7 +6,7 @@ import numpy as np
 
 from .errors import ShapeError
 
-__all__ = ["accuracy", "confusion_matrix", "mse_cm2", "per_class_accuracy", "per_window_sq_error_cm2"]
+__all__ = ["accuracy", "confusion_matrix", "mse_cm2", "per_class_accuracy", "per_window_sq_error_cm2", "running_mean"]
 
 CM_PER_M = 100.0
 
@@ -60,3 +60,15 @@ def per_class_accuracy(confusion: np.ndarray) -> np.ndarray:
     totals = confusion.sum(1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(totals > 0, np.diag(confusion) / np.maximum(totals, 1), np.nan)
+
+
+def running_mean(values, window: int) -> np.ndarray:
+    """Trailing mean over the last ``window`` values (fewer at the start), same length as ``values``."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.size == 0:
+        return np.zeros(0)
+    w = max(1, min(int(window), values.size))
+    c = np.cumsum(np.concatenate([[0.0], values]))
+    stop = np.arange(1, values.size + 1)
+    start = np.maximum(0, stop - w)
+    return (c[stop] - c[start]) / (stop - start)

@@ -43,12 +43,14 @@ def _say(text: str) -> None:
 
 
 def run(args) -> int:
+    import numpy as np
     import torch
 
     import taskgraph as tg
     from envs.chain import chain_episodes
     from envs.dataset import open_writer
     from predictor.config import PredictorConfig, TrainConfig
+    from predictor.evaluate import plot_running_errors
     from predictor.io import model_header, save_model
     from predictor.online import OnlinePipeline, action_frames
     from predictor.train import plot_training_curve, train_model
@@ -131,7 +133,10 @@ def run(args) -> int:
     plot_timeline(runs["nrls"][0], runs["none"][0], graph, timeline,
                   title=f"{graph.name}: new person, NRLS-PAA k=5 (neuron blocks) vs none")
     errors = out / "adaptation_error.png"
-    plot_adaptation_error(runs, errors)
+    labels = {"none": "without adaptation", "nrls": "NRLS-PAA k=5"}
+    plot_running_errors({labels[name]: np.concatenate([t.error_cm2 for t in traces]) for name, traces in runs.items()},
+                        errors, title="trajectory error on the new person",
+                        colours={"without adaptation": "tab:red", "NRLS-PAA k=5": "tab:blue"})
     summary_file = out / "summary.json"
     write_text(summary_file, json.dumps({"source": source, "metrics": metrics,
                                          "seconds": round(time.perf_counter() - started, 1)}, indent=2) + "\n")
@@ -153,32 +158,3 @@ def _table(metrics: dict) -> str:
     rows.append(f"\nNRLS-PAA changes the trajectory MSE by {100 * (adapted / base - 1):+.1f}%; the graph decoder leaves "
                 f"{metrics['nrls']['filtered_error_ratio']:.2f} of the raw intention errors.")
     return "\n".join(rows)
-
-
-def plot_adaptation_error(runs: dict, path) -> None:
-    """Running mean of the trajectory error over the stream, with and without adaptation."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from taskgraph.atomic import save_figure
-
-    fig, ax = plt.subplots(figsize=(9, 3.5))
-    colours = {"none": "tab:red", "nrls": "tab:blue"}
-    labels = {"none": "without adaptation", "nrls": "NRLS-PAA k=5"}
-    for name, traces in runs.items():
-        err = np.concatenate([t.error_cm2 for t in traces])
-        err = err[np.isfinite(err)]
-        window = min(100, len(err))
-        running = np.convolve(err, np.ones(window) / window, mode="valid")
-        ax.plot(np.arange(len(running)) + window, running, color=colours[name],
-                label=f"{labels[name]} (mean {err.mean():.2f} cm$^2$)")
-    ax.set_xlabel("scored prediction (the stream, episodes one after another)")
-    ax.set_ylabel("running MSE (cm$^2$, 100 predictions)")
-    ax.set_yscale("log")
-    ax.legend()
-    ax.set_title("trajectory error on the new person")
-    fig.tight_layout()
-    save_figure(fig, path)

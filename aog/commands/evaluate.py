@@ -111,6 +111,7 @@ def run_adaptation(args) -> int:
     import taskgraph as tg
     from envs.dataset import load_dataset
     from predictor.adapt.base import ADAPTORS
+    from predictor.evaluate import plot_running_errors
     from predictor.io import load_model, read_header
     from taskgraph.atomic import write_text
 
@@ -132,7 +133,8 @@ def run_adaptation(args) -> int:
     print(format_rows(rows))
     folder = Path(args.plots) if args.plots else Path(args.model).parent
     plot = folder / f"{Path(args.model).stem}-{Path(args.demos).resolve().name}.adapt.png"
-    plot_stream_errors(streams, plot, title=f"{graph.name} on {args.demos}")
+    plot_running_errors({name: result.sq_error_cm2 for name, result in streams.items()}, plot,
+                        title=f"{graph.name} on {args.demos}", colours={"none": "black"})
     if args.json:
         write_text(args.json, json.dumps({"model": str(args.model), "demos": str(args.demos), "rows": rows,
                                           "plot": str(plot)}, indent=2, default=float) + "\n")
@@ -151,26 +153,3 @@ def format_rows(rows) -> str:
         out.append(f"{r['method']:<8}{'-' if r['k'] is None else r['k']:>3} {r['block'] or '-':<7}{accuracy:>9}"
                    f"{r['mse_cm2']:>10.3f}{change:>9}{r.get('skipped', 0):>8}{r.get('ms_per_sample', 0.0):>10.2f}")
     return "\n".join(out)
-
-
-def plot_stream_errors(streams: dict, path, title: str = "") -> None:
-    """Running MSE over the stream for each setting (error over time with and without adaptation)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from taskgraph.atomic import save_figure
-
-    fig, ax = plt.subplots(figsize=(9, 3.8))
-    for name, result in streams.items():
-        running = result.running_mse(100)
-        ax.plot(running, label=f"{name} ({result.mse_cm2:.2f} cm$^2$)", lw=2 if name == "none" else 1.2,
-                color="black" if name == "none" else None)
-    ax.set_xlabel("scored window (the stream in order)")
-    ax.set_ylabel("running MSE (cm$^2$, 100 windows)")
-    ax.set_yscale("log")
-    ax.set_title(title)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)

@@ -119,15 +119,9 @@ class StreamResult:
 
     def running_mse(self, window: int = 200) -> np.ndarray:
         """Moving average of the per-sample error over the stream (for plots), (N,)."""
-        if not self.samples:
-            return np.zeros(0)
-        w = max(1, min(int(window), self.samples))
-        c = np.cumsum(np.concatenate([[0.0], self.sq_error_cm2]))
-        out = np.empty(self.samples)
-        for i in range(self.samples):
-            lo = max(0, i + 1 - w)
-            out[i] = (c[i + 1] - c[lo]) / (i + 1 - lo)
-        return out
+        from ..metrics import running_mean
+
+        return running_mean(self.sq_error_cm2, window)
 
 
 def _class_lookup(graph):

@@ -50,3 +50,12 @@ def test_accuracy_confusion_and_per_class():
         accuracy(pred, true[:3])
     with pytest.raises(ShapeError, match=r"must both be \(N,\)"):
         confusion_matrix(pred, true[:3], 4)
+
+
+def test_running_mean_against_a_loop():
+    from predictor.metrics import running_mean
+
+    values = np.arange(1.0, 8.0) ** 2
+    expected = [values[max(0, i - 2) : i + 1].mean() for i in range(len(values))]
+    np.testing.assert_allclose(running_mean(values, 3), expected)
+    assert running_mean([], 5).shape == (0,)
