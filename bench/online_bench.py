@@ -47,7 +47,7 @@ def run_bench(frames: int = 600, threads=(1, 2), block: str = "neuron", k: int =
         torch.set_num_threads(n_threads)
         pipe = OnlinePipeline(model, graph, adapt="nrls", k=k, adapt_options={"block": block})
         parts = {"predict": [], "adapt": [], "decode": []}
-        _timed(pipe.adaptor, "predict", parts["predict"])
+        _timed(pipe.adaptor, "predict_window", parts["predict"])
         _timed(pipe.adaptor, "update", parts["adapt"])
         _timed(pipe.decoder, "step", parts["decode"])
         total = []

@@ -185,9 +185,8 @@ class OnlinePipeline:
         window = self._window(local, ok, i) if valid else None
         if window is not None:
             hist, mask = window
-            out = self.adaptor.predict(torch.from_numpy(hist), torch.from_numpy(mask))
-            trajectory = out.trajectory[0].detach().double().numpy()  # (H, 3)
-            raw = out.probs[0].detach().double().numpy()  # (K,)
+            trajectory, raw = self.adaptor.predict_window(hist, None if mask.all() else mask)  # (H, 3), (K,)
+            trajectory, raw = trajectory.astype(np.float64), raw.astype(np.float64)
             self._predictions[t] = trajectory
 
         # 3. adapt with the window that ended k frames ago and the k frames seen since

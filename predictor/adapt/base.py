@@ -134,6 +134,7 @@ class Adaptor:
         self._initial = {n: p.detach().clone() for n, p in self.model.named_parameters()}
         self.skipped = 0
         self.updates = 0
+        self._mirror = None  # built on first use by predict_window
 
     # ------------------------------------------------------------------ interface
     def predict(self, history, mask=None):
@@ -152,6 +153,27 @@ class Adaptor:
                 m = m.unsqueeze(0)  # (1, T)
         with torch.no_grad():
             return _call(self.model, x, m)
+
+    def predict_window(self, history, mask=None) -> tuple[np.ndarray, np.ndarray]:
+        """Trajectory (H, 3) metres and intention probabilities (K,) of one window (T, F), as NumPy arrays.
+
+        The per-frame path of online use: for a ``MultiTaskPredictor`` with a dot or general score
+        it runs the NumPy mirror of the network (:mod:`predictor.mirror`, about 5x faster than a
+        torch call at batch 1), otherwise :meth:`predict`.
+        """
+        if self._mirror is None:
+            from ..mirror import NumpyMirror, supports
+
+            self._mirror = NumpyMirror(self.model) if supports(self.model) else False
+        if self._mirror:
+            x = history.numpy() if hasattr(history, "numpy") else np.asarray(history)
+            m = None if mask is None else (mask.numpy() if hasattr(mask, "numpy") else np.asarray(mask))
+            if x.ndim != 2 or x.shape[1] != self._mirror.config.n_features or (m is not None and m.shape != x.shape[:1]):
+                raise ShapeError(f"predict_window takes one window (T, {self._mirror.config.n_features}) and a mask (T,); "
+                                 f"got {x.shape} and {None if m is None else m.shape}")
+            return self._mirror.predict(x, m)
+        out = self.predict(history, mask)
+        return out.trajectory[0].detach().numpy(), out.probs[0].detach().numpy()
 
     def update(self, history_window, observed_future_k, mask=None) -> bool:
         """Adapt on one window and its first k observed future positions (k, 3) metres.
@@ -225,26 +247,40 @@ class TrajectoryJacobian:
     k positions do not depend on the later steps. The view is checked against the full model on a
     probe window once and dropped if they differ.
 
-    With ``compile=True`` the Jacobian is built with ``torch.compile`` (once per k and per
-    masked/unmasked input; about 25 s each on 2 cores, then 3-10x faster for W^O and for k = 1; see
-    ``bench/adapt_bench.py --compile``). If compiling fails, it falls back to the eager pass with a warning.
+    ``backend`` picks how H is computed: ``"numpy"``, the hand-written float64 reverse pass of
+    :class:`~predictor.mirror.NumpyMirror` (5-10x faster at batch 1; a ``MultiTaskPredictor``
+    with a dot or general score, weights of the trajectory path only); ``"func"``, the
+    ``torch.func`` pass above (any model, any weights); ``"auto"`` (default), numpy where it
+    applies. With ``compile=True`` the ``torch.func`` pass is built with ``torch.compile`` (once
+    per k and per masked/unmasked input; about 25 s each on 2 cores). If compiling fails, it falls
+    back to the eager pass with a warning.
     """
 
-    def __init__(self, model, names: list[str], scale: float, *, compile: bool = False):
+    def __init__(self, model, names: list[str], scale: float, *, compile: bool = False, backend: str = "auto"):
         self.model = model
         self.names = list(names)
         self.scale = float(scale)
-        params = dict(model.named_parameters())
+        params = self._params = dict(model.named_parameters())  # the model's own tensors, updated in place
         self.shapes = [(n, tuple(params[n].shape)) for n in self.names]
         self.sizes = [params[n].numel() for n in self.names]
         self.n = int(sum(self.sizes))
         self.compile = bool(compile)
         self._views: dict[int, object] = {}
         self._fns: dict[tuple, object] = {}
+        if backend not in ("auto", "numpy", "func"):
+            raise AdaptorError(f"backend must be auto, numpy or func; got {backend!r}")
+        from ..mirror import NumpyMirror, supports
+
+        covered = supports(model, self.names)
+        if backend == "numpy" and not covered:
+            raise AdaptorError("backend='numpy' needs a MultiTaskPredictor with a dot or general attention score "
+                               f"and weights of the trajectory path; got {type(model).__name__} and {self.names}")
+        use_numpy = backend == "numpy" or (backend == "auto" and covered and not self.compile)
+        self.mirror = NumpyMirror(model) if use_numpy else None
+        self.backend = "numpy" if use_numpy else "func"
 
     def theta(self) -> dict:
-        params = dict(self.model.named_parameters())
-        return {n: params[n].detach() for n in self.names}
+        return {n: self._params[n].detach() for n in self.names}
 
     def flat(self) -> object:
         import torch
@@ -293,11 +329,20 @@ class TrajectoryJacobian:
         """f(theta, X) at the current weights, without the Jacobian: (3k,)."""
         import torch
 
+        if self.mirror is not None:
+            y = self.mirror.evaluate(x[0].numpy(), None if mask is None else mask[0].numpy(), k, self.scale)
+            return torch.from_numpy(y)
         with torch.no_grad():
             return _trajectory(_call(self.view(k), x, mask))[0, :k].reshape(-1) * self.scale
 
     def __call__(self, x, mask, k: int):
-        """Return ``(H, y_hat)``: H (3k, n) and y_hat (3k,) at the current weights."""
+        """Return ``(H, y_hat)``: H (3k, n) and y_hat (3k,) at the current weights (float64 with the numpy backend)."""
+        if self.mirror is not None:
+            import torch
+
+            H, y = self.mirror.jacobian(x[0].numpy(), None if mask is None else mask[0].numpy(), k, self.names,
+                                        self.scale)
+            return torch.from_numpy(H), torch.from_numpy(y)
         key = (k, mask is None)
         fn = self._fns.get(key)
         if fn is None:
@@ -348,11 +393,10 @@ class TrajectoryJacobian:
         """theta <- theta + delta, delta (n,) in the model's dtype, written into the model's parameters."""
         import torch
 
-        params = dict(self.model.named_parameters())
         with torch.no_grad():
             start = 0
             for n, size in zip(self.names, self.sizes):
-                p = params[n]
+                p = self._params[n]
                 p.add_(delta[start:start + size].reshape(p.shape).to(p.dtype))
                 start += size
 

@@ -35,8 +35,9 @@ to 512 parameters) is kept in float64 (cheap, and it matches the float64 referen
 larger one in float32 (dense 12288: 75M entries in the triangle, 302 MB instead of 604 MB; the 192
 neuron blocks of W_hh: 786K entries), which halves the memory traffic that bounds the update,
 while the innovation S, its Cholesky factor and the weight increment stay in float64. Rounding asymmetry is removed by
-symmetrising: every step for parts of up to 65536 entries, every 16 steps for larger ones (the
-192 neuron blocks of W_hh, the tiled diagonal; the tiled off-diagonal is symmetric by construction).
+symmetrising: every step for parts of up to 4096 entries, every 16 steps for larger ones (W^O's
+192 x 192 P, the 192 neuron blocks of W_hh, the tiled diagonal; the tiled off-diagonal is
+symmetric by construction).
 """
 
 from __future__ import annotations
@@ -59,9 +60,10 @@ FLOAT64_MAX_ENTRIES = 1 << 18
 
 #: ``symmetrize=True`` symmetrises a covariance part with at most this many entries after every
 #: update, a larger one every :data:`SYMMETRIZE_EVERY_LARGE` updates: symmetrising reads and
-#: writes all of P (1.2 ms for the 192 neuron blocks of W_hh, as much as the rest of the update),
+#: writes all of P (1.2 ms for the 192 neuron blocks of W_hh, as much as the rest of the update;
+#: 0.05 ms for W^O's 192 x 192, a twentieth of its 1 ms budget),
 #: while the asymmetry it removes is at the rounding level (the update Z Z^T is one product).
-SYMMETRIZE_EVERY_STEP_MAX = 1 << 16
+SYMMETRIZE_EVERY_STEP_MAX = 1 << 12
 SYMMETRIZE_EVERY_LARGE = 16
 
 

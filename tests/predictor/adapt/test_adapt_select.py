@@ -71,15 +71,17 @@ def test_the_papers_layer_sizes():
     assert [b.size for b in parameter_blocks(jac_hh.shapes, "unit")] == [192] * 64
 
 
+@pytest.mark.parametrize("backend", ["func", "numpy"])
 @pytest.mark.parametrize("names", [["encoder.weight_hh"], ["decoder.out.weight", "encoder.bias_ih"]])
 @pytest.mark.parametrize("masked", [False, True])
-def test_jacobian_matches_one_backward_pass_per_row(tiny_predictor, names, masked):
-    # the vmapped reverse pass (on the k-step view of the model) equals 3k plain backward passes
+def test_jacobian_matches_one_backward_pass_per_row(tiny_predictor, names, masked, backend):
+    # both passes (vmapped torch.func on the k-step view, the NumPy reverse pass) equal 3k plain backward passes
     k = 2
     gen = torch.Generator().manual_seed(0)
     x = torch.cumsum(0.01 * torch.randn(1, 6, 6, generator=gen), dim=1)
     mask = torch.tensor([[False, False, True, True, True, True]]) if masked else None
-    jac = TrajectoryJacobian(tiny_predictor, names, 100.0)
+    jac = TrajectoryJacobian(tiny_predictor, names, 100.0, backend=backend)
+    assert jac.backend == backend
     H, y_hat = jac(x, mask, k)
     assert jac.view(k) is not tiny_predictor  # the cheaper k-step view was accepted
     params = dict(tiny_predictor.named_parameters())
@@ -108,7 +110,7 @@ def test_compiled_jacobian_falls_back_to_eager(tiny_predictor, monkeypatch):
 
     monkeypatch.setattr(torch, "compile", broken_compile)
     x = torch.cumsum(0.01 * torch.randn(1, 6, 6, generator=torch.Generator().manual_seed(1)), dim=1)
-    eager = TrajectoryJacobian(tiny_predictor, ["encoder.weight_hh"], 100.0)
+    eager = TrajectoryJacobian(tiny_predictor, ["encoder.weight_hh"], 100.0, backend="func")
     compiled = TrajectoryJacobian(tiny_predictor, ["encoder.weight_hh"], 100.0, compile=True)
     with pytest.warns(RuntimeWarning, match="torch.compile of the Jacobian failed .*no C\\+\\+ compiler"):
         H, y = compiled(x, None, 2)
