@@ -77,6 +77,17 @@ class Episode:
     def duration(self) -> float:
         return float(self.timestamps[-1] - self.timestamps[0]) if self.frames > 1 else 0.0
 
+    def clips(self) -> list[Episode]:
+        """The episode cut into one ``"action"`` episode per run of equal labels.
+
+        That is the public dataset's format (one clip per action); a clip's ``meta`` holds its
+        first frame in this episode under ``"start"``.
+        """
+        return [Episode(self.positions[a:b], self.labels[a:b], self.valid[a:b], self.timestamps[a:b],
+                        subject=self.subject, session=self.session, kind="action",
+                        source=f"{self.source}#{a}:{b}", meta={"start": a})
+                for _, a, b in self.segments()]
+
     def segments(self) -> list[tuple[int, int, int]]:
         """Runs of equal labels as ``(label, start, stop)`` with ``stop`` exclusive."""
         if self.frames == 0:

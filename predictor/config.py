@@ -63,17 +63,21 @@ class AugmentConfig:
 
     On by default: trained on one synthetic subject and tested on four others, these settings cut
     the new people's MSE about threefold (see the predictor's notes); they cost some accuracy
-    on the training person's own held-out data.
+    on the training person's own held-out data. ``bench/new_person.py`` measures them: a 5 degree
+    rotation and arc bulges scaled by up to 70 % (instead of 10 degrees and 30 %) raised the clip
+    accuracy of the slow, wide-arcing subject ``careful`` from 0.875 to 0.907 and of ``shaky``
+    from 0.899 to 0.918 (the reaches to neighbouring items are what a new person confuses:
+    rotating a whole episode by 10 degrees turns one item's reach direction into the next one's).
     """
 
     enabled: bool = True
-    rotate_deg: float = 10.0  # rotation about a random axis through the episode's first position
+    rotate_deg: float = 5.0  # rotation about a random axis through the episode's first position
     translate_m: float = 0.15  # shift of the whole episode, uniform in a ball of this radius (where one sits)
     scale: float = 0.20  # isotropic scaling about the first position by a factor in [1-s, 1+s] (body size)
     time_warp: float = 0.50  # replay speed factor in [1-w, 1+w] (linear resampling): slow and brisk people
     noise_m: float = 0.0  # Gaussian jitter per frame (sensor noise), metres
     arc_rotate_deg: float = 60.0  # each action's path turns about its start-to-end chord by up to this angle
-    arc_scale: float = 0.30  # and its bulge away from the chord scales by a factor in [1-a, 1+a]
+    arc_scale: float = 0.70  # and its bulge away from the chord scales by a factor in [1-a, 1+a]
     arc_min_m: float = 0.05  # only actions whose chord is at least this long (reaches, not strokes in place)
     place_jitter_m: float = 0.03  # each action's end point moves by N(0, this) per axis (items placed elsewhere)
     valid: bool = False  # also validate on one fixed perturbed copy of each held-out episode

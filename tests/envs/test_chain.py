@@ -54,3 +54,16 @@ def test_missing_action_clips_are_refused(card_graph):
     few = [c for c in clips(card_graph) if c.labels[0] != card_graph.labels["glue_baymax"]]
     with pytest.raises(StreamError, match="no usable clip .* of action\\(s\\) glue_baymax"):
         chain_episodes(few, card_graph, count=1, seed=0)
+
+
+def test_episode_clips_cut_one_clip_per_run_of_labels():
+    labels = np.array([3, 3, 3, 5, 5, 3, 3, 3, 3])
+    pos = np.arange(27, dtype=np.float32).reshape(9, 3)
+    valid = np.array([True] * 8 + [False])
+    ep = Episode(pos, labels, valid, np.arange(9) / 20.0, subject="s1", source="x")
+    clips = ep.clips()
+    assert [(c.labels.tolist(), c.meta["start"]) for c in clips] == [([3, 3, 3], 0), ([5, 5], 3), ([3, 3, 3, 3], 5)]
+    assert all(c.kind == "action" and c.subject == "s1" for c in clips)
+    np.testing.assert_array_equal(np.concatenate([c.positions for c in clips]), ep.positions)
+    np.testing.assert_array_equal(np.concatenate([c.valid for c in clips]), valid)
+    assert clips[2].source == "x#5:9"
