@@ -2,7 +2,9 @@
 
 Prints the state space, the time per frame of ``GraphDecoder.step`` (median and p90, target
 <= 0.5 ms) and, on simulated noisy classifier outputs of sampled executions, the per-frame
-intention accuracy raw / masked / filtered, the progress error and the switch latency.
+intention accuracy raw / masked / filtered, the progress error and the switch latency. The
+simulated classifier's errors are easier than a real one's (see ``bench/decoder_real.py`` for
+real predictor outputs on new synthetic people).
 
     .venv/bin/python bench/decoder_speed.py
     .venv/bin/python bench/decoder_speed.py --episodes 50 --json decoder.json
@@ -113,7 +115,8 @@ def main() -> None:
     print(f"task {graph.name}: {len(tables.done_sets)} reachable done sets x {len(graph.actions)} actions "
           f"= {tables.n_states} (done set, action) pairs; tables built in {build_ms:.1f} ms")
 
-    configs = {"default (phases=4)": {}, "phases=1": {"phases": 1}, "phases=8": {"phases": 8}}
+    configs = {"default (phases=8)": {}, "phases=1": {"phases": 1}, "phases=4": {"phases": 4},
+               "phases=16": {"phases": 16}}
     report["speed"] = {}
     print(f"\nGraphDecoder.step, {args.frames} frames (target <= 0.5 ms per frame)")
     for name, options in configs.items():
@@ -126,15 +129,17 @@ def main() -> None:
         data = simulate(graph, args.episodes, args.seed, level)
         print(f"\nsimulated classifier accuracy={level} ({args.episodes} episodes, "
               f"{sum(len(d[2]) for d in data)} frames)")
-        print(f"  {'decoder':<44} {'raw':>6} {'masked':>7} {'filter':>7} {'f/r err':>8} "
+        print(f"  {'decoder':<50} {'raw':>6} {'masked':>7} {'filter':>7} {'f/r err':>8} "
               f"{'prog MAE':>9} {'latency raw/filter':>19}")
         for dname, doptions in durations.items():
-            for name, options in {**configs, "mask='filter'": {"mask": "filter"}}.items():
+            variants = {**configs, "decide with the posterior": {"decision_weight": None},
+                        "mask='filter'": {"mask": "filter"}}
+            for name, options in variants.items():
                 label = f"{name}, {dname}"
                 r = evaluate(graph, data, **options, **doptions)
                 report["accuracy"][f"accuracy={level}: {label}"] = r
                 a = r["intention_accuracy"]
-                print(f"  {label:<44} {a['raw']:6.3f} {a['masked']:7.3f} {a['filtered']:7.3f} "
+                print(f"  {label:<50} {a['raw']:6.3f} {a['masked']:7.3f} {a['filtered']:7.3f} "
                       f"{r['filtered_over_raw_errors']:8.2f} {r['progress_mae_actions']:9.2f} "
                       f"{r['switch_latency_frames']['raw']['mean']:11.1f} / {r['switch_latency_frames']['filtered']['mean']:.1f}")
     print("\nprog MAE: mean |expected progress - truth| in actions (completed actions only); "

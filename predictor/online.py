@@ -68,7 +68,10 @@ class EpisodeTrace:
 def action_frames(episodes, graph) -> np.ndarray:
     """Mean frames per action segment in ``episodes`` (K,), in ``graph.actions`` order.
 
-    The graph decoder's dwell times; an action absent from the episodes gets the overall mean.
+    The graph decoder's dwell times (``decoder_options={"duration": ...}``); an action absent from
+    the episodes gets the overall mean. They fit the person who recorded the demonstrations; on a
+    new person they decode about as well as the decoder's default of 33 frames
+    (``bench/decoder_real.py``).
     """
     sums, counts = np.zeros(len(graph.actions)), np.zeros(len(graph.actions))
     lookup = {graph.labels[a]: i for i, a in enumerate(graph.actions)}

@@ -10,7 +10,7 @@ where :math:`c_t` is the action performed at frame :math:`t` (a class index in `
 order), :math:`D_t` the set of non-recurring actions *completed* before it and :math:`j_t` the
 phase of :math:`c_t` (``phases`` :math:`= n`, see below). :math:`\mathcal{L}` is the set of done
 sets that graph-valid executions reach: 124 for ``tasks/card_making.aog``, so 124 x 12 = 1488
-(done set, action) pairs and, with the default 4 phases, 5952 states.
+(done set, action) pairs and, with the default 8 phases, 11904 states.
 
 When an action counts as completed
 ----------------------------------
@@ -52,25 +52,42 @@ The classifier's vector ``probs`` over ``graph.actions`` is read as a scaled lik
 .. math:: e_a = \Bigl(\frac{p_a / \sum_b p_b + \text{floor}}{\pi_a}\Bigr)^{\beta}
 
 with :math:`\pi` the class prior the classifier was trained with (``prior``; uniform by default,
-which uses the probabilities as they are) and :math:`\beta` = ``weight`` (default 0.5: a
-classifier's frames are not independent, its errors come in runs, and at face value a short run
-of wrong frames would force a switch). ``floor`` keeps an action that the classifier rules out
-entirely (a float32 softmax underflows to 0) from being ruled out for ever.
+which uses the probabilities as they are) and :math:`\beta` = ``weight`` (default 0.3: a
+classifier's frames are not independent, its errors come in runs of whole segments, and at face
+value a run of wrong frames would drag the done set along with it). ``floor`` keeps an action that
+the classifier rules out entirely (a float32 softmax underflows to 0) from being ruled out for ever.
 
 Filtering is the scaled forward recursion :math:`\alpha_t \propto e_t \odot T(\alpha_{t-1})`,
 normalised every frame (the normalisation keeps it in range, so no logarithms are needed).
 :math:`T` factors through the hand-offs, so a step is one ``bincount`` over the (done set,
-action) pairs, one product over the hand-offs and a few element-wise operations: about 0.07 ms
-per frame for the card task (``bench/decoder_speed.py``).
+action) pairs, one product over the hand-offs and a few element-wise operations: about 0.1 ms
+per frame for the card task with 8 phases (``bench/decoder_speed.py``).
+
+The decision
+------------
+The decoded intention weighs the current frame more than the recursion does. With
+:math:`\pi_t(a) = \sum_{s:\,c_s = a} T(\alpha_{t-1})(s)` the filter's one-step prediction of the
+current action (what the graph and the past frames say about frame :math:`t` before seeing it),
+
+.. math:: d_t(a) \propto \pi_t(a)\, e_{t,a}^{\beta_d / \beta}, \qquad
+          \hat c_t = \arg\max_a d_t(a)
+
+with :math:`\beta_d` = ``decision_weight`` (default 2). For :math:`\beta_d = \beta` this is the
+filtered posterior of the current action itself. A small :math:`\beta` keeps the *state* (done
+set, progress) from following runs of wrong frames; a larger :math:`\beta_d` lets the *decision*
+follow the classifier at once where the graph allows the move (the prediction still rules out the
+actions the graph forbids, which get at most the escape's mass): on real classifier outputs
+(``bench/decoder_real.py``) deciding with the posterior itself lags 1-2 frames behind each switch
+of the classifier, which costs more per-frame accuracy than the filter saves.
 
 Outputs
 -------
 Each :meth:`GraphDecoder.step` returns a :class:`DecodeResult`: the raw classifier output, the
 *masked* distribution (the hard mask of :func:`~taskgraph.restrict_distribution`: the allowed
 next actions plus the current one, renormalised, given a tracker that follows either the masked
-argmax itself or the filter, see ``mask``), the filtered posterior over the current action and
-its argmax (the decoded intention), the expected progress, and the done set of the most probable
-(done set, action) pair.
+argmax itself or the filter, see ``mask``), the filtered posterior over the current action, the
+decision distribution :math:`d_t` and its argmax (the decoded intention), the expected progress,
+and the done set of the most probable (done set, action) pair.
 
 Expected progress is :math:`\sum_s \alpha_t(s)\,\mathrm{progress}(D_s)`, counting only completed
 actions (the current one is not done yet); ``progress_with_current`` counts the current action as
@@ -239,7 +256,7 @@ class DecodeResult:
     Attributes
     ----------
     intention : int
-        Decoded intention: argmax of ``posterior`` (a class index).
+        Decoded intention: argmax of ``decision`` (a class index).
     action : str
         Its name.
     posterior : ndarray, shape (K,)
@@ -256,6 +273,10 @@ class DecodeResult:
         Expected progress counting the current action as done, in [0, 1].
     done : frozenset of str
         Completed actions of the most probable state.
+    decision : ndarray, shape (K,)
+        The decision distribution :math:`d_t` (sums to 1): the filter's one-step prediction times
+        the emissions raised to ``decision_weight``; equal to ``posterior`` when
+        ``decision_weight == weight``.
     """
 
     intention: int
@@ -268,6 +289,7 @@ class DecodeResult:
     raw_intention: int
     progress_with_current: float
     done: frozenset[str]
+    decision: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -276,8 +298,8 @@ class DecodeTrace:
 
     raw: np.ndarray  # (T,) argmax of the classifier output
     masked: np.ndarray  # (T,) argmax of the hard-masked output
-    filtered: np.ndarray  # (T,) decoded intention
-    posterior: np.ndarray  # (T, K)
+    filtered: np.ndarray  # (T,) decoded intention, argmax of the decision distribution
+    posterior: np.ndarray  # (T, K) filtered posterior of the current action
     progress: np.ndarray  # (T,)
     progress_with_current: np.ndarray  # (T,)
 
@@ -306,13 +328,15 @@ class GraphDecoder:
     ----------
     graph : AndOrGraph
         The task. Its tables (reachable done sets, transitions) are built once and cached on it.
-    escape : float in [0, 1)
+    escape : float in [0, 1); default 1e-5
         Probability that a move is drawn uniformly over all K actions instead of the allowed next
         ones. 0 means the decoder can never decode a forbidden action.
     duration : float or array, shape (K,); default 33
         Mean duration of each action in frames (> ``phases``). 33 frames (1.7 s at 20 Hz) is near
-        the median clip of the public Kinect recordings (34 frames); per-action means measured on
-        the demonstrations (e.g. 135 frames for ``cut_baymax``, 24 for ``bring_back``) decode better.
+        the median clip of the public Kinect recordings (34 frames). Per-action means measured on
+        the demonstrations (e.g. 135 frames for ``cut_baymax``, 24 for ``bring_back``) fit the
+        person who recorded them; on a new person, whose pace may differ by half, they decoded no
+        better than 33 (``bench/decoder_real.py``).
     stay : None, float in [0, 1) or array, shape (K,)
         Per-frame probability of staying in the current phase, instead of ``duration``
         (``stay = 1 - phases / duration``); give one of the two.
@@ -321,9 +345,14 @@ class GraphDecoder:
         law), so an action that has just started is unlikely to end. 1 gives a plain geometric
         dwell; each phase multiplies the state space and the cost of a step.
     weight : float > 0
-        Exponent :math:`\beta` of the emissions. Below 1 it tempers a classifier whose frames are
-        not independent (its errors come in runs), so that a short run of wrong frames does not
-        force a switch; 1 takes the probabilities at face value.
+        Exponent :math:`\beta` of the emissions in the recursion. Below 1 it tempers a classifier
+        whose frames are not independent (its errors come in runs), so that a run of wrong frames
+        does not drag the done set along; 1 takes the probabilities at face value.
+    decision_weight : float > 0 or None
+        Exponent :math:`\beta_d` of the emissions in the decision (see the module docstring):
+        the decoded intention is the argmax of the one-step prediction of the action times
+        ``((probs + floor) / prior) ** decision_weight``. ``None`` uses ``weight``: the argmax of
+        the filtered posterior (the behaviour before 2 was the default).
     prior : None or array, shape (K,)
         Class prior of the classifier's training data; the emissions are ``probs / prior``.
         ``None`` uses the probabilities as they are (a uniform prior).
@@ -332,7 +361,8 @@ class GraphDecoder:
     mask : "own" or "filter"
         What drives the hard mask of :attr:`DecodeResult.masked`: ``"own"``, a tracker of its own
         that follows the masked argmax (a baseline that needs no filter) and observes a new action
-        once the masked argmax has named it for ``confirm`` frames in a row; ``"filter"``, the
+        once the masked argmax has named it for ``confirm`` informative frames in a row (a frame
+        whose largest masked probability is tied, such as a uniform one, is skipped); ``"filter"``, the
         filter's most probable state at the previous frame.
     confirm : int >= 1
         Frames of agreement before the ``"own"`` mask's tracker takes a new action.
@@ -346,15 +376,19 @@ class GraphDecoder:
     :attr:`skipped` counts it.
     """
 
-    def __init__(self, graph: AndOrGraph, *, escape: float = 1e-3, duration=None, stay=None, phases: int = 4,
-                 weight: float = 0.5, prior=None, floor: float = 1e-6, mask: str = "own", confirm: int = 5,
-                 max_states: int = MAX_STATES):
+    def __init__(self, graph: AndOrGraph, *, escape: float = 1e-5, duration=None, stay=None, phases: int = 8,
+                 weight: float = 0.3, decision_weight: float | None = 2.0, prior=None, floor: float = 1e-6,
+                 mask: str = "own", confirm: int = 5, max_states: int = MAX_STATES):
         self.graph = graph
         k = self.num_actions = len(graph.actions)
         self.escape = _number(escape, "escape", low=0.0, high=1.0, what="a probability in [0, 1)")
         self.floor = _number(floor, "floor", low=0.0, what="a finite number >= 0")
         self.weight = _number(weight, "weight (the exponent of the emissions)", low=0.0, strict_low=True,
                               what="a finite number > 0")
+        if decision_weight is None:
+            decision_weight = self.weight
+        self.decision_weight = _number(decision_weight, "decision_weight (the exponent of the emissions in the "
+                                       "decision)", low=0.0, strict_low=True, what="a finite number > 0 or None")
         self.phases = _count(phases, "phases", "a whole number >= 1")
         self.confirm = _count(confirm, "confirm", "a whole number of frames >= 1")
         if mask not in ("own", "filter"):
@@ -467,7 +501,10 @@ class GraphDecoder:
         total = inside.sum()
         masked = inside / total if total > 0 else allow / allow.sum()
         m = int(np.argmax(masked))
-        if self.mask == "own":
+        # A frame whose largest masked probability is shared (e.g. the uniform output a pipeline
+        # gives before its history window fills) names no action: it neither votes nor breaks a run.
+        informative = np.count_nonzero(masked == masked[m]) == 1
+        if self.mask == "own" and informative:
             current = None if state is None else state[1]
             if m == current:
                 self._masked_votes = 0
@@ -488,9 +525,8 @@ class GraphDecoder:
         """
         p = self._check(probs)
         masked, masked_intention = self._masked(p)  # before the update: the mask knows only past frames
-        emission = (p + self.floor) * self._inv_prior  # (K,)
-        if self.weight != 1.0:
-            emission = emission**self.weight
+        likelihood = (p + self.floor) * self._inv_prior  # (K,) scaled likelihood, before tempering
+        emission = likelihood if self.weight == 1.0 else likelihood**self.weight
         pred = self._initial if self._alpha is None else self._predict(self._alpha)  # (n, L, K)
         alpha = pred * emission  # (n, L, K)
         total = alpha.sum()
@@ -502,7 +538,8 @@ class GraphDecoder:
         self.frames += 1
         joint = alpha.sum(axis=0) if self.phases > 1 else alpha[0]  # (L, K)
         posterior = joint.sum(axis=0)  # (K,)
-        intention = int(np.argmax(posterior))
+        decision = self._decision(pred, likelihood, posterior)
+        intention = int(np.argmax(decision))
         best = int(np.argmax(joint))
         self._best = divmod(best, self.num_actions)
         progress = float(np.clip(joint.sum(axis=1) @ self.tables.progress, 0.0, 1.0))
@@ -518,7 +555,20 @@ class GraphDecoder:
             raw_intention=int(np.argmax(p)),
             progress_with_current=with_current,
             done=self.tables.done_sets[self._best[0]],
+            decision=decision,
         )
+
+    def _decision(self, pred: np.ndarray, likelihood: np.ndarray, posterior: np.ndarray) -> np.ndarray:
+        """The decision distribution (K,): one-step prediction of the action times ``likelihood ** decision_weight``."""
+        if self.decision_weight == self.weight:
+            return posterior
+        predicted = pred.sum(axis=(0, 1))  # (K,) prediction of the current action, before this frame
+        # Rescaled by its largest entry first: likelihood ** 2 of a spiky vector stays in range.
+        decision = predicted * (likelihood / likelihood.max()) ** self.decision_weight
+        total = decision.sum()
+        if not (total > 0.0 and np.isfinite(total)):  # nothing predicted has any evidence: the posterior decides
+            return posterior
+        return decision / total
 
     def decode(self, probs_seq, *, reset: bool = True) -> DecodeTrace:
         """Run :meth:`step` over a (T, K) sequence (from a fresh stream unless ``reset=False``)."""

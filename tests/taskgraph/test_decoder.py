@@ -36,18 +36,23 @@ goal <- c
 # ---------------------------------------------------------------------------------------------
 # A slow, obvious reference: every path of hidden states, never merged
 # ---------------------------------------------------------------------------------------------
-def brute_force(graph, probs, *, stay, phases, escape, weight=1.0, floor=0.0, prior=None):
-    """Per frame: posterior over actions, expected progress (without / with the current action) and
-    the joint posterior {(done set, action): p}, by enumerating every state path of the model
-    described in taskgraph.decoder, with taskgraph's public semantics only."""
+def brute_force(graph, probs, *, stay, phases, escape, weight=1.0, floor=0.0, prior=None, decision_weight=None):
+    """Per frame: posterior over actions, expected progress (without / with the current action),
+    the joint posterior {(done set, action): p} and the decision distribution, by enumerating every
+    state path of the model described in taskgraph.decoder, with taskgraph's public semantics only.
+
+    Each frame first extends every path by one transition (the prediction), then multiplies in the
+    frame's emission; the decision is the prediction's action marginal times the scaled likelihood
+    raised to ``decision_weight``."""
     acts = graph.actions
     k = len(acts)
     sigma = np.broadcast_to(np.asarray(stay, dtype=float), (k,))
     prior = np.full(k, 1.0 / k) if prior is None else np.asarray(prior, dtype=float)
+    decision_weight = weight if decision_weight is None else decision_weight
 
-    def emission(t, a):
+    def likelihood(t, a):
         p = probs[t] / probs[t].sum()
-        return ((p[a] + floor) / prior[a]) ** weight
+        return (p[a] + floor) / prior[a]
 
     def handoff(done, c):
         name = acts[c]
@@ -59,25 +64,29 @@ def brute_force(graph, probs, *, stay, phases, escape, weight=1.0, floor=0.0, pr
         return [(1 - escape) * (acts[a] in allowed) / len(allowed) + escape / k if allowed else escape / k
                 for a in range(k)]
 
-    start = move(tg.allowed_next(graph, []))
-    paths = [(q * emission(0, a), frozenset(), a, 0) for a, q in enumerate(start) if q > 0]
-    out = []
+    out, paths = [], []
     for t in range(len(probs)):
-        if t > 0:
-            grown = []
+        if t == 0:
+            predicted = [(q, frozenset(), a, 0) for a, q in enumerate(move(tg.allowed_next(graph, []))) if q > 0]
+        else:
+            predicted = []
             for w, done, c, j in paths:
                 s = sigma[c]
-                grown.append((w * s * emission(t, c), done, c, j))
+                predicted.append((w * s, done, c, j))
                 if j < phases - 1:
-                    grown.append((w * (1 - s) * emission(t, c), done, c, j + 1))
+                    predicted.append((w * (1 - s), done, c, j + 1))
                     continue
                 after, allowed = handoff(done, c)
                 if not allowed:
-                    grown.append((w * (1 - s) * (1 - escape) * emission(t, c), done, c, j))
+                    predicted.append((w * (1 - s) * (1 - escape), done, c, j))
                 for a, q in enumerate(move(allowed)):
                     if q > 0:
-                        grown.append((w * (1 - s) * q * emission(t, a), after, a, 0))
-            paths = grown
+                        predicted.append((w * (1 - s) * q, after, a, 0))
+        ahead = np.zeros(k)
+        for w, _, c, _ in predicted:
+            ahead[c] += w
+        decision = ahead * np.array([likelihood(t, a) ** decision_weight for a in range(k)])
+        paths = [(w * likelihood(t, c) ** weight, done, c, j) for w, done, c, j in predicted]
         total = sum(w for w, *_ in paths)
         posterior = np.zeros(k)
         joint: dict = {}
@@ -87,7 +96,7 @@ def brute_force(graph, probs, *, stay, phases, escape, weight=1.0, floor=0.0, pr
             joint[(done, c)] = joint.get((done, c), 0.0) + w / total
             progress += w / total * tg.progress(graph, done)
             with_current += w / total * tg.progress(graph, handoff(done, c)[0])
-        out.append((posterior, progress, with_current, joint))
+        out.append((posterior, progress, with_current, joint, decision / decision.sum()))
     return out
 
 
@@ -99,17 +108,20 @@ def brute_force(graph, probs, *, stay, phases, escape, weight=1.0, floor=0.0, pr
         {"escape": 0.05, "stay": [0.5, 0.7, 0.3], "phases": 1},
         {"escape": 0.1, "stay": 0.4, "phases": 2, "weight": 0.5, "floor": 1e-3, "prior": [0.5, 0.3, 0.2]},
         {"escape": 0.0, "stay": [0.2, 0.5, 0.6], "phases": 2},
+        {"escape": 0.05, "stay": 0.5, "phases": 2, "weight": 0.3, "decision_weight": 2.0, "floor": 1e-3},
+        {"escape": 0.0, "stay": [0.3, 0.6, 0.5], "phases": 1, "weight": 0.5, "decision_weight": 1.5,
+         "prior": [0.2, 0.5, 0.3]},
     ],
-    ids=["geometric", "escape", "phases-weight-prior", "phases-no-escape"],
+    ids=["geometric", "escape", "phases-weight-prior", "phases-no-escape", "decision", "decision-no-escape"],
 )
 def test_filter_matches_brute_force_enumeration(source, options):
     graph = tg.parse(source, "three.aog")
     rng = np.random.default_rng(7)
     probs = rng.dirichlet(np.ones(3), size=6)  # (T=6, K=3): a few frames, every path enumerated
     reference = brute_force(graph, probs, **options)
-    decoder = GraphDecoder(graph, **{"floor": 0.0, "weight": 1.0, **options})
+    decoder = GraphDecoder(graph, **{"floor": 0.0, "weight": 1.0, "decision_weight": None, **options})
     done_sets = decoder.tables.done_sets
-    for t, (posterior, progress, with_current, joint) in enumerate(reference):
+    for t, (posterior, progress, with_current, joint, decision) in enumerate(reference):
         r = decoder.step(probs[t])
         # 1e-12: both are sums of a few thousand positive float64 products of O(1) factors.
         np.testing.assert_allclose(r.posterior, posterior, rtol=0, atol=1e-12)
@@ -120,7 +132,10 @@ def test_filter_matches_brute_force_enumeration(source, options):
         assert set(mine) == set(joint)
         for key, value in joint.items():
             assert mine[key] == pytest.approx(value, abs=1e-12)
-        assert r.intention == int(np.argmax(posterior))
+        np.testing.assert_allclose(r.decision, decision, rtol=0, atol=1e-12)
+        assert r.intention == int(np.argmax(decision))
+        if "decision_weight" not in options:  # the decision is the posterior itself
+            np.testing.assert_allclose(r.decision, r.posterior, rtol=0, atol=1e-15)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -193,8 +208,8 @@ def test_recovers_after_an_inserted_off_graph_action(card_graph):
     start, end = 20 * cut, 20 * (cut + 1)  # the inserted segment
     stick = card_graph.index["stick_baymax"]
     trace = GraphDecoder(card_graph, escape=1e-3).decode(probs)
-    assert np.all(trace.filtered[start + 8:end] == stick)  # decoded within 8 frames (measured: 6)
-    settled = np.arange(len(labels)) % 20 >= 3  # 3 frames into each action (latency measured: 1)
+    assert np.all(trace.filtered[start + 8:end] == stick)  # decoded within 8 frames (measured: 5)
+    settled = np.arange(len(labels)) % 20 >= 3  # 3 frames into each action (latency measured: 0)
     settled[:end] = False
     np.testing.assert_array_equal(trace.filtered[settled], labels[settled])  # the execution is followed again
     assert trace.progress_with_current[-1] == pytest.approx(1.0, abs=1e-3)
@@ -233,6 +248,55 @@ def test_filter_mask_follows_the_most_probable_state(card_graph):
     assert {card_graph.actions[i] for i in np.flatnonzero(r.masked)} == {"take_card", "bring_back"}
 
 
+def _two_actions(card_graph, first: str, then: str, high: float = 0.5, low: float = 0.3) -> np.ndarray:
+    """60 frames: 30 where ``first`` gets ``high`` and ``then`` gets ``low``, then 30 the other way round."""
+    a, b = card_graph.index[first], card_graph.index[then]
+    probs = np.full((60, 12), (1 - high - low) / 10)
+    probs[:30, a], probs[:30, b] = high, low
+    probs[30:, b], probs[30:, a] = high, low
+    return probs
+
+
+def test_decision_follows_an_allowed_switch_at_once_and_the_posterior_lags(card_graph):
+    probs = _two_actions(card_graph, "take_card", "bring_back")  # bring_back is owed after take_card
+    back = card_graph.index["bring_back"]
+    decided = GraphDecoder(card_graph).decode(probs).filtered
+    posterior = GraphDecoder(card_graph, decision_weight=None).decode(probs).filtered
+    assert np.all(decided[:30] == card_graph.index["take_card"])
+    assert np.all(decided[30:] == back)  # from the first frame of the switch
+    assert np.argmax(posterior[30:] == back) >= 2  # the posterior itself lags (measured: 3 frames)
+
+
+def test_decision_still_refuses_a_move_the_graph_forbids(card_graph):
+    # stick_baymax right after take_card: it needs glue_baymax and draw_lines, a dozen actions first,
+    # so a moderate lead of the classifier (0.5 against 0.3) over 30 frames does not pay for the escape.
+    probs = _two_actions(card_graph, "take_card", "stick_baymax")
+    for escape in (0.0, 1e-5):
+        decided = GraphDecoder(card_graph, escape=escape).decode(probs).filtered
+        assert np.all(decided == card_graph.index["take_card"])
+    # take_red_sharpie has a valid explanation (take_card, a bring_back the classifier missed, then
+    # take_red_sharpie; with 8 phases the missed action lasts at least 8 frames): it is taken once
+    # the evidence pays for that (measured: 24 frames into the run).
+    probs = _two_actions(card_graph, "take_card", "take_red_sharpie")
+    decided = GraphDecoder(card_graph, escape=0.0).decode(probs).filtered
+    assert np.all(decided[:38] == card_graph.index["take_card"])
+    assert decided[-1] == card_graph.index["take_red_sharpie"]
+
+
+def test_uniform_frames_do_not_vote_in_the_own_mask(card_graph):
+    # A pipeline feeds uniform outputs until its history window fills; their tied argmax (index 0,
+    # take_card) must not be taken for an action, or the mask would forbid the real first action.
+    red = card_graph.index["take_red_sharpie"]
+    probs = np.vstack([np.full((10, 12), 1 / 12), np.full((20, 12), 0.2 / 11)])
+    probs[10:, red] = 0.8
+    trace = GraphDecoder(card_graph, mask="own", confirm=5).decode(probs)
+    assert np.all(trace.masked[10:] == red)
+    decoder = GraphDecoder(card_graph, mask="own", confirm=5)
+    for p in probs:
+        r = decoder.step(p)
+    assert {card_graph.actions[i] for i in np.flatnonzero(r.masked)} == {"take_red_sharpie", "bring_back"}
+
+
 def test_filtered_beats_raw_on_simulated_card_episodes(card_graph):
     rng = np.random.default_rng(0)
     raw = masked = filtered = 0
@@ -244,7 +308,7 @@ def test_filtered_beats_raw_on_simulated_card_episodes(card_graph):
         raw += np.sum(trace.raw != labels)
         masked += np.sum(trace.masked != labels)
         filtered += np.sum(trace.filtered != labels)
-    assert filtered <= 0.7 * raw  # measured about 0.5 on these seeds; 0.7 leaves room for tuning
+    assert filtered <= 0.7 * raw  # measured 0.52 on these seeds (0.54 deciding with the posterior)
 
 
 def test_reset_forgets_the_stream(card_graph):
@@ -324,7 +388,11 @@ def test_bad_sequence_shape_raises(card_graph):
         ({"stay": 1.0}, r"stay must be in \[0, 1\)"),
         ({"stay": [0.9] * 3}, r"stay must be a number or a vector of shape \(12,\); got shape \(3,\)"),
         ({"stay": 0.9, "duration": 20}, r"give either stay or duration, not both"),
-        ({"duration": 4}, r"duration must exceed phases=4 frames for every action"),
+        ({"duration": 8}, r"duration must exceed phases=8 frames for every action"),
+        ({"duration": 4, "phases": 4}, r"duration must exceed phases=4 frames for every action"),
+        ({"decision_weight": 0.0}, (r"decision_weight \(the exponent of the emissions in the decision\) must be "
+                                    r"a finite number > 0 or None; got 0.0")),
+        ({"decision_weight": float("inf")}, r"decision_weight .* must be a finite number > 0"),
         ({"duration": -5.0}, r"duration must be in \[0, inf\)"),
         ({"prior": np.r_[0.0, np.ones(11) / 11]}, r"prior must be positive for every action"),
         ({"prior": np.ones(3)}, r"prior must be a number or a vector of shape \(12,\)"),
