@@ -194,17 +194,28 @@ class NumpyMirror:
         dec_gru = _Gru(D, steps, dt)
         weights, queries, inputs = np.empty((steps, T), dt), np.empty((steps, D), dt), np.empty((steps, 3 + D), dt)
         ys, dec = np.empty((steps, 3), dt), np.empty((steps, D), dt)
+        a_j = np.empty(3 * D, dt)
         for j in range(steps):
-            q = h @ W_a if general else h  # (D,)
+            q = queries[j]
+            if general:
+                np.matmul(h, W_a, out=q)
+            else:
+                q[:] = h
             s = enc @ q  # (T,)
             if keep is not None:
-                s = np.where(keep, s, _NEG_INF)
-            w = np.exp(s - s.max())
+                s[~keep] = _NEG_INF
+            w = weights[j]
+            np.subtract(s, s.max(), out=w)
+            np.exp(w, out=w)
             w /= w.sum()
-            inp = np.concatenate([y, w @ enc])  # [y_{j-1}; c_j]
-            h = dec_gru.step(j, W_ih @ inp + b_ih, h, W_hhd, b_hhd)
-            y = W_o @ h
-            weights[j], queries[j], inputs[j], ys[j], dec[j] = w, q, inp, y, h
+            inp = inputs[j]  # [y_{j-1}; c_j]
+            inp[:3] = y
+            np.matmul(w, enc, out=inp[3:])
+            np.matmul(W_ih, inp, out=a_j)
+            a_j += b_ih
+            h = dec[j] = dec_gru.step(j, a_j, h, W_hhd, b_hhd)
+            y = ys[j]
+            np.matmul(W_o, h, out=y)
         out.update(dec_gru=dec_gru, weights=weights, queries=queries, inputs=inputs, steps=ys, dec=dec)
         return out
 

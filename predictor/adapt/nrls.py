@@ -346,6 +346,7 @@ class NrlsAdaptor(Adaptor):
         self.names = select_parameters(self.model, params)
         self.jacobian = TrajectoryJacobian(self.model, self.names, self.output_scale, compile=compile)
         self.n = self.jacobian.n
+        self._eye: dict = {}  # m -> identity (m, m), float64
         self._reset_state()
 
     # ----------------------------------------------------------------- state
@@ -395,7 +396,7 @@ class NrlsAdaptor(Adaptor):
         k = y.shape[0]
         H, y_hat = self.jacobian(x, m, k)  # (3k, n), (3k,)
         err = (y.reshape(-1) * self.output_scale - y_hat).double()  # (3k,) Y - Y_hat
-        if not (_finite(err) and _finite(H)):
+        if not _finite(err.sum() + H.sum()):
             return self._skip()
         return self._step(H, err)
 
@@ -405,16 +406,19 @@ class NrlsAdaptor(Adaptor):
 
         lam, r, eps = self.forgetting_factor, self.measurement_noise, self.epsilon
         m = H.shape[0]
-        S = torch.eye(m, dtype=torch.float64) * r  # (m, m) innovation covariance H P H^T + r I
+        eye = self._eye.get(m)
+        if eye is None:
+            eye = self._eye[m] = torch.eye(m, dtype=torch.float64)
+        S = eye * r  # (m, m) innovation covariance H P H^T + r I
         projected = []
         for part in self.parts:
             U, HU = part.project(part.take(H))
             projected.append(U)
             S += HU.double()
         L, info = torch.linalg.cholesky_ex(S)
-        if int(info) != 0 or not _finite(L):
+        if int(info) != 0:  # S is not positive definite (a NaN in S reaches Z and is caught below)
             return self._skip()
-        L_inv = torch.linalg.solve_triangular(L, torch.eye(m, dtype=torch.float64), upper=False)  # (m, m)
+        L_inv = torch.linalg.solve_triangular(L, eye, upper=False)  # (m, m)
         v = L_inv @ err  # (m,) L^-1 (Y - Y_hat)
         delta = torch.zeros(self.n, dtype=torch.float64)
         factors = []
@@ -422,9 +426,9 @@ class NrlsAdaptor(Adaptor):
             Z = U @ L_inv.T.to(part.dtype)  # (.., s, m) = U L^-T: K H P = Z Z^T
             part.scatter(delta, Z @ v.to(part.dtype))  # K (Y - Y_hat) = Z L^-1 (Y - Y_hat)
             factors.append(Z)
-        if not (_finite(delta) and all(_finite(Z) for Z in factors)):
-            return self._skip()
-        if not _finite(self.jacobian.flat().double() + delta):
+        # one check for all: delta, every factor Z, and the new weights theta + delta
+        check = (self.jacobian.flat().double() + delta).sum() + delta.sum()
+        if not _finite(check + sum(Z.sum().double() for Z in factors)):
             return self._skip()
         for part, Z in zip(self.parts, factors):
             part.commit(Z, lam, eps, self._symmetrize_every(part))
