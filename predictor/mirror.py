@@ -34,6 +34,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .attention import NEG_INF
+
 __all__ = ["JACOBIAN_PARAMS", "NumpyMirror", "supports"]
 
 #: Weights whose Jacobian the reverse pass computes.
@@ -44,8 +46,6 @@ JACOBIAN_PARAMS = (
 )
 _ENCODER = frozenset(JACOBIAN_PARAMS[:4])
 
-#: Score given to padded steps (as :data:`predictor.attention.NEG_INF`).
-_NEG_INF = -1e9
 
 
 def supports(model, names=()) -> bool:
@@ -58,6 +58,11 @@ def supports(model, names=()) -> bool:
     if cfg.score not in ("dot", "general") or cfg.n_features != 6:
         return False
     return all(n in JACOBIAN_PARAMS for n in names) and (not names or cfg.mode != "intention")
+
+
+def _softmax(s):
+    e = np.exp(s - s.max())
+    return e / e.sum()
 
 
 def _contract(g, v):
@@ -203,7 +208,7 @@ class NumpyMirror:
                 q[:] = h
             s = enc @ q  # (T,)
             if keep is not None:
-                s[~keep] = _NEG_INF
+                s[~keep] = NEG_INF
             w = weights[j]
             np.subtract(s, s.max(), out=w)
             np.exp(w, out=w)
@@ -243,15 +248,13 @@ class NumpyMirror:
         hidden = np.maximum(self._w("classifier.fc1.weight") @ np.concatenate(pooled) + self._w("classifier.fc1.bias"),
                             0.0)
         logits = self._w("classifier.fc2.weight") @ hidden + self._w("classifier.fc2.bias")
-        p = np.exp(logits - logits.max())
-        return traj, p / p.sum()
+        return traj, _softmax(logits)
 
     def _pool(self, name: str, states, keep):
         s = states @ self._w(name)
         if keep is not None:
-            s = np.where(keep, s, _NEG_INF)
-        w = np.exp(s - s.max())
-        return (w / w.sum()) @ states
+            s = np.where(keep, s, NEG_INF)
+        return _softmax(s) @ states
 
     def evaluate(self, history, mask, k: int, scale: float) -> np.ndarray:
         """f(theta, X) = scale * the first k positions, flattened: (3k,)."""

@@ -93,6 +93,11 @@ def as_observed(observed, *, dtype=None):
     return y.to(dtype) if dtype is not None else y
 
 
+def _window_arrays(x, mask):
+    """A batch-1 window (1, T, F) and mask (1, T) or None as NumPy arrays (T, F), (T,) or None."""
+    return x[0].numpy(), None if mask is None else mask[0].numpy()
+
+
 def _call(model, x, mask):
     return model(x) if mask is None else model(x, mask=mask)
 
@@ -161,10 +166,11 @@ class Adaptor:
         it runs the NumPy mirror of the network (:mod:`predictor.mirror`, about 5x faster than a
         torch call at batch 1), otherwise :meth:`predict`.
         """
-        if self._mirror is None:
+        if self._mirror is None:  # an adaptor's Jacobian may hold one already (one weight cache, not two)
             from ..mirror import NumpyMirror, supports
 
-            self._mirror = NumpyMirror(self.model) if supports(self.model) else False
+            mirror = getattr(getattr(self, "jacobian", None), "mirror", None)
+            self._mirror = mirror or (NumpyMirror(self.model) if supports(self.model) else False)
         if self._mirror:
             x = history.numpy() if hasattr(history, "numpy") else np.asarray(history)
             m = None if mask is None else (mask.numpy() if hasattr(mask, "numpy") else np.asarray(mask))
@@ -247,7 +253,7 @@ class TrajectoryJacobian:
     k positions do not depend on the later steps. The view is checked against the full model on a
     probe window once and dropped if they differ.
 
-    ``backend`` picks how H is computed: ``"numpy"``, the hand-written float64 reverse pass of
+    ``backend`` picks how H is computed: ``"numpy"``, the hand-written reverse pass of
     :class:`~predictor.mirror.NumpyMirror` (5-10x faster at batch 1; a ``MultiTaskPredictor``
     with a dot or general score, weights of the trajectory path only); ``"func"``, the
     ``torch.func`` pass above (any model, any weights); ``"auto"`` (default), numpy where it
@@ -330,18 +336,16 @@ class TrajectoryJacobian:
         import torch
 
         if self.mirror is not None:
-            y = self.mirror.evaluate(x[0].numpy(), None if mask is None else mask[0].numpy(), k, self.scale)
-            return torch.from_numpy(y)
+            return torch.from_numpy(self.mirror.evaluate(*_window_arrays(x, mask), k, self.scale))
         with torch.no_grad():
             return _trajectory(_call(self.view(k), x, mask))[0, :k].reshape(-1) * self.scale
 
     def __call__(self, x, mask, k: int):
-        """Return ``(H, y_hat)``: H (3k, n) and y_hat (3k,) at the current weights (float64 with the numpy backend)."""
+        """Return ``(H, y_hat)``: H (3k, n) and y_hat (3k,) at the current weights."""
         if self.mirror is not None:
             import torch
 
-            H, y = self.mirror.jacobian(x[0].numpy(), None if mask is None else mask[0].numpy(), k, self.names,
-                                        self.scale)
+            H, y = self.mirror.jacobian(*_window_arrays(x, mask), k, self.names, self.scale)
             return torch.from_numpy(H), torch.from_numpy(y)
         key = (k, mask is None)
         fn = self._fns.get(key)
