@@ -30,11 +30,12 @@ Covariance layouts (``block``):
   each block uses the full innovation :math:`S = r I + \sum_b H_b P_b H_b^\top`, so with a single
   block it is exactly the dense algorithm. Blocks of equal size are updated as one batch.
 
-Precision (``dtype="auto"``): a covariance part with at most 262144 stored entries (dense P of up
-to 512 parameters) is kept in float64 (cheap, and it matches the float64 reference to 1e-9); a
-larger one in float32 (dense 12288: 75M entries in the triangle, 302 MB instead of 604 MB; the 192
-neuron blocks of W_hh: 786K entries), which halves the memory traffic that bounds the update,
-while the innovation S, its Cholesky factor and the weight increment stay in float64. Rounding asymmetry is removed by
+Precision (``dtype="auto"``): a covariance part with at most 4096 stored entries (dense P of up
+to 64 parameters) is kept in float64 (it matches the float64 reference to 1e-9); a larger one in
+float32 (dense 12288: 75M entries in the triangle, 302 MB instead of 604 MB; the 192 neuron blocks
+of W_hh: 786K entries; W^O's 192 x 192, where float32 takes 0.9 instead of 1.0 ms per update),
+which halves the memory traffic and the arithmetic that bound the update, while the innovation S,
+its Cholesky factor and the weight increment stay in float64. Rounding asymmetry is removed by
 symmetrising: every step for parts of up to 4096 entries, every 16 steps for larger ones (W^O's
 192 x 192 P, the 192 neuron blocks of W_hh, the tiled diagonal; the tiled off-diagonal is
 symmetric by construction).
@@ -56,7 +57,7 @@ DEFAULTS = {"p0": 0.01, "forgetting_factor": 0.999, "measurement_noise": 0.95, "
 TILED_ABOVE = 2048
 
 #: A covariance part with at most this many stored entries is float64 under dtype="auto".
-FLOAT64_MAX_ENTRIES = 1 << 18
+FLOAT64_MAX_ENTRIES = 1 << 12
 
 #: ``symmetrize=True`` symmetrises a covariance part with at most this many entries after every
 #: update, a larger one every :data:`SYMMETRIZE_EVERY_LARGE` updates: symmetrising reads and

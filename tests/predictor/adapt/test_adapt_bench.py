@@ -24,8 +24,8 @@ def test_bench_adapt_json(capsys):
     for r in rows:
         assert KEYS <= set(r) and r["params"] == 192 and r["threads"] == 1
         assert r["median_ms"] > 0 and r["reference_median_ms"] > 0 and r["skipped"] == 0
-    assert rows[0]["P_bytes"] == 192 * 192 * 8  # dense float64
-    assert rows[2]["P_bytes"] == 3 * 64 * 64 * 8  # one 64 x 64 block per output neuron of W^O
+    assert rows[0]["P_bytes"] == 192 * 192 * 4  # dense, float32 (more than 4096 entries)
+    assert rows[2]["P_bytes"] == 3 * 64 * 64 * 4  # one 64 x 64 block per output neuron of W^O, float32
 
 
 @pytest.mark.parametrize("argv, message", [
