@@ -47,7 +47,6 @@ JACOBIAN_PARAMS = (
 _ENCODER = frozenset(JACOBIAN_PARAMS[:4])
 
 
-
 def supports(model, names=()) -> bool:
     """True when ``model`` is a predictor this mirror reproduces and ``names`` are all weights it differentiates."""
     from .model import MultiTaskPredictor
