@@ -27,21 +27,19 @@ TARGET_ACCURACY = 0.95
 TARGET_MSE = 5.0
 
 
-def _override(config, assignment: str) -> None:
-    """Set ``a.b=value`` on a (nested) config dataclass, cast to the field's current type."""
-    key, _, value = assignment.partition("=")
-    *path, name = key.split(".")
-    target = config
-    for part in path:
-        target = getattr(target, part)
-    current = getattr(target, name)
-    if isinstance(current, bool):
-        parsed = value.lower() in ("1", "true", "yes")
-    else:
-        parsed = type(current)(value)
-    object.__setattr__(target, name, parsed)
-    if hasattr(target, "__post_init__"):
-        target.__post_init__()
+def _nested(assignments) -> dict:
+    """``["augment.rotate_deg=5", "epochs=10"]`` -> ``{"augment": {"rotate_deg": 5}, "epochs": 10}`` (values as YAML)."""
+    import yaml
+
+    out: dict = {}
+    for item in assignments:
+        key, _, value = item.partition("=")
+        *path, name = key.split(".")
+        target = out
+        for part in path:
+            target = target.setdefault(part, {})
+        target[name] = yaml.safe_load(value)
+    return out
 
 
 def run(train_subject: str, test_subjects, episodes: int, test_episodes: int, seed: int, threads: int,
@@ -51,18 +49,14 @@ def run(train_subject: str, test_subjects, episodes: int, test_episodes: int, se
     import taskgraph as tg
     from envs import CARD_TASK
     from envs.synthetic import synthesize_episodes
-    from predictor.config import PredictorConfig, TrainConfig
+    from predictor.config import config_from_dict
     from predictor.data import make_windows
     from predictor.train import score_windows, train_model
 
     torch.set_num_threads(threads)
     graph = tg.load(CARD_TASK)
-    train_cfg = TrainConfig(seed=seed, threads=threads)
-    for item in overrides:
-        _override(train_cfg, item)
-    model_cfg = PredictorConfig()
-    for item in model_overrides:
-        _override(model_cfg, item)
+    model_cfg, train_cfg = config_from_dict({"model": _nested(model_overrides),
+                                             "train": {"seed": seed, "threads": threads, **_nested(overrides)}})
     def demos(subject, count, seed_):
         eps = synthesize_episodes(graph, subject=subject, episodes=count, seed=seed_)
         return [clip for e in eps for clip in e.clips()] if protocol == "clips" else eps
