@@ -23,7 +23,9 @@ Covariance layouts (``block``):
 
 * ``dense`` — the exact algorithm. Up to 2048 parameters P is one matrix; above, only its upper
   triangle is stored, in square tiles, and the update of step t is applied lazily during the pass
-  that computes :math:`U = P H^\top` at step t+1, so P is read and written once per step.
+  that computes :math:`U = P H^\top` at step t+1, so P is read and written once per step. With
+  torch set to several threads the tiles are split over that many Python threads, each running
+  its tiles on one torch thread.
 * ``tensor`` / ``neuron`` / ``unit`` / ``gate`` — block-diagonal P (decoupled EKF, Puskorius &
   Feldkamp 1991): one block per parameter tensor, per output neuron (row of a weight), per GRU
   hidden unit (its r, z and n rows together) or per GRU gate. The gain of
@@ -43,6 +45,8 @@ symmetric by construction).
 
 from __future__ import annotations
 
+import concurrent.futures
+import functools
 import itertools
 
 from .base import Adaptor, AdaptorError, TrajectoryJacobian, _check_positive, as_observed, as_window
@@ -77,6 +81,12 @@ def _finite(t) -> bool:
     import torch
 
     return bool(torch.isfinite(t.sum()))
+
+
+@functools.cache
+def _pool(workers: int):
+    """A thread pool shared by all tiled blocks (the tiles of one pass are split over it)."""
+    return concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="nrls-tiles")
 
 
 def _resolve_dtype(dtype: str, entries: int):
@@ -216,6 +226,15 @@ class _TiledBlock:
                 if i != j:
                     U[c:d].addmm_(B.T, HT[a:b])  # U_j += P_ij^T H_i^T  (P_ji = P_ij^T)
 
+    def _run_alone(self, part, HT, pend):
+        """:meth:`_run` on a worker thread, with one torch thread, into its own share of U."""
+        import torch
+
+        torch.set_num_threads(1)  # per thread: the caller's setting is not changed
+        U = torch.zeros(self.size, 0 if HT is None else HT.shape[1], dtype=self.dtype)
+        self._run(part, HT, pend, U)
+        return U
+
     def _pass(self, HT):
         import torch
 
@@ -224,9 +243,16 @@ class _TiledBlock:
         if self.pending is not None:
             Z, lam, eps, every = self.pending
             pend = (Z, Z.T.contiguous(), lam, eps)
-        m = 0 if HT is None else HT.shape[1]
-        U = torch.zeros(self.size, m, dtype=self.dtype)
-        self._run(self.tiles, HT, pend, U)
+        workers = min(torch.get_num_threads(), len(self.tiles))
+        if workers > 1:
+            # Each tile product is too thin (16 columns) for torch's own threads to share it;
+            # whole tiles handed to one thread each run ~1.7x faster on 2 cores.
+            parts = [self.tiles[w::workers] for w in range(workers)]
+            shares = list(_pool(workers).map(self._run_alone, parts, [HT] * workers, [pend] * workers))
+            U = torch.stack(shares).sum(0) if HT is not None else None
+        else:
+            U = torch.zeros(self.size, 0 if HT is None else HT.shape[1], dtype=self.dtype)
+            self._run(self.tiles, HT, pend, U)
         if pend is not None:
             self.pending = None
             if every and self.commits % every == 0:
@@ -242,8 +268,13 @@ class _TiledBlock:
 
     def project(self, Hc):
         """U = P H^T (s, m) after applying the pending update, and H U (m, m)."""
-        HT = Hc.T.contiguous()  # (s, m)
-        U = self._pass(HT)
+        import torch
+
+        m = Hc.shape[0]
+        width = -(-m // 16) * 16 if m > 8 else m  # 15 -> 16 columns: MKL's thin products run ~10 % faster
+        HT = torch.zeros(self.size, width, dtype=Hc.dtype)
+        HT[:, :m] = Hc.T
+        U = self._pass(HT)[:, :m]
         return U, Hc @ U
 
     def scatter(self, delta, d) -> None:

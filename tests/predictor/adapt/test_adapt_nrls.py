@@ -111,16 +111,24 @@ def test_dense_matches_literal_algorithm1(tiny_net, setting, k):
     assert (got[-1][0] - _flat(tiny_net, NAMES)).abs().max() > 1e-3
 
 
-def test_tiled_triangle_matches_literal(tiny_net, monkeypatch):
-    # the lazily applied, tiled upper-triangle storage (uneven tiles of 7 for n = 60) is the same algorithm
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("k", [2, 3])
+def test_tiled_triangle_matches_literal(tiny_net, monkeypatch, threads, k):
+    # the lazily applied, tiled upper-triangle storage (uneven tiles of 7 for n = 60) is the same algorithm,
+    # on one thread and with its tiles split over two (k=3: 9 outputs, padded to 16 columns)
     monkeypatch.setattr(nrls_module, "TILED_ABOVE", 16)
     setting = SETTINGS[1]
-    samples = _samples(50, 2, seed=3)
+    samples = _samples(50, k, seed=3)
     ref = literal_algorithm1(tiny_net, NAMES, samples, **setting)
     ad = NrlsAdaptor(tiny_net, params=NAMES, block="dense", p0=setting["p0"], forgetting_factor=setting["lam"],
                      measurement_noise=setting["r"], epsilon=setting["eps"], tile=7, dtype="float64")
     assert isinstance(ad.parts[0], nrls_module._TiledBlock)
-    got = _run(ad, samples)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        got = _run(ad, samples)
+    finally:
+        torch.set_num_threads(before)
     for (t_ref, P_ref), (t_got, P_got) in zip(ref, got):
         assert torch.allclose(t_got, t_ref, rtol=0, atol=1e-9)
         assert torch.allclose(P_got, P_ref, rtol=0, atol=1e-9)
