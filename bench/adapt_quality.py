@@ -68,7 +68,10 @@ def parse_rows(text: str) -> list[tuple[str, dict, int]]:
                 k = int(p)
             elif "=" in p:
                 key, value = p.split("=", 1)
-                options[key] = float(value)
+                try:
+                    options[key] = float(value)
+                except ValueError:  # intention=trained
+                    options[key] = value
             else:
                 options["block"] = p
         rows.append((method, options, k))
@@ -79,7 +82,9 @@ def stream_row(model, episodes, graph, method, options, k, baseline=None):
     from predictor.adapt import run_stream
 
     t0 = time.perf_counter()
-    result = run_stream(model, episodes, graph, method, k, **options)
+    # one torch thread suits the per-frame chains of small ops; dense P's tiled pass takes both cores
+    threads = 2 if method == "nrls" and options.get("block") == "dense" else 1
+    result = run_stream(model, episodes, graph, method, k, threads=threads, **options)
     row = result.summary(baseline)
     row["seconds"] = time.perf_counter() - t0
     row["mse_by_episode"] = [float(result.sq_error_cm2[result.episode == e].mean())

@@ -102,10 +102,16 @@ class OnlinePipeline:
         Options of the adaptor (e.g. ``{"block": "neuron"}``).
     decoder_options : dict
         Options of :class:`taskgraph.GraphDecoder` (e.g. ``{"duration": action_frames(...)}``).
+    intention : {"trained", "adapted"}
+        When the pipeline builds the adaptor: whether the intention comes from the trained weights
+        (default) or from the adapted ones (the paper's choice). Adaptation fits the trajectory
+        error only; on the synthetic new people it lowered the adapted classifier's accuracy
+        (careful 0.819 -> 0.800, lefty 0.798 -> 0.751 with neuron-block NRLS-PAA at k=5), while the
+        trajectory is the same either way. A built ``adapt`` keeps its own setting.
     """
 
     def __init__(self, model, graph, *, adapt="nrls", k: int = 5, adapt_options: dict | None = None,
-                 decoder_options: dict | None = None):
+                 decoder_options: dict | None = None, intention: str = "trained"):
         import taskgraph as tg
 
         from .adapt import Adaptor, make_adaptor
@@ -119,7 +125,7 @@ class OnlinePipeline:
         if isinstance(adapt, Adaptor):
             self.adaptor = adapt
         else:
-            self.adaptor = make_adaptor(adapt or "none", model, **(adapt_options or {}))
+            self.adaptor = make_adaptor(adapt or "none", model, **{"intention": intention, **(adapt_options or {})})
         self.decoder = tg.GraphDecoder(graph, **(decoder_options or {}))
         self.tracker = tg.ProgressTracker(graph, strict=False)
         self._uniform = np.full(len(graph.actions), 1.0 / len(graph.actions))

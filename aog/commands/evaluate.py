@@ -35,6 +35,9 @@ def add_arguments(parser) -> None:
     group.add_argument("--params", metavar="PATTERN", help="weights adapted by nrls/sgd/adam (default encoder.weight_hh)")
     group.add_argument("--block", default="neuron", choices=("dense", "tensor", "neuron", "unit", "gate"),
                        help="NRLS-PAA covariance blocks (default neuron, real time; dense is exact)")
+    group.add_argument("--intention", default="adapted", choices=("adapted", "trained"),
+                       help="intention accuracy from the adapted weights (default, as in the paper's Table 2) or "
+                       "from the trained ones (what aog progress uses)")
 
 
 def plot_names(args, model_path, demos_path):
@@ -82,7 +85,8 @@ def run(args) -> int:
     return 0
 
 
-def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", params=None, progress=False):
+def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", params=None, progress=False,
+                    intention="adapted"):
     """One row per (method, k) on the same stream, each with its change against no adaptation."""
     from predictor.adapt.stream import run_stream
 
@@ -93,7 +97,7 @@ def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", p
         if method == "none":
             continue
         for k in steps:
-            options = {}
+            options = {"intention": intention}
             if method == "nrls":
                 options["block"] = block
             if params and method in ("nrls", "sgd", "adam"):
@@ -129,7 +133,7 @@ def run_adaptation(args) -> int:
     model, header = load_model(args.model, graph)
     dataset = load_dataset(args.demos, graph)
     rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, steps, block=args.block,
-                                    params=args.params, progress=not args.quiet)
+                                    params=args.params, progress=not args.quiet, intention=args.intention)
     print(format_rows(rows))
     folder = Path(args.plots) if args.plots else Path(args.model).parent
     plot = folder / f"{Path(args.model).stem}-{Path(args.demos).resolve().name}.adapt.png"

@@ -39,6 +39,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--block", default="neuron", choices=["dense", "tensor", "neuron", "gate"],
                         help="NRLS-PAA covariance blocks (default neuron: real time)")
     parser.add_argument("--params", default=None, metavar="PATTERN", help="weights to adapt (default encoder W_hh)")
+    parser.add_argument("--intention", default="trained", choices=["trained", "adapted"],
+                        help="intention from the trained weights (default; adaptation fits the trajectory only) "
+                        "or from the adapted ones, as in the paper")
     parser.add_argument("--live", action="store_true", help="a terminal view that updates as the stream plays")
     parser.add_argument("--speed", type=float, default=1.0,
                         help="with --live: playback speed, 1 = the recording's frame rate, 0 = as fast as possible")
@@ -74,7 +77,7 @@ def run(args) -> int:
 
     def stream(adapt, live):
         pipe = OnlinePipeline(model, graph, adapt=adapt, k=args.steps, adapt_options=adapt_options if adapt != "none"
-                              else {}, decoder_options=decoder_options)
+                              else {}, decoder_options=decoder_options, intention=args.intention)
         if live:
             return _live(pipe, episodes, graph, args.speed)
         return [pipe.run_episode(ep) for ep in _bar(episodes, f"adapt={adapt}")]
@@ -82,7 +85,8 @@ def run(args) -> int:
     traces = stream(args.adapt, args.live)
     result = whole_task_metrics(traces, graph)
     result.update({"task": graph.name, "model": str(args.model), "source": args.episodes or args.synthetic,
-                   "adapt": args.adapt, "steps": args.steps, "block": args.block if args.adapt == "nrls" else None})
+                   "adapt": args.adapt, "steps": args.steps, "block": args.block if args.adapt == "nrls" else None,
+                   "intention_from": args.intention})
     baseline = None
     if args.adapt != "none" and not args.no_baseline:
         baseline = stream("none", False)

@@ -118,17 +118,29 @@ class Adaptor:
         (``copy_model=False``, for adaptors that never change weights, uses it as it is).
     output_scale : float
         Multiplies positions before errors are formed: 100 measures them in cm (see the module notes).
+    intention : {"adapted", "trained"}
+        Which weights give the intention probabilities: the adapted ones (the paper: the adapted
+        encoder feeds the classifier too) or the trained ones, kept in a frozen copy (one more
+        forward pass per prediction). Adaptation fits the trajectory error only; on synthetic new
+        people it lowers the adapted classifier's accuracy (``bench/adapt_quality.py``).
     """
 
     name = "base"
     is_static = False
 
-    def __init__(self, model, *, output_scale: float = CM_PER_M, copy_model: bool = True):
+    def __init__(self, model, *, output_scale: float = CM_PER_M, copy_model: bool = True,
+                 intention: str = "adapted"):
         import torch
 
         if not isinstance(model, torch.nn.Module):
             raise AdaptorError(f"model must be a torch.nn.Module (a trained predictor); got {type(model).__name__}")
+        if intention not in INTENTIONS:
+            raise AdaptorError(f"intention must be one of {', '.join(INTENTIONS)}; got {intention!r}")
         self.output_scale = _check_positive("output_scale", output_scale)
+        self.intention = intention
+        # the trained weights, for the intention (an adaptor that changes no weight needs no copy)
+        self._trained = copy.deepcopy(model).eval() if intention == "trained" and copy_model else None
+        self._trained_mirror = None
         if copy_model:
             self.model = copy.deepcopy(model).eval()
             for p in self.model.parameters():
@@ -157,7 +169,10 @@ class Adaptor:
             if m.ndim == 1:
                 m = m.unsqueeze(0)  # (1, T)
         with torch.no_grad():
-            return _call(self.model, x, m)
+            out = _call(self.model, x, m)
+            if self._trained is not None and hasattr(out, "probs"):
+                out = out._replace(probs=_call(self._trained, x, m).probs)
+            return out
 
     def predict_window(self, history, mask=None) -> tuple[np.ndarray, np.ndarray]:
         """Trajectory (H, 3) metres and intention probabilities (K,) of one window (T, F), as NumPy arrays.
@@ -177,7 +192,14 @@ class Adaptor:
             if x.ndim != 2 or x.shape[1] != self._mirror.config.n_features or (m is not None and m.shape != x.shape[:1]):
                 raise ShapeError(f"predict_window takes one window (T, {self._mirror.config.n_features}) and a mask (T,); "
                                  f"got {x.shape} and {None if m is None else m.shape}")
-            return self._mirror.predict(x, m)
+            trajectory, probs = self._mirror.predict(x, m)
+            if self._trained is not None:
+                if self._trained_mirror is None:
+                    from ..mirror import NumpyMirror
+
+                    self._trained_mirror = NumpyMirror(self._trained)
+                probs = self._trained_mirror.predict(x, m)[1]
+            return trajectory, probs
         out = self.predict(history, mask)
         return out.trajectory[0].detach().numpy(), out.probs[0].detach().numpy()
 
@@ -203,7 +225,7 @@ class Adaptor:
 
     def describe(self) -> dict:
         """The settings, as plain data (for result tables and JSON)."""
-        return {"method": self.name}
+        return {"method": self.name, "intention": self.intention}
 
     def _skip(self) -> bool:
         self.skipped += 1
@@ -403,6 +425,10 @@ class TrajectoryJacobian:
                 p = self._params[n]
                 p.add_(delta[start:start + size].reshape(p.shape).to(p.dtype))
                 start += size
+
+
+#: Where an adaptor's intention probabilities come from (see :class:`Adaptor`).
+INTENTIONS = ("adapted", "trained")
 
 
 def make_adaptor(method: str, model, **options) -> Adaptor:

@@ -34,9 +34,10 @@ ADAM_LR = 1e-3
 
 class _GradientAdaptor(Adaptor):
     def __init__(self, model, *, params=DEFAULT_PARAMS, lr: float, output_scale: float = 100.0,
-                 copy_model: bool = True):
+                 copy_model: bool = True, intention: str = "adapted"):
         self.lr = _check_positive("lr", lr)
-        super().__init__(model, output_scale=output_scale, copy_model=copy_model)
+        super().__init__(model, output_scale=output_scale, copy_model=copy_model,
+                         intention=intention)
         self.names = select_parameters(self.model, params)
         self.jacobian = TrajectoryJacobian(self.model, self.names, self.output_scale)
         self.n = self.jacobian.n
@@ -77,7 +78,7 @@ class _GradientAdaptor(Adaptor):
         return True
 
     def describe(self) -> dict:
-        return {"method": self.name, "params": ",".join(self.names), "n": self.n, "lr": self.lr}
+        return {**super().describe(), "params": ",".join(self.names), "n": self.n, "lr": self.lr}
 
 
 class SgdAdaptor(_GradientAdaptor):
@@ -86,8 +87,9 @@ class SgdAdaptor(_GradientAdaptor):
     name = "sgd"
 
     def __init__(self, model, *, params=DEFAULT_PARAMS, lr: float = SGD_LR, output_scale: float = 100.0,
-                 copy_model: bool = True):
-        super().__init__(model, params=params, lr=lr, output_scale=output_scale, copy_model=copy_model)
+                 copy_model: bool = True, intention: str = "adapted"):
+        super().__init__(model, params=params, lr=lr, output_scale=output_scale, copy_model=copy_model,
+                         intention=intention)
 
     def _reset_state(self) -> None:
         self._state = None
@@ -102,7 +104,7 @@ class AdamAdaptor(_GradientAdaptor):
     name = "adam"
 
     def __init__(self, model, *, params=DEFAULT_PARAMS, lr: float = ADAM_LR, betas=(0.9, 0.999),
-                 eps: float = 1e-8, output_scale: float = 100.0, copy_model: bool = True):
+                 eps: float = 1e-8, output_scale: float = 100.0, copy_model: bool = True, intention: str = "adapted"):
         try:
             b1, b2 = (float(b) for b in betas)
         except (TypeError, ValueError):
@@ -111,7 +113,8 @@ class AdamAdaptor(_GradientAdaptor):
             raise AdaptorError(f"betas must be two numbers in [0, 1); got {betas!r}")
         self.betas = (b1, b2)
         self.eps = _check_positive("eps", eps)
-        super().__init__(model, params=params, lr=lr, output_scale=output_scale, copy_model=copy_model)
+        super().__init__(model, params=params, lr=lr, output_scale=output_scale, copy_model=copy_model,
+                         intention=intention)
 
     def _reset_state(self) -> None:
         import torch

@@ -356,7 +356,7 @@ class NrlsAdaptor(Adaptor):
                  forgetting_factor: float = DEFAULTS["forgetting_factor"],
                  measurement_noise: float = DEFAULTS["measurement_noise"], epsilon: float = DEFAULTS["epsilon"],
                  output_scale: float = 100.0, dtype: str = "auto", symmetrize: bool | int = True, tile: int = 512,
-                 compile: bool = False, copy_model: bool = True):
+                 compile: bool = False, copy_model: bool = True, intention: str = "adapted"):
         if block not in BLOCKS:
             raise AdaptorError(f"block must be one of {', '.join(BLOCKS)}; got {block!r}")
         if dtype not in ("auto", "float32", "float64"):
@@ -367,7 +367,8 @@ class NrlsAdaptor(Adaptor):
         self.epsilon = _check_positive("epsilon", epsilon, allow_zero=True)
         if not isinstance(tile, int) or isinstance(tile, bool) or tile < 1:
             raise AdaptorError(f"tile must be an integer >= 1; got {tile!r}")
-        super().__init__(model, output_scale=output_scale, copy_model=copy_model)
+        super().__init__(model, output_scale=output_scale, copy_model=copy_model,
+                         intention=intention)
         self.block = block
         self.cov_dtype = dtype
         if not isinstance(symmetrize, (bool, int)) or (not isinstance(symmetrize, bool) and symmetrize < 1):
@@ -415,7 +416,7 @@ class NrlsAdaptor(Adaptor):
         return P
 
     def describe(self) -> dict:
-        return {"method": self.name, "params": ",".join(self.names), "n": self.n, "block": self.block,
+        return {**super().describe(), "params": ",".join(self.names), "n": self.n, "block": self.block,
                 "blocks": self.block_count, "p0": self.p0, "forgetting_factor": self.forgetting_factor,
                 "measurement_noise": self.measurement_noise, "epsilon": self.epsilon,
                 "output_scale": self.output_scale, "P_bytes": self.P_bytes}

@@ -97,12 +97,13 @@ class RlsAdaptor(Adaptor):
 
     def __init__(self, model, *, p0: float = RLS_P0, forgetting_factor: float = 0.999,
                  measurement_noise: float = 0.95, epsilon: float = 0.0, output_scale: float = 100.0,
-                 copy_model: bool = True):
+                 copy_model: bool = True, intention: str = "adapted"):
         self.p0 = _check_positive("p0", p0)
         self.forgetting_factor = _check_positive("forgetting_factor", forgetting_factor, upper=1.0)
         self.measurement_noise = _check_positive("measurement_noise", measurement_noise)
         self.epsilon = _check_positive("epsilon", epsilon, allow_zero=True)
-        super().__init__(model, output_scale=output_scale, copy_model=copy_model)
+        super().__init__(model, output_scale=output_scale, copy_model=copy_model,
+                         intention=intention)
         params = dict(self.model.named_parameters())
         cfg = getattr(self.model, "config", None)
         weight = params.get(OUTPUT_LAYER)
@@ -128,7 +129,7 @@ class RlsAdaptor(Adaptor):
         return self.P.numel() * self.P.element_size()
 
     def describe(self) -> dict:
-        return {"method": self.name, "params": OUTPUT_LAYER, "n": self.n, "block": "shared",
+        return {**super().describe(), "params": OUTPUT_LAYER, "n": self.n, "block": "shared",
                 "p0": self.p0, "forgetting_factor": self.forgetting_factor,
                 "measurement_noise": self.measurement_noise, "epsilon": self.epsilon, "P_bytes": self.P_bytes}
 

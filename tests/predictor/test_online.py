@@ -53,6 +53,26 @@ def test_pipeline_errors_equal_the_offline_stream(card_graph, tiny_model, episod
     np.testing.assert_allclose(online, offline.sq_error_cm2, rtol=1e-4)
 
 
+@pytest.mark.parametrize("method,options", [("nrls", {"block": "neuron"}), ("sgd", {"lr": 0.1})])
+def test_intention_from_the_trained_or_the_adapted_weights(card_graph, tiny_model, episode, method, options):
+    ep = short(episode, 80)
+
+    def stream(adapt, **kwargs):
+        pipe = OnlinePipeline(tiny_model, card_graph, adapt=adapt, k=2, **kwargs)
+        outs = [pipe.step(p) for p in ep.positions[:, 0]]
+        errors = np.array([o.error_cm2 for o in outs if o.error_cm2 is not None])
+        return pipe, np.array([o.raw for o in outs]), errors
+
+    _, static_raw, static_errors = stream("none")
+    runs = {which: stream(method, adapt_options=options, intention=which) for which in ("trained", "adapted")}
+    for pipe, _, errors in runs.values():
+        assert pipe.adaptor.updates > 30
+        assert not np.allclose(errors, static_errors, rtol=1e-3)  # the trajectory is the adapted one either way
+    np.testing.assert_allclose(runs["trained"][2], runs["adapted"][2], rtol=1e-9)
+    np.testing.assert_allclose(runs["trained"][1], static_raw, rtol=1e-5, atol=1e-7)  # the trained classifier
+    assert np.abs(runs["adapted"][1] - static_raw).max() > 1e-4  # the adapted weights do change it
+
+
 def test_pipeline_never_scores_before_the_future_is_seen(card_graph, tiny_model, episode):
     pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
     outs = [pipe.step(p) for p in episode.positions[:40, 0]]

@@ -346,3 +346,29 @@ def test_bad_shapes_are_refused(tiny_net):
         ad.update(X[None].expand(2, -1, -1), Y)
     with pytest.raises(ShapeError, match=r"mask must be \(T,\)"):
         ad.update(X, Y, mask=torch.ones(3, dtype=torch.bool))
+
+
+def test_intention_from_trained_weights(tiny_predictor, tiny_config):
+    rng = np.random.default_rng(4)
+    pairs = [random_window(rng, T=tiny_config.n_history, H=tiny_config.horizon, dtype=np.float32) for _ in range(20)]
+    X = torch.stack([p[0] for p in pairs])
+    ads = {which: NrlsAdaptor(tiny_predictor, params="encoder.weight_hh", intention=which)
+           for which in ("trained", "adapted")}
+    for ad in ads.values():
+        for x, y in pairs:
+            assert ad.update(x, y[:2] + 0.02)
+    with torch.no_grad():
+        trained = tiny_predictor(X)
+    for which, ad in ads.items():
+        out = ad.predict(X)
+        assert ad.describe()["intention"] == which
+        assert (out.trajectory - trained.trajectory).abs().max() > 1e-4  # adapted trajectory either way
+        probs = torch.from_numpy(np.stack([ad.predict_window(x)[1] for x in X]))
+        if which == "trained":
+            assert torch.equal(out.probs, trained.probs)
+            assert torch.allclose(probs, trained.probs, atol=1e-6)
+        else:
+            assert (out.probs - trained.probs).abs().max() > 1e-5
+            assert torch.allclose(probs, out.probs, atol=1e-6)
+    with pytest.raises(AdaptorError, match="intention must be one of adapted, trained; got 'frozen'"):
+        NrlsAdaptor(tiny_predictor, intention="frozen")
