@@ -342,6 +342,8 @@ class NrlsAdaptor(Adaptor):
         Tile size of the triangle storage of a dense block above :data:`TILED_ABOVE` parameters.
     compile : bool
         Build the Jacobian with ``torch.compile`` (see :class:`~predictor.adapt.base.TrajectoryJacobian`).
+    intention : {"adapted", "trained"}
+        Which weights give the intention probabilities (see :class:`~predictor.adapt.base.Adaptor`).
 
     Attributes
     ----------
