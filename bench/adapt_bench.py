@@ -2,12 +2,12 @@
 
 For the paper's two layers — W^O (``decoder.out.weight``, 192 values) and the encoder's
 hidden-to-hidden weights (``encoder.weight_hh``, 12288) — at k = 1, 2, 5 stacked steps, dense
-and decoupled (one block per output neuron) P, with 1 and 2 torch threads, it times
-``NrlsAdaptor.update`` on fresh random-walk windows of the paper-sized ``MultiTaskPredictor``
-(random weights: the cost does not depend on them) and, in the same run, a plain reference
-written here: one backward pass per output row, the textbook formulas with full matrices and
-out-of-place updates. Targets (issue 5): dense 12288 at k=5 <= 50 ms, decoupled 12288 at k=5
-<= 5 ms, 192 at k=5 <= 1 ms per sample.
+and decoupled (one block per output neuron) P, with 1 and 2 threads (torch's, and the tiled
+dense pass's), it times ``NrlsAdaptor.update`` on fresh random-walk windows of the paper-sized
+``MultiTaskPredictor`` (random weights: the cost does not depend on them) and, in the same run,
+a plain reference written here: one backward pass per output row, the textbook formulas with
+full matrices and out-of-place updates. Targets (issue 5): dense 12288 at k=5 <= 50 ms,
+decoupled 12288 at k=5 <= 5 ms, 192 at k=5 <= 1 ms per sample.
 
     .venv/bin/python bench/adapt_bench.py            # the same as: aog bench adapt
     .venv/bin/python bench/adapt_bench.py --json --threads 1 > adapt.json
@@ -139,7 +139,7 @@ def bench_row(model, size: int, k: int, block: str, threads: int, samples: int, 
     rng = np.random.default_rng([seed, size, k, threads])
     warm = 3
     windows = [random_window(rng) for _ in range(samples + warm)]
-    adaptor = NrlsAdaptor(model, params=LAYERS[size], block=block)
+    adaptor = NrlsAdaptor(model, params=LAYERS[size], block=block, tile_threads=threads)
     ms = _time(adaptor.update, windows, k)[warm:]
     jac = _time(_jacobian_only(adaptor.jacobian), windows[:samples // 2 + warm], k)[warm:]
     row = {"params": size, "k": k, "block": block, "threads": threads,
@@ -149,7 +149,7 @@ def bench_row(model, size: int, k: int, block: str, threads: int, samples: int, 
            "skipped": int(adaptor.skipped)}
     del adaptor
     if compile:  # the same updates with the Jacobian built by torch.compile (compile time excluded)
-        fast = NrlsAdaptor(model, params=LAYERS[size], block=block, compile=True)
+        fast = NrlsAdaptor(model, params=LAYERS[size], block=block, tile_threads=threads, compile=True)
         t0 = time.perf_counter()
         x0, future0 = windows[0]
         fast.update(x0, future0[:k])

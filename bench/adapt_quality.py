@@ -69,7 +69,7 @@ def parse_rows(text: str) -> list[tuple[str, dict, int]]:
             elif "=" in p:
                 key, value = p.split("=", 1)
                 try:
-                    options[key] = float(value)
+                    options[key] = int(value) if value.isdigit() else float(value)
                 except ValueError:  # intention=trained
                     options[key] = value
             else:
@@ -82,9 +82,7 @@ def stream_row(model, episodes, graph, method, options, k, baseline=None):
     from predictor.adapt import run_stream
 
     t0 = time.perf_counter()
-    # one torch thread suits the per-frame chains of small ops; dense P's tiled pass takes both cores
-    threads = 2 if method == "nrls" and options.get("block") == "dense" else 1
-    result = run_stream(model, episodes, graph, method, k, threads=threads, **options)
+    result = run_stream(model, episodes, graph, method, k, **options)
     row = result.summary(baseline)
     row["seconds"] = time.perf_counter() - t0
     row["mse_by_episode"] = [float(result.sq_error_cm2[result.episode == e].mean())

@@ -23,9 +23,9 @@ Covariance layouts (``block``):
 
 * ``dense`` — the exact algorithm. Up to 2048 parameters P is one matrix; above, only its upper
   triangle is stored, in square tiles, and the update of step t is applied lazily during the pass
-  that computes :math:`U = P H^\top` at step t+1, so P is read and written once per step. With
-  torch set to several threads the tiles are split over that many Python threads, each running
-  its tiles on one torch thread.
+  that computes :math:`U = P H^\top` at step t+1, so P is read and written once per step. The
+  tiles are split over ``tile_threads`` Python threads (default: one per CPU), each running its
+  tiles on one torch thread.
 * ``tensor`` / ``neuron`` / ``unit`` / ``gate`` — block-diagonal P (decoupled EKF, Puskorius &
   Feldkamp 1991): one block per parameter tensor, per output neuron (row of a weight), per GRU
   hidden unit (its r, z and n rows together) or per GRU gate. The gain of
@@ -48,6 +48,7 @@ from __future__ import annotations
 import concurrent.futures
 import functools
 import itertools
+import os
 
 from .base import Adaptor, AdaptorError, TrajectoryJacobian, _check_positive, as_observed, as_window
 from .select import BLOCKS, DEFAULT_PARAMS, parameter_blocks, select_parameters
@@ -81,6 +82,14 @@ def _finite(t) -> bool:
     import torch
 
     return bool(torch.isfinite(t.sum()))
+
+
+def _cpus() -> int:
+    """The CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 @functools.cache
@@ -174,7 +183,7 @@ class _TiledBlock:
     :math:`U = P H^\\top`: one read and one write of the triangle per step.
     """
 
-    def __init__(self, index, p0: float, dtype: str, tile: int):
+    def __init__(self, index, p0: float, dtype: str, tile: int, threads: int | None):
         import numpy as np
         import torch
 
@@ -188,6 +197,7 @@ class _TiledBlock:
         self.dtype = _resolve_dtype(dtype, sum((b - a) * (d - c) for i, (a, b) in enumerate(self.bounds)
                                                for (c, d) in self.bounds[i:]))
         self.start, self.size, self.p0 = int(start), s, float(p0)
+        self.threads = threads
         self.tiles = []  # (i, j, tensor (rows of tile i, columns of tile j))
         for i in range(nt):
             a, b = self.bounds[i]
@@ -243,7 +253,7 @@ class _TiledBlock:
         if self.pending is not None:
             Z, lam, eps, every = self.pending
             pend = (Z, Z.T.contiguous(), lam, eps)
-        workers = min(torch.get_num_threads(), len(self.tiles))
+        workers = min(self.threads or _cpus(), len(self.tiles))
         if workers > 1:
             # Each tile product is too thin (16 columns) for torch's own threads to share it;
             # whole tiles handed to one thread each run ~1.7x faster on 2 cores.
@@ -340,6 +350,10 @@ class NrlsAdaptor(Adaptor):
         :data:`SYMMETRIZE_EVERY_STEP_MAX`), an integer every that many updates, False never.
     tile : int
         Tile size of the triangle storage of a dense block above :data:`TILED_ABOVE` parameters.
+    tile_threads : int or None
+        Python threads over which the tiles of that storage are split (each runs its tiles on one
+        torch thread, whatever torch's own setting: the per-frame work around it is fastest on
+        one); None: the CPUs this process may use.
     compile : bool
         Build the Jacobian with ``torch.compile`` (see :class:`~predictor.adapt.base.TrajectoryJacobian`).
     intention : {"adapted", "trained"}
@@ -358,7 +372,8 @@ class NrlsAdaptor(Adaptor):
                  forgetting_factor: float = DEFAULTS["forgetting_factor"],
                  measurement_noise: float = DEFAULTS["measurement_noise"], epsilon: float = DEFAULTS["epsilon"],
                  output_scale: float = 100.0, dtype: str = "auto", symmetrize: bool | int = True, tile: int = 512,
-                 compile: bool = False, copy_model: bool = True, intention: str = "adapted"):
+                 tile_threads: int | None = None, compile: bool = False, copy_model: bool = True,
+                 intention: str = "adapted"):
         if block not in BLOCKS:
             raise AdaptorError(f"block must be one of {', '.join(BLOCKS)}; got {block!r}")
         if dtype not in ("auto", "float32", "float64"):
@@ -369,6 +384,9 @@ class NrlsAdaptor(Adaptor):
         self.epsilon = _check_positive("epsilon", epsilon, allow_zero=True)
         if not isinstance(tile, int) or isinstance(tile, bool) or tile < 1:
             raise AdaptorError(f"tile must be an integer >= 1; got {tile!r}")
+        if tile_threads is not None and (not isinstance(tile_threads, int) or isinstance(tile_threads, bool)
+                                         or tile_threads < 1):
+            raise AdaptorError(f"tile_threads must be an integer >= 1 or None; got {tile_threads!r}")
         super().__init__(model, output_scale=output_scale, copy_model=copy_model,
                          intention=intention)
         self.block = block
@@ -378,6 +396,7 @@ class NrlsAdaptor(Adaptor):
                                f"got {symmetrize!r}")
         self.symmetrize = symmetrize
         self.tile = tile
+        self.tile_threads = tile_threads
         self.names = select_parameters(self.model, params)
         self.jacobian = TrajectoryJacobian(self.model, self.names, self.output_scale, compile=compile)
         self.n = self.jacobian.n
@@ -391,7 +410,7 @@ class NrlsAdaptor(Adaptor):
         self.parts = []
         for index in blocks:
             if index.size > TILED_ABOVE:
-                self.parts.append(_TiledBlock(index, self.p0, self.cov_dtype, self.tile))
+                self.parts.append(_TiledBlock(index, self.p0, self.cov_dtype, self.tile, self.tile_threads))
             else:
                 by_size.setdefault(int(index.size), []).append(index)
         for indices in by_size.values():

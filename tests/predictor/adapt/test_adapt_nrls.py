@@ -121,14 +121,10 @@ def test_tiled_triangle_matches_literal(tiny_net, monkeypatch, threads, k):
     samples = _samples(50, k, seed=3)
     ref = literal_algorithm1(tiny_net, NAMES, samples, **setting)
     ad = NrlsAdaptor(tiny_net, params=NAMES, block="dense", p0=setting["p0"], forgetting_factor=setting["lam"],
-                     measurement_noise=setting["r"], epsilon=setting["eps"], tile=7, dtype="float64")
+                     measurement_noise=setting["r"], epsilon=setting["eps"], tile=7, dtype="float64",
+                     tile_threads=threads)
     assert isinstance(ad.parts[0], nrls_module._TiledBlock)
-    before = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        got = _run(ad, samples)
-    finally:
-        torch.set_num_threads(before)
+    got = _run(ad, samples)
     for (t_ref, P_ref), (t_got, P_got) in zip(ref, got):
         assert torch.allclose(t_got, t_ref, rtol=0, atol=1e-9)
         assert torch.allclose(P_got, P_ref, rtol=0, atol=1e-9)
@@ -322,6 +318,7 @@ def test_float32_auto_for_large_dense(tiny_predictor, monkeypatch):
     (dict(epsilon=-1e-3), "epsilon must be a finite number >= 0"),
     (dict(tile=0), "tile must be an integer >= 1"),
     (dict(tile=2.5), "tile must be an integer >= 1"),
+    (dict(tile_threads=0), "tile_threads must be an integer >= 1 or None"),
     (dict(symmetrize=0), "symmetrize must be True, False or an integer >= 1"),
     (dict(params="encoder.nothing*"), "parameter pattern 'encoder.nothing\\*' matches none"),
     (dict(params=""), "params must name at least one parameter pattern"),
