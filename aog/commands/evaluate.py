@@ -35,9 +35,27 @@ def add_arguments(parser) -> None:
     group.add_argument("--params", metavar="PATTERN", help="weights adapted by nrls/sgd/adam (default encoder.weight_hh)")
     group.add_argument("--block", default="neuron", choices=("dense", "tensor", "neuron", "unit", "gate"),
                        help="NRLS-PAA covariance blocks (default neuron, real time; dense is exact)")
+    group.add_argument("--variance-bound", type=_variance_bound, default=1.0, metavar="B",
+                       help="NRLS-PAA: bound on P's mean variance as a multiple of p0 (default 1; 'none' is the "
+                       "paper's algorithm, whose P winds up on long streams)")
     group.add_argument("--intention", default="adapted", choices=("adapted", "trained"),
                        help="intention accuracy from the adapted weights (default, as in the paper's Table 2) or "
                        "from the trained ones (what aog progress uses)")
+
+
+def _variance_bound(text: str):
+    """--variance-bound: a number > 0, or 'none'."""
+    import argparse
+
+    if text.strip().lower() == "none":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"takes a number > 0 or 'none'; got {text!r}")
+    return value
 
 
 def plot_names(args, model_path, demos_path):
@@ -86,7 +104,7 @@ def run(args) -> int:
 
 
 def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", params=None, progress=False,
-                    intention="adapted"):
+                    intention="adapted", variance_bound=1.0):
     """One row per (method, k) on the same stream, each with its change against no adaptation."""
     from predictor.adapt.stream import run_stream
 
@@ -100,6 +118,7 @@ def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", p
             options = {"intention": intention}
             if method == "nrls":
                 options["block"] = block
+                options["variance_bound"] = variance_bound
             if params and method in ("nrls", "sgd", "adam"):
                 options["params"] = params
             result = run_stream(model, episodes, graph, method, k=k, progress=progress, **options)
@@ -133,7 +152,8 @@ def run_adaptation(args) -> int:
     model, header = load_model(args.model, graph)
     dataset = load_dataset(args.demos, graph)
     rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, steps, block=args.block,
-                                    params=args.params, progress=not args.quiet, intention=args.intention)
+                                    params=args.params, progress=not args.quiet, intention=args.intention,
+                                    variance_bound=args.variance_bound)
     print(format_rows(rows))
     folder = Path(args.plots) if args.plots else Path(args.model).parent
     plot = folder / f"{Path(args.model).stem}-{Path(args.demos).resolve().name}.adapt.png"

@@ -13,6 +13,15 @@ positions, 3k values):
 with :math:`P_0 = p_0 I` and the paper's :math:`p_0 = 0.01`, :math:`\lambda = 0.999`, :math:`r = 0.95`,
 :math:`\epsilon = 0`.
 
+One addition, on by default (``variance_bound=1``; None turns it off): a step that starts with
+trace(P)/n above :math:`p_0` is taken with :math:`\lambda = 1`. Forgetting divides all of P by
+:math:`\lambda` each step, and the data shrinks it only in the directions it excites, so on a
+long stream P winds up: for one block per output neuron of W_hh, its mean diagonal rose from
+0.01 to 29 over 8 whole-task episodes of a new synthetic person, and from the 5th episode on the
+adapted error was *above* the unadapted one (careful: 2.10-3.04 against 1.65-1.89 cm^2). With the
+bound the 8 episodes' error fell by 29.5 % (careful) and 21.6 % (shaky); bounds of 3 p0 and
+10 p0 did no better (29.3 / 16.2 % and 23.9 / -5.3 %).
+
 How it is computed (identical in exact arithmetic):
 :math:`U = P H^\top` (n x 3k), :math:`S = H U + r I = L L^\top` (Cholesky, float64),
 :math:`Z = U L^{-\top}`, so :math:`K (Y - \hat Y) = Z\,L^{-1}(Y - \hat Y)` and
@@ -55,8 +64,9 @@ from .select import BLOCKS, DEFAULT_PARAMS, parameter_blocks, select_parameters
 
 __all__ = ["DEFAULTS", "TILED_ABOVE", "NrlsAdaptor"]
 
-#: The paper's settings (Sec. IV-B).
-DEFAULTS = {"p0": 0.01, "forgetting_factor": 0.999, "measurement_noise": 0.95, "epsilon": 0.0}
+#: The paper's settings (Sec. IV-B), and our bound on P's mean variance (None: the paper's algorithm).
+DEFAULTS = {"p0": 0.01, "forgetting_factor": 0.999, "measurement_noise": 0.95, "epsilon": 0.0,
+            "variance_bound": 1.0}
 
 #: A covariance block larger than this many parameters is stored as the tiled upper triangle.
 TILED_ABOVE = 2048
@@ -341,6 +351,13 @@ class NrlsAdaptor(Adaptor):
         :math:`r`, the variance of the approximation error, in ``output_scale`` units squared (cm^2).
     epsilon : float >= 0
         :math:`\epsilon`, added to P's diagonal each step (keeps P from collapsing).
+    variance_bound : float > 0 or None
+        Bound on P's mean diagonal trace(P)/n, as a multiple of p0 (default 1: P's mean variance
+        never exceeds its initial one): a step that starts above it is taken with
+        :math:`\lambda = 1`, so P cannot grow. None is the paper's algorithm, literally: there the
+        directions of :math:`\theta` that the data hardly excites grow as :math:`\lambda^{-t}`
+        (covariance windup: x150 after 5000 steps at 0.999) until the updates turn the error up
+        on a long stream (see the module notes).
     output_scale : float
         Positions are multiplied by it before errors are formed (100: centimetres).
     dtype : {"auto", "float32", "float64"}
@@ -371,6 +388,7 @@ class NrlsAdaptor(Adaptor):
     def __init__(self, model, *, params=DEFAULT_PARAMS, block: str = "dense", p0: float = DEFAULTS["p0"],
                  forgetting_factor: float = DEFAULTS["forgetting_factor"],
                  measurement_noise: float = DEFAULTS["measurement_noise"], epsilon: float = DEFAULTS["epsilon"],
+                 variance_bound: float | None = DEFAULTS["variance_bound"],
                  output_scale: float = 100.0, dtype: str = "auto", symmetrize: bool | int = True, tile: int = 512,
                  tile_threads: int | None = None, compile: bool = False, copy_model: bool = True,
                  intention: str = "adapted"):
@@ -382,6 +400,7 @@ class NrlsAdaptor(Adaptor):
         self.forgetting_factor = _check_positive("forgetting_factor", forgetting_factor, upper=1.0)
         self.measurement_noise = _check_positive("measurement_noise", measurement_noise)
         self.epsilon = _check_positive("epsilon", epsilon, allow_zero=True)
+        self.variance_bound = None if variance_bound is None else _check_positive("variance_bound", variance_bound)
         if not isinstance(tile, int) or isinstance(tile, bool) or tile < 1:
             raise AdaptorError(f"tile must be an integer >= 1; got {tile!r}")
         if tile_threads is not None and (not isinstance(tile_threads, int) or isinstance(tile_threads, bool)
@@ -416,6 +435,8 @@ class NrlsAdaptor(Adaptor):
         for indices in by_size.values():
             self.parts.append(_BatchedBlocks(indices, self.p0, self.cov_dtype))
         self.block_count = len(blocks)
+        self._trace = self.p0 * self.n  # trace(P), kept by the updates (for variance_bound)
+        self.unforgetting = 0  # steps taken with lambda = 1 because of variance_bound
 
     @property
     def P_bytes(self) -> int:
@@ -440,7 +461,7 @@ class NrlsAdaptor(Adaptor):
         return {**super().describe(), "params": ",".join(self.names), "n": self.n, "block": self.block,
                 "blocks": self.block_count, "p0": self.p0, "forgetting_factor": self.forgetting_factor,
                 "measurement_noise": self.measurement_noise, "epsilon": self.epsilon,
-                "output_scale": self.output_scale, "P_bytes": self.P_bytes}
+                "variance_bound": self.variance_bound, "output_scale": self.output_scale, "P_bytes": self.P_bytes}
 
     # ---------------------------------------------------------------- update
     def update(self, history_window, observed_future_k, mask=None) -> bool:
@@ -459,6 +480,8 @@ class NrlsAdaptor(Adaptor):
         import torch
 
         lam, r, eps = self.forgetting_factor, self.measurement_noise, self.epsilon
+        if self.variance_bound is not None and self._trace > self.variance_bound * self.p0 * self.n:
+            lam = 1.0  # P's mean variance is at the bound: no forgetting this step (P cannot grow)
         m = H.shape[0]
         eye = self._eye.get(m)
         if eye is None:
@@ -486,6 +509,9 @@ class NrlsAdaptor(Adaptor):
             return self._skip()
         for part, Z in zip(self.parts, factors):
             part.commit(Z, lam, eps, self._symmetrize_every(part))
+        # trace(P) after the step, without reading P: (trace - ||Z||_F^2 + eps n) / lam
+        self._trace = (self._trace - sum(float(Z.double().pow(2).sum()) for Z in factors) + eps * self.n) / lam
+        self.unforgetting += lam == 1.0 and self.forgetting_factor < 1.0
         self.jacobian.apply(delta)
         self.updates += 1
         return True

@@ -210,3 +210,9 @@ def test_evaluate_adapt_rows_and_refusals(tmp_path, capsys):
     assert (tmp_path / "m-demos.adapt.png").stat().st_size > 1000
     code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "magic")
     assert code == 2 and "--adapt takes a comma list of" in err
+    for bad in ("0", "-1", "many"):
+        with pytest.raises(SystemExit) as stop:  # argparse's own refusal: usage and the reason, exit 2
+            run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "nrls",
+                "--variance-bound", bad)
+        assert stop.value.code == 2
+        assert f"--variance-bound: takes a number > 0 or 'none'; got '{bad}'" in capsys.readouterr().err

@@ -38,11 +38,12 @@ def _set(net, names, theta):
             start += p.numel()
 
 
-def literal_algorithm1(net, names, samples, *, p0, lam, r, eps, scale=100.0, block_mask=None):
+def literal_algorithm1(net, names, samples, *, p0, lam, r, eps, bound=None, scale=100.0, block_mask=None):
     """Algorithm 1 written out literally in float64: one backward pass per output row, textbook products.
 
     ``block_mask`` (n, n) bool restricts P to a block-diagonal pattern after each step (the decoupled
-    variant: the update of a block-diagonal P, kept block-diagonal).
+    variant: the update of a block-diagonal P, kept block-diagonal). ``bound``: a step that starts with
+    trace(P) / n above bound * p0 uses lambda = 1.
     """
     net = copy.deepcopy(net)
     theta = _flat(net, names).clone()
@@ -67,7 +68,8 @@ def literal_algorithm1(net, names, samples, *, p0, lam, r, eps, scale=100.0, blo
             p.requires_grad_(False)
         Y_hat = out.detach()
         K = P @ H.T @ torch.linalg.inv(H @ P @ H.T + r * torch.eye(H.shape[0], dtype=torch.float64))
-        P = (P - K @ H @ P + eps * torch.eye(n, dtype=torch.float64)) / lam
+        lam_t = 1.0 if bound is not None and torch.trace(P) / n > bound * p0 else lam
+        P = (P - K @ H @ P + eps * torch.eye(n, dtype=torch.float64)) / lam_t
         if block_mask is not None:
             P = P * block_mask
         theta = theta + K @ (Y.reshape(-1) * scale - Y_hat)
@@ -92,7 +94,8 @@ def _run(adaptor, samples):
     return states
 
 
-SETTINGS = [dict(p0=0.01, lam=0.999, r=0.95, eps=0.0), dict(p0=0.05, lam=0.98, r=0.5, eps=1e-4)]
+# the paper's algorithm, and a fast-forgetting one whose P reaches the variance bound
+SETTINGS = [dict(p0=0.01, lam=0.999, r=0.95, eps=0.0, bound=None), dict(p0=0.05, lam=0.98, r=0.5, eps=1e-4, bound=1.0)]
 
 
 @pytest.mark.parametrize("setting", SETTINGS)
@@ -102,11 +105,13 @@ def test_dense_matches_literal_algorithm1(tiny_net, setting, k):
     samples = _samples(50, k)
     ref = literal_algorithm1(tiny_net, NAMES, samples, **setting)
     ad = NrlsAdaptor(tiny_net, params=NAMES, block="dense", p0=setting["p0"], forgetting_factor=setting["lam"],
-                     measurement_noise=setting["r"], epsilon=setting["eps"])
+                     measurement_noise=setting["r"], epsilon=setting["eps"],
+                     variance_bound=setting["bound"])
     got = _run(ad, samples)
     for (t_ref, P_ref), (t_got, P_got) in zip(ref, got):
         assert torch.allclose(t_got, t_ref, rtol=0, atol=1e-9)
         assert torch.allclose(P_got, P_ref, rtol=0, atol=1e-9)
+    assert (ad.unforgetting > 0) == (setting["bound"] is not None)  # the bound was reached, and matters
     # the adaptation really moved the weights (the comparison is not between two unchanged vectors)
     assert (got[-1][0] - _flat(tiny_net, NAMES)).abs().max() > 1e-3
 
@@ -121,7 +126,8 @@ def test_tiled_triangle_matches_literal(tiny_net, monkeypatch, threads, k):
     samples = _samples(50, k, seed=3)
     ref = literal_algorithm1(tiny_net, NAMES, samples, **setting)
     ad = NrlsAdaptor(tiny_net, params=NAMES, block="dense", p0=setting["p0"], forgetting_factor=setting["lam"],
-                     measurement_noise=setting["r"], epsilon=setting["eps"], tile=7, dtype="float64",
+                     measurement_noise=setting["r"], epsilon=setting["eps"],
+                     variance_bound=setting["bound"], tile=7, dtype="float64",
                      tile_threads=threads)
     assert isinstance(ad.parts[0], nrls_module._TiledBlock)
     got = _run(ad, samples)
@@ -146,7 +152,8 @@ def test_decoupled_matches_block_diagonal_reference(tiny_net, block):
     setting = SETTINGS[1]
     samples = _samples(30, 2, seed=1)
     ad = NrlsAdaptor(tiny_net, params=NAMES, block=block, p0=setting["p0"], forgetting_factor=setting["lam"],
-                     measurement_noise=setting["r"], epsilon=setting["eps"])
+                     measurement_noise=setting["r"], epsilon=setting["eps"],
+                     variance_bound=setting["bound"])
     blocks = parameter_blocks(ad.jacobian.shapes, block)
     expected_count = {"tensor": 2, "neuron": 12 + 3, "unit": 4 + 3, "gate": 3 + 1}[block]
     assert len(blocks) == expected_count
@@ -319,6 +326,7 @@ def test_float32_auto_for_large_dense(tiny_predictor, monkeypatch):
     (dict(tile=0), "tile must be an integer >= 1"),
     (dict(tile=2.5), "tile must be an integer >= 1"),
     (dict(tile_threads=0), "tile_threads must be an integer >= 1 or None"),
+    (dict(variance_bound=0.0), "variance_bound must be"),
     (dict(symmetrize=0), "symmetrize must be True, False or an integer >= 1"),
     (dict(params="encoder.nothing*"), "parameter pattern 'encoder.nothing\\*' matches none"),
     (dict(params=""), "params must name at least one parameter pattern"),
@@ -369,3 +377,29 @@ def test_intention_from_trained_weights(tiny_predictor, tiny_config):
             assert torch.allclose(probs, out.probs, atol=1e-6)
     with pytest.raises(AdaptorError, match="intention must be one of adapted, trained; got 'frozen'"):
         NrlsAdaptor(tiny_predictor, intention="frozen")
+
+
+@pytest.mark.parametrize("block", ["dense", "neuron"])
+def test_variance_bound_bounds_the_covariance(tiny_net, block):
+    # lambda = 0.9 winds P up within a few dozen steps in the directions the data hardly excites
+    samples = _samples(120, 2, seed=8)
+    free = NrlsAdaptor(tiny_net, params=NAMES, block=block, forgetting_factor=0.9, variance_bound=None)
+    bounded = NrlsAdaptor(tiny_net, params=NAMES, block=block, forgetting_factor=0.9, p0=0.01, variance_bound=2.0)
+    for X, Y in samples:
+        assert free.update(X, Y) and bounded.update(X, Y)
+    mean_free = torch.diagonal(free.covariance()).mean()
+    mean_bounded = torch.diagonal(bounded.covariance()).mean()
+    assert mean_free > 1.0  # without the bound: windup, a hundredfold above p0
+    assert mean_bounded <= 0.02 / 0.9 * (1 + 1e-9)  # one step above the bound at most
+    assert 0 < bounded.unforgetting < len(samples)
+    # the trace kept without reading P is P's
+    for ad in (free, bounded):
+        assert ad._trace == pytest.approx(float(torch.diagonal(ad.covariance()).sum()), rel=1e-9)
+
+
+def test_variance_bound_above_the_reach_of_the_stream_changes_nothing(tiny_net):
+    samples = _samples(30, 2, seed=9)
+    plain = _run(NrlsAdaptor(tiny_net, params=NAMES, variance_bound=None), samples)
+    high = _run(NrlsAdaptor(tiny_net, params=NAMES, variance_bound=100.0), samples)
+    for (t_a, P_a), (t_b, P_b) in zip(plain, high):
+        assert torch.equal(t_a, t_b) and torch.equal(P_a, P_b)
