@@ -510,8 +510,10 @@ class NrlsAdaptor(Adaptor):
         for part, Z in zip(self.parts, factors):
             part.commit(Z, lam, eps, self._symmetrize_every(part))
         # trace(P) after the step, without reading P: (trace - ||Z||_F^2 + eps n) / lam
-        self._trace = (self._trace - sum(float(Z.double().pow(2).sum()) for Z in factors) + eps * self.n) / lam
-        self.unforgetting += lam == 1.0 and self.forgetting_factor < 1.0
+        self._trace = (self._trace - sum(float(torch.dot(Z.reshape(-1), Z.reshape(-1))) for Z in factors)
+                       + eps * self.n) / lam
+        if lam != self.forgetting_factor:
+            self.unforgetting += 1
         self.jacobian.apply(delta)
         self.updates += 1
         return True
