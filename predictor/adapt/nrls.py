@@ -230,8 +230,11 @@ class _TiledBlock:
             return H[:, self.start:self.start + self.size].to(self.dtype)  # (m, s)
         return H[:, self.index].to(self.dtype)  # (m, s)
 
-    def _run(self, part, HT, pend, U):
-        """Apply the pending update to the tiles of ``part`` and accumulate their share of U."""
+    def _run(self, part, HT, pend):
+        """Apply the pending update to the tiles of ``part``; return their share of U (s, m)."""
+        import torch
+
+        U = torch.zeros(self.size, 0 if HT is None else HT.shape[1], dtype=self.dtype)
         if pend is not None:
             Z, ZT, lam, eps = pend
         for i, j, B in part:
@@ -245,15 +248,14 @@ class _TiledBlock:
                 U[a:b].addmm_(B, HT[c:d])  # U_i += P_ij H_j^T
                 if i != j:
                     U[c:d].addmm_(B.T, HT[a:b])  # U_j += P_ij^T H_i^T  (P_ji = P_ij^T)
+        return U
 
     def _run_alone(self, part, HT, pend):
-        """:meth:`_run` on a worker thread, with one torch thread, into its own share of U."""
+        """:meth:`_run` on a worker thread, with one torch thread."""
         import torch
 
         torch.set_num_threads(1)  # per thread: the caller's setting is not changed
-        U = torch.zeros(self.size, 0 if HT is None else HT.shape[1], dtype=self.dtype)
-        self._run(part, HT, pend, U)
-        return U
+        return self._run(part, HT, pend)
 
     def _pass(self, HT):
         import torch
@@ -268,11 +270,9 @@ class _TiledBlock:
             # Each tile product is too thin (16 columns) for torch's own threads to share it;
             # whole tiles handed to one thread each run ~1.7x faster on 2 cores.
             parts = [self.tiles[w::workers] for w in range(workers)]
-            shares = list(_pool(workers).map(self._run_alone, parts, [HT] * workers, [pend] * workers))
-            U = torch.stack(shares).sum(0) if HT is not None else None
+            U = torch.stack(list(_pool(workers).map(self._run_alone, parts, [HT] * workers, [pend] * workers))).sum(0)
         else:
-            U = torch.zeros(self.size, 0 if HT is None else HT.shape[1], dtype=self.dtype)
-            self._run(self.tiles, HT, pend, U)
+            U = self._run(self.tiles, HT, pend)
         if pend is not None:
             self.pending = None
             if every and self.commits % every == 0:
