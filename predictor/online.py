@@ -105,9 +105,10 @@ class OnlinePipeline:
     intention : {"trained", "adapted"}
         When the pipeline builds the adaptor: whether the intention comes from the trained weights
         (default) or from the adapted ones (the paper's choice). Adaptation fits the trajectory
-        error only; on the synthetic new people it lowered the adapted classifier's accuracy
-        (careful 0.819 -> 0.800, lefty 0.798 -> 0.751 with neuron-block NRLS-PAA at k=5), while the
-        trajectory is the same either way. A built ``adapt`` keeps its own setting.
+        error only; on a new synthetic person the adapted classifier was a little less accurate
+        (lefty, 8 episodes, neuron-block NRLS-PAA at k=5: 0.783 against 0.795 unadapted; without
+        the variance bound 0.700), while the trajectory is the same either way. A built ``adapt``
+        keeps its own setting.
     """
 
     def __init__(self, model, graph, *, adapt="nrls", k: int = 5, adapt_options: dict | None = None,

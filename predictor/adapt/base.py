@@ -122,7 +122,7 @@ class Adaptor:
         Which weights give the intention probabilities: the adapted ones (the paper: the adapted
         encoder feeds the classifier too) or the trained ones, kept in a frozen copy (one more
         forward pass per prediction). Adaptation fits the trajectory error only; on synthetic new
-        people it lowers the adapted classifier's accuracy (``bench/adapt_quality.py``).
+        people the adapted classifier was a little less accurate (``bench/adapt_quality.py``).
     """
 
     name = "base"
