@@ -36,7 +36,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--adapt", default="nrls", choices=["nrls", "rls", "sgd", "adam", "none"],
                         help="online adaptation (default nrls)")
     parser.add_argument("--steps", type=int, default=5, metavar="K", help="k-step adaptation (default 5)")
-    parser.add_argument("--block", default="neuron", choices=["dense", "tensor", "neuron", "gate"],
+    parser.add_argument("--block", default="neuron", choices=["dense", "tensor", "neuron", "unit", "gate"],
                         help="NRLS-PAA covariance blocks (default neuron: real time)")
     parser.add_argument("--params", default=None, metavar="PATTERN", help="weights to adapt (default encoder W_hh)")
     parser.add_argument("--intention", default="trained", choices=["trained", "adapted"],
