@@ -31,7 +31,8 @@ def add_arguments(parser) -> None:
     group = parser.add_argument_group("online adaptation (streams the episodes in order: predict, score, update)")
     group.add_argument("--adapt", metavar="METHODS", help="comma list of nrls, rls, sgd, adam, none: one row per "
                        "method and k, each beside no adaptation on the same stream")
-    group.add_argument("--steps", default="5", metavar="K,K", help="k-step adaptation, e.g. 1,2,5 (default 5)")
+    group.add_argument("--steps", type=_steps, default="5", metavar="K,K",
+                       help="k-step adaptation, e.g. 1,2,5 (default 5)")
     group.add_argument("--params", metavar="PATTERN", help="weights adapted by nrls/sgd/adam (default encoder.weight_hh)")
     group.add_argument("--block", default="neuron", choices=("dense", "tensor", "neuron", "unit", "gate"),
                        help="NRLS-PAA covariance blocks (default neuron, real time; dense is exact)")
@@ -41,6 +42,19 @@ def add_arguments(parser) -> None:
     group.add_argument("--intention", default="adapted", choices=("adapted", "trained"),
                        help="intention accuracy from the adapted weights (default, as in the paper's Table 2) or "
                        "from the trained ones (what aog progress uses)")
+
+
+def _steps(text: str) -> list[int]:
+    """--steps: a comma list of integers >= 1, e.g. '1,2,5'."""
+    import argparse
+
+    try:
+        steps = [int(k) for k in text.split(",") if k.strip()]
+    except ValueError:
+        steps = []
+    if not steps or min(steps) < 1:
+        raise argparse.ArgumentTypeError(f"takes a comma list of integers >= 1, e.g. 1,2,5; got {text!r}")
+    return steps
 
 
 def _variance_bound(text: str):
@@ -140,13 +154,10 @@ def run_adaptation(args) -> int:
 
     methods = [m.strip() for m in args.adapt.split(",") if m.strip()]
     bad = [m for m in methods if m not in ADAPTORS]
-    try:
-        steps = [int(k) for k in args.steps.split(",") if k.strip()]
-    except ValueError:
-        steps = []
-    if bad or not methods or not steps or min(steps) < 1:
-        raise tg.TaskGraphError(f"aog evaluate: error: --adapt takes a comma list of {', '.join(ADAPTORS)} and "
-                                f"--steps a comma list of integers >= 1; got --adapt {args.adapt!r} --steps {args.steps!r}")
+    if bad or not methods:
+        raise tg.TaskGraphError(f"aog evaluate: error: --adapt takes a comma list of {', '.join(ADAPTORS)}; "
+                                f"got {args.adapt!r}")
+    steps = args.steps
     header = read_header(args.model)
     graph = tg.parse(header["graph_text"], f"{args.model}#graph")
     model, header = load_model(args.model, graph)

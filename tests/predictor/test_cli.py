@@ -216,3 +216,9 @@ def test_evaluate_adapt_rows_and_refusals(tmp_path, capsys):
                 "--variance-bound", bad)
         assert stop.value.code == 2
         assert f"--variance-bound: takes a number > 0 or 'none'; got '{bad}'" in capsys.readouterr().err
+    for bad in ("0", "1,-2", "five", ","):  # refused with or without --adapt
+        for extra in ((), ("--adapt", "nrls")):
+            with pytest.raises(SystemExit) as stop:
+                run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", *extra, "--steps", bad)
+            assert stop.value.code == 2
+            assert f"--steps: takes a comma list of integers >= 1, e.g. 1,2,5; got '{bad}'" in capsys.readouterr().err
