@@ -8,6 +8,7 @@ the file, and the resolved configuration is saved next to every trained model.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,6 +69,10 @@ class AugmentConfig:
     accuracy of the slow, wide-arcing subject ``careful`` from 0.875 to 0.907 and of ``shaky``
     from 0.899 to 0.918 (the reaches to neighbouring items are what a new person confuses:
     rotating a whole episode by 10 degrees turns one item's reach direction into the next one's).
+    Mirroring the sideways bend of 30 % of the reaches (``arc_mirror``, lift kept) with turns of up
+    to 30 instead of 60 degrees raised ``lefty``, whose arcs bend the other way, from 0.876 to 0.944
+    and left the others as they were (0.971 / 0.908 / 0.919 for brisk / careful / shaky); turning
+    by up to 180 degrees instead, which also turns lifts into dips, lowered every subject.
     """
 
     enabled: bool = True
@@ -76,18 +81,29 @@ class AugmentConfig:
     scale: float = 0.20  # isotropic scaling about the first position by a factor in [1-s, 1+s] (body size)
     time_warp: float = 0.50  # replay speed factor in [1-w, 1+w] (linear resampling): slow and brisk people
     noise_m: float = 0.0  # Gaussian jitter per frame (sensor noise), metres
-    arc_rotate_deg: float = 60.0  # each action's path turns about its start-to-end chord by up to this angle
+    arc_mirror: float = 0.3  # probability that an action's path bends to the other side (handedness), lift kept
+    arc_rotate_deg: float = 30.0  # each action's path turns about its start-to-end chord by up to this angle
     arc_scale: float = 0.70  # and its bulge away from the chord scales by a factor in [1-a, 1+a]
     arc_min_m: float = 0.05  # only actions whose chord is at least this long (reaches, not strokes in place)
     place_jitter_m: float = 0.03  # each action's end point moves by N(0, this) per axis (items placed elsewhere)
+    up: tuple = (0.0, 1.0, 0.0)  # the vertical of the data's frame (Kinect camera: y up), for arc_mirror
     valid: bool = False  # also validate on one fixed perturbed copy of each held-out episode
 
     def __post_init__(self) -> None:
-        for name in ("rotate_deg", "translate_m", "scale", "time_warp", "noise_m", "arc_rotate_deg", "arc_scale",
-                     "arc_min_m", "place_jitter_m"):
+        for name in ("rotate_deg", "translate_m", "scale", "time_warp", "noise_m", "arc_mirror", "arc_rotate_deg",
+                     "arc_scale", "arc_min_m", "place_jitter_m"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or value < 0:
                 raise ConfigError(f"augment.{name} must be a number >= 0; got {value!r}")
+        if self.arc_mirror > 1:
+            raise ConfigError(f"augment.arc_mirror is a probability in [0, 1]; got {self.arc_mirror!r}")
+        try:
+            up = tuple(float(v) for v in self.up)
+        except (TypeError, ValueError):
+            up = ()
+        if len(up) != 3 or not all(math.isfinite(v) for v in up) or not any(up):
+            raise ConfigError(f"augment.up must be 3 finite numbers, not all 0 (e.g. [0, 1, 0]); got {self.up!r}")
+        self.up = up
         if self.scale >= 1 or self.time_warp >= 1 or self.arc_scale >= 1:
             raise ConfigError(f"augment.scale, augment.time_warp and augment.arc_scale must be < 1; got "
                               f"{self.scale}, {self.time_warp}, {self.arc_scale}")

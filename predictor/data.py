@@ -208,12 +208,18 @@ def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
 
 
 def _bend_arcs(pos: np.ndarray, labels: np.ndarray, rng: np.random.Generator, aug) -> np.ndarray:
-    """Turn (and rescale) each action's deviation from its chord about the chord: (T, J, 3) -> (T, J, 3).
+    """Mirror, turn and rescale each action's deviation from its chord: (T, J, 3) -> (T, J, 3).
 
-    A segment's first and last frames lie on its chord, so they do not move and chained actions stay
-    continuous. This varies which way and how far a reach bends, which differs between people.
+    With probability ``aug.arc_mirror`` the sideways part of the deviation (along up x chord) changes
+    sign while its lift along ``aug.up`` stays: the path bends the other way, as a reach of the other
+    hand's habit does. Then the deviation turns about the chord by up to ``aug.arc_rotate_deg`` and
+    scales by a factor in ``1 +- aug.arc_scale``. A segment's first and last frames lie on its chord,
+    so they do not move and chained actions stay continuous. This varies which way and how far a
+    reach bends, which differs between people.
     """
     out = pos.copy()
+    up = np.asarray(aug.up, dtype=np.float64)
+    up /= np.linalg.norm(up)
     change = np.flatnonzero(np.diff(labels)) + 1
     for a, b in zip(np.concatenate([[0], change]), np.concatenate([change, [len(labels)]])):
         if b - a < 3:
@@ -227,6 +233,10 @@ def _bend_arcs(pos: np.ndarray, labels: np.ndarray, rng: np.random.Generator, au
         d = pos[a:b] - start  # (S, J, 3)
         along = (d @ u)[..., None] * u  # (S, J, 3)
         perp = d - along
+        side = np.cross(up, u)  # horizontal, across the chord
+        if aug.arc_mirror > 0 and rng.uniform() < aug.arc_mirror and np.linalg.norm(side) > 1e-6:
+            side /= np.linalg.norm(side)
+            perp = perp - 2.0 * (perp @ side)[..., None] * side  # reflect the sideways bend, keep the lift
         phi = math.radians(rng.uniform(-aug.arc_rotate_deg, aug.arc_rotate_deg))
         k = 1.0 + rng.uniform(-aug.arc_scale, aug.arc_scale)
         turned = math.cos(phi) * perp + math.sin(phi) * np.cross(u, perp)  # Rodrigues with perp orthogonal to u
@@ -258,8 +268,8 @@ def augment_episode(episode, rng: np.random.Generator, aug):
     ``1 +- aug.scale``) are about the first valid position, so the motion keeps its start;
     the whole episode then shifts by up to ``aug.translate_m``. Time warping replays it at a
     speed factor in ``1 +- aug.time_warp`` by linear interpolation (labels and validity by the
-    nearest frame). With ``aug.arc_rotate_deg`` / ``aug.arc_scale`` each action's path first turns
-    about its own start-to-end chord (see :func:`_bend_arcs`). ``aug`` is an
+    nearest frame). With ``aug.arc_mirror`` / ``aug.arc_rotate_deg`` / ``aug.arc_scale`` each action's
+    path first mirrors, turns and bends about its own start-to-end chord (see :func:`_bend_arcs`). ``aug`` is an
     :class:`predictor.config.AugmentConfig`.
     """
     from envs.episode import Episode
@@ -278,7 +288,7 @@ def augment_episode(episode, rng: np.random.Generator, aug):
         near = np.rint(src).astype(int)
         valid = valid[lo] & valid[hi]
         labels = labels[near]
-    if aug.arc_rotate_deg > 0 or aug.arc_scale > 0:
+    if aug.arc_mirror > 0 or aug.arc_rotate_deg > 0 or aug.arc_scale > 0:
         pos = _bend_arcs(pos, labels, rng, aug)
     if aug.place_jitter_m > 0:
         pos = _move_places(pos, labels, rng, aug.place_jitter_m)

@@ -36,6 +36,9 @@ def test_bad_predictor_config(kw, message):
     ({"threads": -2}, "threads must be an integer >= 0"),
     ({"augment": {"scale": 1.5}}, "augment.scale, augment.time_warp and augment.arc_scale must be < 1"),
     ({"augment": {"rotate_deg": -1}}, "augment.rotate_deg must be a number >= 0"),
+    ({"augment": {"arc_mirror": 1.5}}, r"augment.arc_mirror is a probability in \[0, 1\]; got 1.5"),
+    ({"augment": {"up": [0, 0, 0]}}, "augment.up must be 3 finite numbers, not all 0"),
+    ({"augment": {"up": "y"}}, "augment.up must be 3 finite numbers, not all 0"),
     ({"augment": {"spin": 1}}, "unknown AugmentConfig key"),
 ])
 def test_bad_train_config(kw, message):

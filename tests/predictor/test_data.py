@@ -11,8 +11,8 @@ from predictor.errors import DataError
 
 from .conftest import make_episode
 
-NO_AUG = {"rotate_deg": 0, "translate_m": 0, "scale": 0, "time_warp": 0, "arc_rotate_deg": 0, "arc_scale": 0,
-          "place_jitter_m": 0}
+NO_AUG = {"rotate_deg": 0, "translate_m": 0, "scale": 0, "time_warp": 0, "arc_mirror": 0, "arc_rotate_deg": 0,
+          "arc_scale": 0, "place_jitter_m": 0}
 
 
 def _aug(**kw):
@@ -146,6 +146,43 @@ def test_bent_arcs_keep_each_action_s_start_and_end():
     start, end = ep.positions[0, 0], ep.positions[14, 0]
     u = (end - start) / np.linalg.norm(end - start)
     np.testing.assert_allclose((out.positions[:15, 0] - start) @ u, (ep.positions[:15, 0] - start) @ u, atol=1e-5)
+
+
+def _reaches(actions: int, frames: int = 15):
+    """Reaches of 20 cm along x, one per action, each bending sideways (+z, 3 cm) and lifting (+y, 2 cm)."""
+    from envs.episode import Episode
+
+    tau = np.linspace(0.0, 1.0, frames)
+    bulge = np.sin(np.pi * tau)
+    legs = [np.stack([0.2 * (i + tau), 0.02 * bulge, 0.03 * bulge], axis=1) for i in range(actions)]
+    labels = np.repeat(np.arange(actions) % 4, frames)
+    total = actions * frames
+    return Episode(positions=np.concatenate(legs)[:, None, :].astype(np.float32), labels=labels,
+                   valid=np.ones(total, bool), timestamps=np.arange(total) / 20.0, kind="task")
+
+
+def test_mirrored_arcs_bend_the_other_way_and_keep_their_lift():
+    ep = _reaches(2)
+    out = augment_episode(ep, np.random.default_rng(0), _aug(arc_mirror=1.0, arc_min_m=0.0))
+    want = ep.positions.copy()
+    want[..., 2] *= -1  # chord along x, up y: the sideways direction is z
+    np.testing.assert_allclose(out.positions, want, atol=1e-6)
+    kept = augment_episode(ep, np.random.default_rng(0), _aug(arc_mirror=0.0, arc_min_m=0.0))
+    np.testing.assert_allclose(kept.positions, ep.positions, atol=1e-7)
+    # another vertical: with z up (any length), the lift is along z and the sideways bend along y
+    out = augment_episode(ep, np.random.default_rng(0), _aug(arc_mirror=1.0, arc_min_m=0.0, up=[0, 0, 2]))
+    want = ep.positions.copy()
+    want[..., 1] *= -1
+    np.testing.assert_allclose(out.positions, want, atol=1e-6)
+
+
+def test_each_action_is_mirrored_with_the_configured_probability():
+    ep = _reaches(4, frames=12)
+    flips = []
+    for seed in range(50):
+        out = augment_episode(ep, np.random.default_rng(seed), _aug(arc_mirror=0.3, arc_min_m=0.0))
+        flips += [bool(out.positions[12 * i + 6, 0, 2] < 0) for i in range(4)]  # mid-reach: bent to -z
+    assert 0.2 < np.mean(flips) < 0.4  # 200 draws of p = 0.3: 3 standard deviations either side
 
 
 @pytest.mark.data
