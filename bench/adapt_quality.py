@@ -58,7 +58,8 @@ def get_model(graph, args):
 
 
 def parse_rows(text: str) -> list[tuple[str, dict, int]]:
-    """``nrls:neuron:5`` -> ("nrls", {"block": "neuron"}, 5); ``sgd:5``; ``none``; ``adam:5:lr=1e-4``."""
+    """``nrls:neuron:5`` -> ("nrls", {"block": "neuron"}, 5); ``sgd:5``; ``none``; ``adam:5:lr=1e-4``;
+    ``nrls:dense:5:variance_bound=none`` (the option None)."""
     rows = []
     for item in [t.strip() for t in text.split(",") if t.strip()]:
         parts = item.split(":")
@@ -70,8 +71,8 @@ def parse_rows(text: str) -> list[tuple[str, dict, int]]:
                 key, value = p.split("=", 1)
                 try:
                     options[key] = int(value) if value.isdigit() else float(value)
-                except ValueError:  # intention=trained
-                    options[key] = value
+                except ValueError:  # intention=trained; variance_bound=none is None (the paper's algorithm)
+                    options[key] = None if value == "none" else value
             else:
                 options["block"] = p
         rows.append((method, options, k))

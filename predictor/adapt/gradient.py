@@ -17,7 +17,9 @@ episodes of the tuning subjects ``careful`` and ``shaky`` (never an evaluation s
 scan on one episode (~650 frames) per subject over 1e-5 ... 1e-1 favoured 3e-2 for SGD and 1e-3 for
 Adam, but SGD at 3e-2 diverged on longer streams; the refined scan on three episodes (~1950 frames)
 per subject gave SGD 1e-3: -14.1 %, 3e-3: -23.8 %, **1e-2: -31.3 %**, 3e-2: -22.0 %; Adam 1e-4:
--10.9 %, 3e-4: -21.4 %, **1e-3: -31.9 %**, 3e-3: -20.3 %.
+-10.9 %, 3e-4: -21.4 %, **1e-3: -31.9 %**, 3e-3: -20.3 %. Retuned the same way for the predictor
+trained with mirrored arcs (which leaves less to adapt): SGD 1e-3: -8.2 %, 3e-3: -13.3 %, **1e-2:
+-15.7 %**, 3e-2: -9.9 %; Adam 1e-4: -10.4 %, **3e-4: -15.0 %**, 1e-3: -8.6 %, 3e-3: +29.8 %.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ __all__ = ["ADAM_LR", "SGD_LR", "AdamAdaptor", "SgdAdaptor"]
 
 #: Tuned learning rates (see the module notes): loss in cm^2, weights of the encoder's W_hh.
 SGD_LR = 1e-2
-ADAM_LR = 1e-3
+ADAM_LR = 3e-4
 
 
 class _GradientAdaptor(Adaptor):

@@ -24,7 +24,8 @@ OUTPUT_LAYER = "decoder.out.weight"
 #: p0 of the baseline, tuned like the learning rates of SGD and Adam (``bench/adapt_quality.py
 #: --tune``: subjects careful and shaky, k = 5, three episodes each; mean MSE change -27.5 % at
 #: 1e-4, -32.2 % at 3e-4, -33.8 % at 1e-3, -30.4 % at 1e-2; a coarser scan on one episode each also
-#: chose 1e-3 over 1e-2, 1e-1 and 1). The paper's 0.01 is for NRLS-PAA.
+#: chose 1e-3 over 1e-2, 1e-1 and 1; retuned for the predictor trained with mirrored arcs: -10.0,
+#: -13.2, -15.4 and -12.7 %). The paper's 0.01 is for NRLS-PAA.
 RLS_P0 = 1e-3
 
 
