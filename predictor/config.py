@@ -70,9 +70,10 @@ class AugmentConfig:
     from 0.899 to 0.918 (the reaches to neighbouring items are what a new person confuses:
     rotating a whole episode by 10 degrees turns one item's reach direction into the next one's).
     Mirroring the sideways bend of 30 % of the reaches (``arc_mirror``, lift kept) with turns of up
-    to 30 instead of 60 degrees raised ``lefty``, whose arcs bend the other way, from 0.876 to 0.944
-    and left the others as they were (0.971 / 0.908 / 0.919 for brisk / careful / shaky); turning
-    by up to 180 degrees instead, which also turns lifts into dips, lowered every subject.
+    to 30 instead of 60 degrees was chosen on seed 0 (lefty, whose arcs bend the other way, 0.876 ->
+    0.944; the others within a point); on held-out seeds 1-4 the mean clip accuracy went from
+    0.959 / 0.888 / 0.895 / 0.913 to 0.972 / 0.891 / 0.950 / 0.898 for brisk / careful / lefty /
+    shaky. Turning by up to 180 degrees instead, which also turns lifts into dips, lowered every subject.
     """
 
     enabled: bool = True

@@ -233,10 +233,12 @@ def _bend_arcs(pos: np.ndarray, labels: np.ndarray, rng: np.random.Generator, au
         d = pos[a:b] - start  # (S, J, 3)
         along = (d @ u)[..., None] * u  # (S, J, 3)
         perp = d - along
-        side = np.cross(up, u)  # horizontal, across the chord
-        if aug.arc_mirror > 0 and rng.uniform() < aug.arc_mirror and np.linalg.norm(side) > 1e-6:
-            side /= np.linalg.norm(side)
-            perp = perp - 2.0 * (perp @ side)[..., None] * side  # reflect the sideways bend, keep the lift
+        if aug.arc_mirror > 0 and rng.uniform() < aug.arc_mirror:
+            side = np.cross(up, u)  # horizontal, across the chord (none for a vertical chord)
+            norm = float(np.linalg.norm(side))
+            if norm > 1e-6:
+                side /= norm
+                perp = perp - 2.0 * (perp @ side)[..., None] * side  # reflect the sideways bend, keep the lift
         phi = math.radians(rng.uniform(-aug.arc_rotate_deg, aug.arc_rotate_deg))
         k = 1.0 + rng.uniform(-aug.arc_scale, aug.arc_scale)
         turned = math.cos(phi) * perp + math.sin(phi) * np.cross(u, perp)  # Rodrigues with perp orthogonal to u
@@ -268,9 +270,9 @@ def augment_episode(episode, rng: np.random.Generator, aug):
     ``1 +- aug.scale``) are about the first valid position, so the motion keeps its start;
     the whole episode then shifts by up to ``aug.translate_m``. Time warping replays it at a
     speed factor in ``1 +- aug.time_warp`` by linear interpolation (labels and validity by the
-    nearest frame). With ``aug.arc_mirror`` / ``aug.arc_rotate_deg`` / ``aug.arc_scale`` each action's
-    path first mirrors, turns and bends about its own start-to-end chord (see :func:`_bend_arcs`). ``aug`` is an
-    :class:`predictor.config.AugmentConfig`.
+    nearest frame). With ``aug.arc_mirror`` / ``aug.arc_rotate_deg`` / ``aug.arc_scale`` each
+    action's path first mirrors, turns and bends about its own start-to-end chord (see
+    :func:`_bend_arcs`). ``aug`` is an :class:`predictor.config.AugmentConfig`.
     """
     from envs.episode import Episode
 

@@ -157,12 +157,11 @@ def run_adaptation(args) -> int:
     if bad or not methods:
         raise tg.TaskGraphError(f"aog evaluate: error: --adapt takes a comma list of {', '.join(ADAPTORS)}; "
                                 f"got {args.adapt!r}")
-    steps = args.steps
     header = read_header(args.model)
     graph = tg.parse(header["graph_text"], f"{args.model}#graph")
     model, header = load_model(args.model, graph)
     dataset = load_dataset(args.demos, graph)
-    rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, steps, block=args.block,
+    rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, args.steps, block=args.block,
                                     params=args.params, progress=not args.quiet, intention=args.intention,
                                     variance_bound=args.variance_bound)
     print(format_rows(rows))
