@@ -33,8 +33,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--test-subject", default="lefty", help="the new person streamed online (default lefty)")
     parser.add_argument("--train-episodes", type=int, default=40, help="synthetic demos recorded (default 40)")
     parser.add_argument("--test-episodes", type=int, default=3, help="whole-task episodes streamed (default 3)")
-    parser.add_argument("--train-seconds", type=float, default=60.0, help="training time budget (default 60 s)")
-    parser.add_argument("--epochs", type=int, default=20, help="at most this many training epochs (default 20)")
+    parser.add_argument("--epochs", type=int, default=15,
+                        help="training epochs (default 15, about 60 s on 2 cores; a fixed count gives the same "
+                        "model and table on every run)")
+    parser.add_argument("--train-seconds", type=float, default=100.0,
+                        help="stop training early past this many seconds, so that a slower machine still finishes "
+                        "within 3 minutes (default 100)")
     parser.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
 
 
