@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -19,7 +20,24 @@ EXAMPLES = [
     "aog progress tasks/card_making.aog --model model.pt --synthetic lefty --live",
     "aog progress tasks/card_making.aog --model model.pt --episodes demos/ --chain 20 --json progress.json",
     "aog progress tasks/card_making.aog --model model.pt --synthetic brisk --off-graph --adapt none",
+    "aog progress tasks/card_making.aog --model model.pt --synthetic careful --decoder weight=0.1 --decoder floor=1e-3",
 ]
+
+#: GraphDecoder options that ``--decoder KEY=VALUE`` may set (phases is a whole number, the rest numbers).
+DECODER_KEYS = ("weight", "decision_weight", "escape", "floor", "phases")
+
+
+def decoder_option(text: str) -> tuple[str, float | int]:
+    """``"weight=0.1"`` -> ``("weight", 0.1)``; argparse turns the error into exit 2 with a usage line."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or key not in DECODER_KEYS:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY one of {', '.join(DECODER_KEYS)}; got {text!r}")
+    try:
+        return key, (int(value) if key == "phases" else float(value))
+    except ValueError:
+        kind = "a whole number" if key == "phases" else "a number"
+        raise argparse.ArgumentTypeError(f"{key} must be {kind}; got {value!r}") from None
 
 
 def add_arguments(parser) -> None:
@@ -42,6 +60,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--intention", default="trained", choices=["trained", "adapted"],
                         help="intention from the trained weights (default; adaptation fits the trajectory only) "
                         "or from the adapted ones, as in the paper")
+    parser.add_argument("--decoder", type=decoder_option, action="append", default=[], metavar="KEY=VALUE",
+                        help="a graph-decoder setting, repeatable: weight (exponent of the classifier's probabilities "
+                        "in the filter, default 0.3), decision_weight (default 2), escape (default 1e-5), floor "
+                        "(default 1e-6), phases (default 8). A lower weight trusts the graph more against runs of "
+                        "wrong frames. Measured with a model's recorded durations on 4 new synthetic people, weight=0.1 "
+                        "floor=1e-3 raised the filtered accuracy by up to 2.4 points and cut the progress error for 3 "
+                        "of them (0.37 -> 0.11 actions at best) but raised it for the fastest (0.13 -> 0.31); without "
+                        "durations, or with actions much shorter than recorded, it loses actions from the done set")
     parser.add_argument("--live", action="store_true", help="a terminal view that updates as the stream plays")
     parser.add_argument("--speed", type=float, default=1.0,
                         help="with --live: playback speed, 1 = the recording's frame rate, 0 = as fast as possible")
@@ -69,6 +95,7 @@ def run(args) -> int:
     episodes = task_episodes(graph, args.episodes or args.synthetic, count=args.chain, seed=args.seed,
                              off_graph=args.off_graph)
     decoder_options = {"duration": header["action_frames"]} if header.get("action_frames") else {}
+    decoder_options.update(dict(args.decoder))
     adapt_options = {}
     if args.adapt == "nrls":
         adapt_options["block"] = args.block
@@ -86,7 +113,7 @@ def run(args) -> int:
     result = whole_task_metrics(traces, graph)
     result.update({"task": graph.name, "model": str(args.model), "source": args.episodes or args.synthetic,
                    "adapt": args.adapt, "steps": args.steps, "block": args.block if args.adapt == "nrls" else None,
-                   "intention_from": args.intention})
+                   "intention_from": args.intention, "decoder": dict(args.decoder)})
     baseline = None
     if args.adapt != "none" and not args.no_baseline:
         baseline = stream("none", False)

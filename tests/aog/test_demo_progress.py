@@ -47,3 +47,45 @@ def test_progress_json_keys_and_bad_input(tmp_path, capsys):
     code = main(["progress", str(CARD_TASK), "--model", str(tmp_path / "m.pt"), "--synthetic", "nobody"])
     err = capsys.readouterr().err
     assert code == 2 and "'nobody' is neither a dataset folder nor a synthetic subject" in err
+
+
+@pytest.mark.parametrize("option, message", [
+    ("weight", "expected KEY=VALUE with KEY one of weight, decision_weight, escape, floor, phases; got 'weight'"),
+    ("temperature=2", "expected KEY=VALUE with KEY one of weight"),
+    ("weight=heavy", "weight must be a number; got 'heavy'"),
+    ("phases=2.5", "phases must be a whole number; got '2.5'"),
+])
+def test_progress_refuses_a_malformed_decoder_option(option, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["progress", str(CARD_TASK), "--model", "m.pt", "--synthetic", "brisk", "--decoder", option])
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_progress_decoder_options_reach_the_decoder(tmp_path, capsys, monkeypatch):
+    import taskgraph as tg
+    import taskgraph.decoder
+    from predictor.config import PredictorConfig
+    from predictor.io import model_header, save_model
+    from predictor.model import MultiTaskPredictor
+
+    graph = tg.load(CARD_TASK)
+    model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8), len(graph.actions)).eval()
+    save_model(tmp_path / "m.pt", model, model_header(graph, model, action_frames=[20.0] * len(graph.actions)))
+    seen = []
+    real_init = taskgraph.decoder.GraphDecoder.__init__
+
+    def spy(self, graph, **options):
+        seen.append(options)
+        real_init(self, graph, **options)
+
+    monkeypatch.setattr(taskgraph.decoder.GraphDecoder, "__init__", spy)
+    out_json = tmp_path / "p.json"
+    args = ["progress", str(CARD_TASK), "--model", str(tmp_path / "m.pt"), "--synthetic", "brisk", "--chain", "1",
+            "--adapt", "none", "--plot", str(tmp_path / "t.png")]
+    code = main([*args, "--decoder", "weight=0.1", "--decoder", "phases=4", "--json", str(out_json)])
+    assert code == 0
+    assert seen and all(o["weight"] == 0.1 and o["phases"] == 4 and o["duration"] == [20.0] * 12 for o in seen)
+    assert json.loads(out_json.read_text())["decoder"] == {"weight": 0.1, "phases": 4}
+    code = main([*args, "--decoder", "weight=-1"])  # parsed, then refused by the decoder itself
+    assert code == 2 and "weight" in capsys.readouterr().err
