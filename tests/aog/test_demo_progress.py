@@ -89,3 +89,20 @@ def test_progress_decoder_options_reach_the_decoder(tmp_path, capsys, monkeypatc
     assert json.loads(out_json.read_text())["decoder"] == {"weight": 0.1, "phases": 4}
     code = main([*args, "--decoder", "weight=-1"])  # parsed, then refused by the decoder itself
     assert code == 2 and "weight" in capsys.readouterr().err
+
+
+def test_progress_help_states_the_decoders_own_defaults():
+    import argparse
+    import inspect
+    import re
+
+    from aog.commands.progress import DECODER_KEYS, add_arguments
+    from taskgraph.decoder import GraphDecoder
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    text = next(a.help for a in parser._actions if "--decoder" in a.option_strings)
+    stated = {key: float(value) for key, value in re.findall(r"(\w+) (?:\([^)]*?)?\(?default ([0-9.e-]+)\)", text)}
+    defaults = inspect.signature(GraphDecoder.__init__).parameters
+    assert set(stated) == set(DECODER_KEYS)
+    assert all(stated[key] == float(defaults[key].default) for key in DECODER_KEYS)
