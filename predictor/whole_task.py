@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
-__all__ = ["whole_task_metrics", "switch_latency", "recovery_frames"]
+__all__ = ["SINCE_SWITCH_BINS", "early_errors", "frames_since_switch", "recovery_frames", "switch_latency",
+           "whole_task_metrics"]
+
+#: Lower edges of the bins of ``errors_by_frames_since_switch`` (frames since the true action began).
+#: In the first 5 frames the history window (20 frames) still shows mostly the previous action.
+SINCE_SWITCH_BINS = (0, 5, 10, 20, 30)
 
 
 def switch_latency(truth: np.ndarray, decoded: np.ndarray) -> tuple[list[int], int]:
@@ -36,18 +43,62 @@ def recovery_frames(trace) -> int | None:
     return int(right[0]) if right.size else len(trace.truth) - end
 
 
+def _segments(truth: np.ndarray):
+    """(start, end) of each run of one true action."""
+    changes = np.concatenate([[0], np.flatnonzero(np.diff(truth)) + 1, [len(truth)]])
+    return itertools.pairwise(changes)
+
+
+def frames_since_switch(truth: np.ndarray) -> np.ndarray:
+    """(T,) ints: frames since the true action of each frame began (0 on its first frame)."""
+    out = np.zeros(len(truth), dtype=np.intp)
+    for a, b in _segments(truth):
+        out[a:b] = np.arange(b - a)
+    return out
+
+
+def _errors_since_switch(traces) -> dict:
+    """Frames and errors of each output, binned by :data:`SINCE_SWITCH_BINS` frames since the true switch.
+
+    It shows where errors come from: a classifier whose errors sit in the first frames of each action
+    is late (which a decoder cannot undo: it has only the classifier's word that a switch happened),
+    one whose errors lie later confuses actions (which the graph can undo where it forbids them).
+    """
+    since = np.concatenate([frames_since_switch(t.truth) for t in traces])
+    which = np.digitize(since, SINCE_SWITCH_BINS) - 1  # (T,) bin index
+    edges = list(SINCE_SWITCH_BINS)
+    out = {"bins": [[a, b - 1] for a, b in itertools.pairwise(edges)] + [[edges[-1], None]],
+           "frames": np.bincount(which, minlength=len(edges)).tolist()}
+    truth = np.concatenate([t.truth for t in traces])
+    for kind in ("raw", "masked", "filtered"):
+        wrong = np.concatenate([getattr(t, kind) for t in traces]) != truth
+        out[kind] = np.bincount(which[wrong], minlength=len(edges)).tolist()
+    return out
+
+
+def early_errors(metrics: dict) -> str:
+    """One line: how many of the raw and the filtered errors fall in the first frames after a switch."""
+    since = metrics["errors_by_frames_since_switch"]
+    parts = []
+    for kind in ("raw", "filtered"):
+        first, total = since[kind][0], sum(since[kind])
+        parts.append(f"{kind} {first} of {total}" + (f" ({100 * first / total:.0f}%)" if total else ""))
+    return (f"errors in the first {since['bins'][0][1] + 1} frames of an action, while the history window still "
+            f"shows mostly the previous one: {', '.join(parts)}")
+
+
 def _first_quarter(truth: np.ndarray) -> np.ndarray:
     """Boolean (T,): frames in the first quarter of their action segment."""
     out = np.zeros(len(truth), dtype=bool)
-    changes = np.concatenate([[0], np.flatnonzero(np.diff(truth)) + 1, [len(truth)]])
-    for a, b in zip(changes[:-1], changes[1:]):
+    for a, b in _segments(truth):
         out[a : a + max(1, (b - a) // 4)] = True
     return out
 
 
 def whole_task_metrics(traces, graph) -> dict:
     """Per-frame intention accuracy (overall and in each action's first quarter), progress error in
-    actions, switch latency and recovery, over a list of :class:`~predictor.online.EpisodeTrace`.
+    actions, switch latency and recovery, over a list of :class:`~predictor.online.EpisodeTrace`;
+    ``errors_by_frames_since_switch`` counts each output's errors by frames since the true switch.
 
     Progress error is |expected - true progress| times the size of the largest plan: a number of actions.
     """
@@ -56,7 +107,7 @@ def whole_task_metrics(traces, graph) -> dict:
     plan_size = max(len(p) for p in tg.plans(graph))
     truth = np.concatenate([t.truth for t in traces])
     quarter = np.concatenate([_first_quarter(t.truth) for t in traces])
-    out = {"frames": int(len(truth)), "episodes": len(traces)}
+    out = {"frames": len(truth), "episodes": len(traces)}
     out["intention_accuracy"] = {}
     out["intention_accuracy_first_quarter"] = {}
     out["switch_latency_by_output"] = {}
@@ -83,4 +134,5 @@ def whole_task_metrics(traces, graph) -> dict:
     out["recovery_frames"] = float(np.mean(rec)) if rec else None
     raw_err = 1 - out["intention_accuracy"]["raw"]
     out["filtered_error_ratio"] = (1 - out["intention_accuracy"]["filtered"]) / raw_err if raw_err > 0 else None
+    out["errors_by_frames_since_switch"] = _errors_since_switch(traces)
     return out

@@ -150,6 +150,8 @@ def run(args) -> int:
 
 
 def _table(metrics: dict) -> str:
+    from predictor.whole_task import early_errors
+
     head = f"{'adaptation':<24}{'intention':<11}{'accuracy':>9}{'MSE cm^2':>10}{'progress err':>14}{'ms/frame':>10}"
     rows = [head, "-" * len(head)]
     names = {"none": "none", "nrls": "NRLS-PAA k=5 (neuron)"}
@@ -160,5 +162,6 @@ def _table(metrics: dict) -> str:
                         f"{progress:>14}{m['ms_per_frame']['median']:>10.2f}")
     base, adapted = metrics["none"]["mse_cm2"], metrics["nrls"]["mse_cm2"]
     rows.append(f"\nNRLS-PAA changes the trajectory MSE by {100 * (adapted / base - 1):+.1f}%; the graph decoder leaves "
-                f"{metrics['nrls']['filtered_error_ratio']:.2f} of the raw intention errors.")
+                f"{metrics['nrls']['filtered_error_ratio']:.2f} of the raw intention errors.\n"
+                f"With NRLS-PAA, {early_errors(metrics['nrls'])}.")
     return "\n".join(rows)

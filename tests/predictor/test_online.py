@@ -5,13 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import taskgraph as tg
 from envs.synthetic import synthesize_episodes
 from predictor.config import PredictorConfig
 from predictor.errors import DataError
 from predictor.model import MultiTaskPredictor
-from predictor.online import OnlinePipeline, action_frames, completed_sets
-from predictor.whole_task import switch_latency, whole_task_metrics
+from predictor.online import EpisodeTrace, OnlinePipeline, action_frames, completed_sets
+from predictor.whole_task import early_errors, frames_since_switch, switch_latency, whole_task_metrics
 
 
 @pytest.fixture
@@ -106,6 +105,24 @@ def test_switch_latency_and_metrics_on_a_hand_made_trace(card_graph):
     decoded = np.array([0, 0, 0, 0, 0, 11, 11, 1, 1, 1])
     assert switch_latency(truth, decoded) == ([1, 0], 0)
     assert switch_latency(truth, np.zeros(10, int)) == ([], 2)
+
+
+def test_errors_are_binned_by_frames_since_the_true_switch(card_graph):
+    truth = np.array([0] * 8 + [11] * 40)  # a switch at frame 8; 40 frames of the second action
+    assert frames_since_switch(truth).tolist() == list(range(8)) + list(range(40))
+    raw = truth.copy()
+    raw[8:14] = 0  # late by 6 frames: 5 errors in the bin 0-4, 1 in 5-9
+    raw[[20, 40]] = 3  # one confusion in 10-19 (12 frames in), one at 32 frames in (bin 30+)
+    filtered = truth.copy()
+    filtered[8:11] = 0  # late by 3
+    zeros = np.zeros(len(truth))
+    trace = EpisodeTrace(truth, raw, truth.copy(), filtered, zeros, zeros, np.full(len(truth), np.nan), zeros)
+    since = whole_task_metrics([trace, trace], card_graph)["errors_by_frames_since_switch"]
+    assert since["bins"] == [[0, 4], [5, 9], [10, 19], [20, 29], [30, None]]
+    assert since["frames"] == [20, 16, 20, 20, 20]  # per trace: 5 + 5, 3 + 5, 10, 10 and 10 frames
+    assert since["raw"] == [10, 2, 2, 0, 2] and since["filtered"] == [6, 0, 0, 0, 0] and since["masked"] == [0] * 5
+    line = early_errors({"errors_by_frames_since_switch": since})
+    assert "first 5 frames" in line and "raw 10 of 16 (62%)" in line and "filtered 6 of 6 (100%)" in line
 
 
 def test_action_frames(card_graph, episode):
