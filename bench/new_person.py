@@ -29,7 +29,7 @@ TARGET_MSE = 5.0
 
 def _nested(assignments) -> dict:
     """``["augment.rotate_deg=5", "epochs=10"]`` -> ``{"augment": {"rotate_deg": 5}, "epochs": 10}`` (values as YAML)."""
-    import yaml
+    from predictor.config import load_yaml
 
     out: dict = {}
     for item in assignments:
@@ -38,7 +38,7 @@ def _nested(assignments) -> dict:
         target = out
         for part in path:
             target = target.setdefault(part, {})
-        target[name] = yaml.safe_load(value)
+        target[name] = load_yaml(value)
     return out
 
 

@@ -15,7 +15,8 @@ from typing import Any
 
 from .errors import ConfigError
 
-__all__ = ["AugmentConfig", "PredictorConfig", "TrainConfig", "config_from_dict", "config_to_dict", "load_config"]
+__all__ = ["AugmentConfig", "PredictorConfig", "TrainConfig", "config_from_dict", "config_to_dict", "load_config",
+           "load_yaml"]
 
 SCORES = ("dot", "general", "cosine")
 MODES = ("multi", "intention", "trajectory")
@@ -197,13 +198,31 @@ def config_to_dict(model: PredictorConfig, train: TrainConfig | None = None) -> 
     return out
 
 
+def load_yaml(text: str):
+    """``yaml.safe_load`` that also reads ``1e-3`` as a number.
+
+    PyYAML follows YAML 1.1, whose floats need a dot (``1.0e-3``): plain ``lr: 1e-3`` would be the
+    string '1e-3' and be refused as not a number.
+    """
+    import re
+
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    exponent = re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$")
+    Loader.add_implicit_resolver("tag:yaml.org,2002:float", exponent, list("-+0123456789"))
+    return yaml.load(text, Loader=Loader)  # a SafeLoader subclass: plain data only, no objects
+
+
 def load_config(path: str | Path) -> tuple[PredictorConfig, TrainConfig]:
     """Read a YAML config file; a syntax error or an unknown key is a :class:`ConfigError` naming the file."""
     import yaml
 
     path = Path(path)
     try:
-        values = yaml.safe_load(path.read_text(encoding="utf-8"))
+        values = load_yaml(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ConfigError(f"{path}: error: cannot read the config file: {exc.strerror or exc}") from exc
     except yaml.YAMLError as exc:

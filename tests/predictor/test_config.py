@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from predictor.config import AugmentConfig, PredictorConfig, TrainConfig, config_from_dict, load_config
+from predictor.config import AugmentConfig, PredictorConfig, TrainConfig, config_from_dict, load_config, load_yaml
 from predictor.errors import ConfigError
 
 
@@ -78,3 +78,16 @@ def test_load_config_file(tmp_path):
         load_config(path)
     with pytest.raises(ConfigError, match="cannot read the config file"):
         load_config(tmp_path / "missing.yaml")
+
+
+def test_load_config_reads_exponents_without_a_dot(tmp_path):
+    # plain PyYAML (YAML 1.1) reads 1e-3 as the string '1e-3', which the checks refuse as not a number
+    path = tmp_path / "train.yaml"
+    path.write_text("lr: 1e-3\nweight_decay: 5E-5\ntrain:\n  max_seconds: +1.5e2\n")
+    _, train = load_config(path)
+    assert (train.lr, train.weight_decay, train.max_seconds) == (1e-3, 5e-5, 150.0)
+    assert load_yaml("a: 1e3\nb: 1.0e-2\nc: 2\nd: e5\ne: '1e-3'\nf: 1.5\n") == {
+        "a": 1000.0, "b": 0.01, "c": 2, "d": "e5", "e": "1e-3", "f": 1.5}
+    path.write_text("epochs: 1e1\n")  # a float where a whole number is needed is still refused
+    with pytest.raises(ConfigError, match="epochs must be an integer >= 1; got 10.0"):
+        load_config(path)
