@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import codecs
 import difflib
 import os
 from dataclasses import dataclass, field
@@ -456,6 +457,8 @@ def load(path: str | os.PathLike) -> AndOrGraph:
             data = fh.read()
     except OSError as exc:
         raise TaskGraphError(f"{filename}: error: cannot read the file: {exc.strerror or exc}") from exc
+    if data.startswith(codecs.BOM_UTF8):  # the signature some editors write (Windows Notepad): not text
+        data = data[len(codecs.BOM_UTF8):]
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -294,6 +294,19 @@ def test_load_errors_name_the_file(tmp_path):
         tg.load(tmp_path)  # a folder
 
 
+def test_load_accepts_a_utf8_signature_and_crlf_line_ends(tmp_path):
+    path = tmp_path / "notepad.aog"
+    path.write_bytes(b'\xef\xbb\xbftask t "T\xc3\xa9"\r\naction a "A"\r\ngoal <- a\r\n')
+    graph = tg.load(path)
+    assert graph.name == "t" and list(graph.actions) == ["a"]
+    path.write_bytes(b"\xef\xbb\xbftask t\r\naction a\r\ngoal <- b\r\n")  # columns count from the text, not the BOM
+    with pytest.raises(tg.AogValidationError, match=r"notepad.aog:3:9: error"):
+        tg.load(path)
+    path.write_bytes(b"task t\naction a\n\xef\xbb\xbfgoal <- a\n")  # elsewhere it is a stray character
+    with pytest.raises(tg.AogSyntaxError, match=r"notepad.aog:3:1: error: unexpected character"):
+        tg.load(path)
+
+
 def test_a_megabyte_of_garbage_fails_fast_with_a_location(tmp_path):
     import random
     import time
