@@ -6,6 +6,8 @@ import json
 import time
 from pathlib import Path
 
+from . import positive_int
+
 HELP = "the main job: record demos, train a predictor, stream a new person with and without NRLS-PAA"
 DESCRIPTION = (
     "Show the whole system with nothing downloaded: check and draw the card-making task, record synthetic\n"
@@ -31,9 +33,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--data", metavar="FILE.pkl", help="use the public Kinect dataset file instead of synthetic subjects")
     parser.add_argument("--train-subject", default="steady", help="synthetic subject to learn from (default steady)")
     parser.add_argument("--test-subject", default="lefty", help="the new person streamed online (default lefty)")
-    parser.add_argument("--train-episodes", type=int, default=40, help="synthetic demos recorded (default 40)")
-    parser.add_argument("--test-episodes", type=int, default=3, help="whole-task episodes streamed (default 3)")
-    parser.add_argument("--epochs", type=int, default=15,
+    parser.add_argument("--train-episodes", type=positive_int, default=40, help="synthetic demos recorded (default 40)")
+    parser.add_argument("--test-episodes", type=positive_int, default=3, help="whole-task episodes streamed (default 3)")
+    parser.add_argument("--epochs", type=positive_int, default=15,
                         help="training epochs (default 15, about 60 s on 2 cores; a fixed count gives the same "
                         "model and table on every run)")
     parser.add_argument("--train-seconds", type=float, default=100.0,

@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+from . import positive_int
+
 HELP = "stream whole-task episodes through predictor, adaptor and graph decoder; report progress"
 DESCRIPTION = (
     "Stream whole-task episodes (a synthetic subject, or a dataset folder whose action clips are chained\n"
@@ -46,7 +48,7 @@ def add_arguments(parser) -> None:
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--episodes", metavar="DIR", help="a dataset folder: task episodes as they are, action clips chained")
     source.add_argument("--synthetic", metavar="SUBJECT", help="a synthetic subject (see aog record --help)")
-    parser.add_argument("--chain", type=int, default=10, metavar="N",
+    parser.add_argument("--chain", type=positive_int, default=10, metavar="N",
                         help="episodes to chain from action clips, or to synthesise (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the executions and clips (default 0)")
     parser.add_argument("--off-graph", action="store_true",

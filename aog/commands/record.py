@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from . import positive_int
+
 HELP = "record demonstrations (synthetic, Kinect or CSV) into a dataset folder, checked against the task"
 DESCRIPTION = (
     "Check every episode from one source against the task graph, then append the accepted ones to the\n"
@@ -36,16 +38,6 @@ EXAMPLES = [
 ]
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer; got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer; got {value}")
-    return value
-
-
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -67,7 +59,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--subject", metavar="NAME",
                         help="synthetic subject (default: the one fitted to actor A) or the CSV's subject "
                         "(default: the file's stem)")
-    parser.add_argument("--episodes", type=_positive_int, metavar="N", help="synthetic episodes to make (default 10)")
+    parser.add_argument("--episodes", type=positive_int, metavar="N", help="synthetic episodes to make (default 10)")
     parser.add_argument("--seed", type=int, metavar="S", help="seed of the synthetic episodes (default 0)")
     parser.add_argument("--split", choices=("train", "valid", "test"),
                         help="Kinect split (default train; actor A: train, valid; actor B: test)")

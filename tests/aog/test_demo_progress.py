@@ -61,6 +61,19 @@ def test_progress_refuses_a_malformed_decoder_option(option, message, capsys):
     assert exc.value.code == 2 and message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv", [
+    ["progress", str(CARD_TASK), "--model", "m.pt", "--synthetic", "brisk", "--chain", "0"],
+    ["demo", "--test-episodes", "0"],
+    ["demo", "--train-episodes", "-1"],
+    ["demo", "--epochs", "many"],
+])
+def test_counts_below_one_are_refused_before_any_work(argv, capsys):
+    # --chain 0 used to end in an internal error, and demo's counts only failed after recording and training
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2 and "expected a positive integer" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_progress_decoder_options_reach_the_decoder(tmp_path, capsys, monkeypatch):
     import taskgraph as tg
