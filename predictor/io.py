@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import pickle  # only for its exception class: nothing here unpickles
 from pathlib import Path
 
 from .errors import ModelFileError
@@ -18,6 +19,7 @@ __all__ = ["FORMAT", "FORMAT_VERSION", "load_model", "model_header", "read_heade
 
 FORMAT = "aog-hrc-predictor"
 FORMAT_VERSION = 1
+ZIP_MAGIC = b"PK\x03\x04"  # the first bytes of every file torch.save writes (a zip archive)
 _REQUIRED = ("task", "graph_hash", "actions", "labels")
 
 
@@ -90,9 +92,19 @@ def _read(path: Path) -> tuple[dict, dict]:
 
     if not path.is_file():
         raise ModelFileError(f"{path}: error: no such model file (train one with 'aog train')")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != ZIP_MAGIC:  # torch.save writes a zip archive; torch would try it as a legacy pickle
+        raise ModelFileError(f"{path}: error: not a readable predictor model file: a model file is a zip archive "
+                             f"(it starts with {ZIP_MAGIC!r}) and this one starts with {magic!r}. "
+                             "Pass the model written by 'aog train'.")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # truncated zip, wrong magic, a pickle with objects...: all mean a bad file
+    except pickle.UnpicklingError as exc:  # weights_only met something other than tensors and plain data
+        raise ModelFileError(f"{path}: error: refused: the file holds Python objects, not only tensors and a "
+                             "header, and loading those could run code. A model written by 'aog train' holds "
+                             "none; retrain it.") from exc
+    except Exception as exc:  # a truncated or damaged archive
         raise ModelFileError(f"{path}: error: not a readable predictor model file; it may be truncated or "
                              f"corrupted ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}). "
                              "Retrain it with 'aog train' or copy it again.") from exc

@@ -86,9 +86,20 @@ def test_other_files_are_refused(tmp_path):
     torch.save({"weights": torch.zeros(2)}, tmp_path / "other.pt")
     with pytest.raises(ModelFileError, match="not a predictor model file"):
         load_model(tmp_path / "other.pt")
-    (tmp_path / "text.pt").write_text("hello")
-    with pytest.raises(ModelFileError, match="not a readable predictor model file"):
+    (tmp_path / "text.pt").write_text("task card_making")
+    with pytest.raises(ModelFileError, match=r"not a readable predictor model file: a model file is a zip archive "
+                                             r"\(it starts with b'PK\\x03\\x04'\) and this one starts with b'task'"):
         load_model(tmp_path / "text.pt")
+
+
+class _Payload:
+    """Any object: a pickle of it could run code on load."""
+
+
+def test_a_file_holding_python_objects_is_refused_without_running_them(tmp_path):
+    torch.save({"header": "{}", "tensors": {}, "extra": _Payload()}, tmp_path / "objects.pt")
+    with pytest.raises(ModelFileError, match=r"objects.pt: error: refused: the file holds Python objects"):
+        load_model(tmp_path / "objects.pt")
     with pytest.raises(ModelFileError, match="no such model file"):
         load_model(tmp_path / "missing.pt")
 
