@@ -83,8 +83,8 @@ def early_errors(metrics: dict) -> str:
     for kind in ("raw", "filtered"):
         first, total = since[kind][0], sum(since[kind])
         parts.append(f"{kind} {first} of {total}" + (f" ({100 * first / total:.0f}%)" if total else ""))
-    return (f"errors in the first {since['bins'][0][1] + 1} frames of an action, while the history window still "
-            f"shows mostly the previous one: {', '.join(parts)}")
+    return (f"errors in the first {since['bins'][0][1] + 1} frames of an action (the history window still shows "
+            f"mostly the previous one): {', '.join(parts)}")
 
 
 def _first_quarter(truth: np.ndarray) -> np.ndarray:

@@ -165,5 +165,5 @@ def _table(metrics: dict) -> str:
     base, adapted = metrics["none"]["mse_cm2"], metrics["nrls"]["mse_cm2"]
     rows.append(f"\nNRLS-PAA changes the trajectory MSE by {100 * (adapted / base - 1):+.1f}%; the graph decoder leaves "
                 f"{metrics['nrls']['filtered_error_ratio']:.2f} of the raw intention errors.\n"
-                f"With NRLS-PAA, {early_errors(metrics['nrls'])}.")
+                f"Intention {early_errors(metrics['nrls'])}, with NRLS-PAA.")
     return "\n".join(rows)
