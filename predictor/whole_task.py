@@ -14,6 +14,12 @@ __all__ = ["SINCE_SWITCH_BINS", "early_errors", "frames_since_switch", "recovery
 SINCE_SWITCH_BINS = (0, 5, 10, 20, 30)
 
 
+def _segments(truth: np.ndarray):
+    """(start, end) of each run of one true action."""
+    changes = np.concatenate([[0], np.flatnonzero(np.diff(truth)) + 1, [len(truth)]])
+    return itertools.pairwise(changes)
+
+
 def switch_latency(truth: np.ndarray, decoded: np.ndarray) -> tuple[list[int], int]:
     """Frames from each true change of action until ``decoded`` first names the new action.
 
@@ -21,9 +27,7 @@ def switch_latency(truth: np.ndarray, decoded: np.ndarray) -> tuple[list[int], i
     missed (the decoded output never named the action before it ended).
     """
     latencies, missed = [], 0
-    changes = np.flatnonzero(np.diff(truth)) + 1
-    ends = np.append(changes[1:], len(truth))
-    for start, end in zip(changes, ends):
+    for start, end in list(_segments(truth))[1:]:  # each run but the first starts at a change
         hit = np.flatnonzero(decoded[start:end] == truth[start])
         if hit.size:
             latencies.append(int(hit[0]))
@@ -41,12 +45,6 @@ def recovery_frames(trace) -> int | None:
     end = start + int(np.argmax(trace.truth[start:] != trace.truth[start]))
     right = np.flatnonzero(trace.filtered[end:] == trace.truth[end:])
     return int(right[0]) if right.size else len(trace.truth) - end
-
-
-def _segments(truth: np.ndarray):
-    """(start, end) of each run of one true action."""
-    changes = np.concatenate([[0], np.flatnonzero(np.diff(truth)) + 1, [len(truth)]])
-    return itertools.pairwise(changes)
 
 
 def frames_since_switch(truth: np.ndarray) -> np.ndarray:
