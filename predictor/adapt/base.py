@@ -31,6 +31,7 @@ __all__ = [
     "NoAdaptor",
     "TrajectoryJacobian",
     "make_adaptor",
+    "trajectory_parameters",
 ]
 
 CM_PER_M = 100.0
@@ -104,6 +105,36 @@ def _call(model, x, mask):
 
 def _trajectory(out):
     return out.trajectory if hasattr(out, "trajectory") else out
+
+
+def trajectory_parameters(model, names: list[str]) -> list[str]:
+    """The parameters of ``names`` that the predicted trajectory depends on (one probe pass).
+
+    Adaptation fits the trajectory error, so a weight off its path (the intention head:
+    ``classifier.*``, ``pool_*``) would never change. Those are dropped (so ``"*"`` means every
+    weight that matters); none left is an :class:`AdaptorError`. A model without a
+    ``config`` giving ``n_history`` and ``n_features`` is not probed: ``names`` come back as they are.
+    """
+    import torch
+
+    cfg = getattr(model, "config", None)
+    if not (isinstance(getattr(cfg, "n_history", None), int) and isinstance(getattr(cfg, "n_features", None), int)):
+        return list(names)
+    params = dict(model.named_parameters())
+    probe = {n: params[n].detach().clone().requires_grad_(True) for n in names}
+    x = torch.zeros(1, cfg.n_history, cfg.n_features, dtype=_model_dtype(model))
+    with torch.enable_grad():
+        trajectory = _trajectory(torch.func.functional_call(model, probe, (x,)))
+        grads = (torch.autograd.grad(trajectory.sum(), list(probe.values()), allow_unused=True)
+                 if trajectory.requires_grad else [None] * len(probe))
+    used = [n for n, g in zip(names, grads) if g is not None]
+    if not used:
+        mode = getattr(cfg, "mode", None)
+        why = f" (a model of mode {mode!r} predicts no trajectory)" if mode == "intention" else ""
+        raise AdaptorError(f"the predicted trajectory does not depend on {', '.join(names)}{why}: adaptation fits "
+                           "the trajectory error, so these weights would never change. Choose weights of the "
+                           "encoder, the attention or the decoder (the default is 'encoder.weight_hh').")
+    return used
 
 
 class Adaptor:

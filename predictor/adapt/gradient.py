@@ -24,7 +24,15 @@ trained with mirrored arcs (which leaves less to adapt): SGD 1e-3: -8.2 %, 3e-3:
 
 from __future__ import annotations
 
-from .base import Adaptor, AdaptorError, TrajectoryJacobian, _check_positive, as_observed, as_window
+from .base import (
+    Adaptor,
+    AdaptorError,
+    TrajectoryJacobian,
+    _check_positive,
+    as_observed,
+    as_window,
+    trajectory_parameters,
+)
 from .select import DEFAULT_PARAMS, select_parameters
 
 __all__ = ["ADAM_LR", "SGD_LR", "AdamAdaptor", "SgdAdaptor"]
@@ -40,7 +48,7 @@ class _GradientAdaptor(Adaptor):
         self.lr = _check_positive("lr", lr)
         super().__init__(model, output_scale=output_scale, copy_model=copy_model,
                          intention=intention)
-        self.names = select_parameters(self.model, params)
+        self.names = trajectory_parameters(self.model, select_parameters(self.model, params))
         self.jacobian = TrajectoryJacobian(self.model, self.names, self.output_scale)
         self.n = self.jacobian.n
         self._reset_state()

@@ -59,7 +59,15 @@ import functools
 import itertools
 import os
 
-from .base import Adaptor, AdaptorError, TrajectoryJacobian, _check_positive, as_observed, as_window
+from .base import (
+    Adaptor,
+    AdaptorError,
+    TrajectoryJacobian,
+    _check_positive,
+    as_observed,
+    as_window,
+    trajectory_parameters,
+)
 from .select import BLOCKS, DEFAULT_PARAMS, parameter_blocks, select_parameters
 
 __all__ = ["DEFAULTS", "TILED_ABOVE", "NrlsAdaptor"]
@@ -416,7 +424,7 @@ class NrlsAdaptor(Adaptor):
         self.symmetrize = symmetrize
         self.tile = tile
         self.tile_threads = tile_threads
-        self.names = select_parameters(self.model, params)
+        self.names = trajectory_parameters(self.model, select_parameters(self.model, params))
         self.jacobian = TrajectoryJacobian(self.model, self.names, self.output_scale, compile=compile)
         self.n = self.jacobian.n
         self._eye: dict = {}  # m -> identity (m, m), float64

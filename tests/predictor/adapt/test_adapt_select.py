@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
 
 from predictor.adapt import AdaptorError, TrajectoryJacobian, parameter_blocks, select_parameters
-from predictor.adapt.base import make_adaptor
+from predictor.adapt.base import make_adaptor, trajectory_parameters
 
 
 def test_select_by_patterns(tiny_predictor):
@@ -29,6 +31,26 @@ def test_select_refuses_unknown_and_empty(tiny_predictor):
         select_parameters(tiny_predictor, " , ")
     with pytest.raises(AdaptorError, match="params must be a pattern string or a list of patterns"):
         select_parameters(tiny_predictor, 3)
+
+
+def test_weights_off_the_trajectory_path_are_dropped_or_refused(tiny_predictor, tiny_config):
+    on_path = ["encoder.weight_ih", "encoder.weight_hh", "encoder.bias_ih", "encoder.bias_hh", "attention.weight",
+               "decoder.weight_ih", "decoder.weight_hh", "decoder.bias_ih", "decoder.bias_hh", "decoder.out.weight"]
+    every = select_parameters(tiny_predictor, "*")
+    assert set(every) - set(on_path) == {"pool_encoder.query", "pool_decoder.query", "classifier.fc1.weight",
+                                         "classifier.fc1.bias", "classifier.fc2.weight", "classifier.fc2.bias"}
+    assert trajectory_parameters(tiny_predictor, every) == on_path  # "*": every weight that matters
+    for method in ("nrls", "sgd", "adam"):
+        assert make_adaptor(method, tiny_predictor, params="*").names == on_path
+        with pytest.raises(AdaptorError, match=r"the predicted trajectory does not depend on pool_encoder.query, "
+                                               r"classifier.fc1.weight: adaptation fits the trajectory error"):
+            make_adaptor(method, tiny_predictor, params="classifier.fc1.weight,pool_encoder.query")
+    from predictor.model import MultiTaskPredictor
+
+    intention_only = MultiTaskPredictor(dataclasses.replace(tiny_config, mode="intention"), 4).eval()
+    with pytest.raises(AdaptorError, match=r"encoder.weight_hh \(a model of mode 'intention' predicts no "
+                                           r"trajectory\)"):
+        make_adaptor("nrls", intention_only)
 
 
 def _spans(blocks):
