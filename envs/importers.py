@@ -113,7 +113,16 @@ def _number(where: str, column: str, text: str) -> float:
     try:
         return float(text)
     except ValueError:
-        raise DatasetError(f"{where}: column {column!r}: {text!r} is not a number") from None
+        hint = "; write the decimal mark as '.'" if text.count(",") == 1 and _is_number(text.replace(",", ".")) else ""
+        raise DatasetError(f"{where}: column {column!r}: {text!r} is not a number{hint}") from None
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def import_csv(
@@ -152,8 +161,12 @@ def import_csv(
     groups: dict[str, dict[str, list]] = {}
     resolved: dict[str, int] = {}
     with handle:
-        reader = csv.reader(handle)
         try:
+            first = handle.readline()
+            handle.seek(0)
+            # the separator is the header's: ',' or, as spreadsheets in some locales save, ';' or a tab
+            delimiter = next((d for d in ",;\t" if d in first), ",")
+            reader = csv.reader(handle, delimiter=delimiter)
             header = next(reader, None)
         except csv.Error as exc:
             raise DatasetError(f"{path}: error: not a readable CSV file ({exc})") from exc

@@ -147,6 +147,20 @@ def test_csv_with_bom_and_blank_lines(tmp_path, card_graph):
     assert episode.frames == 1
 
 
+@pytest.mark.parametrize("sep", [";", "\t"])
+def test_csv_separated_by_semicolons_or_tabs(tmp_path, card_graph, sep):
+    # the separator is read from the header: spreadsheets in some locales save ';', others a tab
+    rows = ["t,x,y,z,label,episode", "0,0.5,1,2,take_card,a", "0.05,0.5,1,3,take_card,a"]
+    path = tmp_path / "sheet.csv"
+    path.write_bytes(("\ufeff" + "\n".join(r.replace(",", sep) for r in rows) + "\n").encode("utf-8"))
+    (episode,) = import_csv(path, card_graph, kind="action")
+    assert episode.positions[:, 0].tolist() == [[0.5, 1, 2], [0.5, 1, 3]] and episode.source == "csv:sheet.csv#a"
+    path.write_text("t;x;y;z;label\n0;0,5;1;2;take_card\n")  # a decimal comma
+    with pytest.raises(DatasetError, match=r"sheet\.csv:2: error: column 'x': '0,5' is not a number; write the "
+                                           r"decimal mark as '\.'"):
+        import_csv(path, card_graph)
+
+
 @pytest.mark.parametrize(
     "text, message",
     [
