@@ -1,6 +1,6 @@
 """Train a predictor: the multi-task GRU encoder-decoder on one synthetic subject, evaluated on another.
 
-Run: .venv/bin/python examples/03_train_predictor.py   (about a minute on 2 cores)
+Run: .venv/bin/python examples/03_train_predictor.py   (about 20 s on 2 cores)
 """
 
 from pathlib import Path
