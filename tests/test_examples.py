@@ -28,7 +28,7 @@ def test_examples_run_in_order_from_an_empty_folder(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(EXAMPLES.parent)}
     for script in SCRIPTS:
         done = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True,
-                              timeout=300)
+                              check=False, timeout=300)
         assert done.returncode == 0, f"{script.name} failed:\n{done.stderr[-3000:]}"
         assert done.stdout.strip(), f"{script.name} printed nothing"
         for name in EXPECTED[script.name]:
