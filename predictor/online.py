@@ -65,13 +65,14 @@ class EpisodeTrace:
     meta: dict = field(default_factory=dict)
 
 
-def action_frames(episodes, graph) -> np.ndarray:
+def action_frames(episodes, graph, *, at_least: float = 9.0) -> np.ndarray:
     """Mean frames per action segment in ``episodes`` (K,), in ``graph.actions`` order.
 
     The graph decoder's dwell times (``decoder_options={"duration": ...}``); an action absent from
-    the episodes gets the overall mean. They fit the person who recorded the demonstrations; on a
-    new person they decode about as well as the decoder's default of 33 frames
-    (``bench/decoder_real.py``).
+    the episodes gets the overall mean, and one shorter than ``at_least`` frames on average counts
+    as ``at_least`` (the decoder's 8 phases need more than 8 frames). They fit the person who
+    recorded the demonstrations; on a new person they decode about as well as the decoder's
+    default of 33 frames (``bench/decoder_real.py``).
     """
     sums, counts = np.zeros(len(graph.actions)), np.zeros(len(graph.actions))
     lookup = {graph.labels[a]: i for i, a in enumerate(graph.actions)}
@@ -83,7 +84,7 @@ def action_frames(episodes, graph) -> np.ndarray:
     if not counts.any():
         raise DataError("no action segments to measure durations from")
     mean = np.where(counts > 0, sums / np.maximum(counts, 1), sums.sum() / counts.sum())
-    return mean
+    return np.maximum(mean, at_least)
 
 
 class OnlinePipeline:

@@ -14,8 +14,9 @@ DESCRIPTION = (
     "demonstrations of one subject, train the multi-task predictor, then stream whole-task episodes of a\n"
     "different subject with and without NRLS-PAA and with raw vs graph-decoded intentions. Prints one table\n"
     "(accuracy, MSE cm^2, progress error, ms per frame) and saves the plots into the output folder.\n"
-    "--data FILE.pkl does the same on the public Kinect dataset: train on its 'train' split and stream\n"
-    "whole-task episodes chained from its 'test' clips (a new person), or from 'valid' when it has no test.\n"
+    "--data FILE.pkl does the same on the public Kinect dataset: train on whole-task episodes chained from\n"
+    "its 'train' clips (--train-episodes of them) and stream episodes chained from its 'test' clips (a new\n"
+    "person), or from 'valid' when it has no test.\n"
     "Loading a pickle can run code: pass only a file you trust."
 )
 EXAMPLES = [
@@ -33,7 +34,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--data", metavar="FILE.pkl", help="use the public Kinect dataset file instead of synthetic subjects")
     parser.add_argument("--train-subject", default="steady", help="synthetic subject to learn from (default steady)")
     parser.add_argument("--test-subject", default="lefty", help="the new person streamed online (default lefty)")
-    parser.add_argument("--train-episodes", type=positive_int, default=40, help="synthetic demos recorded (default 40)")
+    parser.add_argument("--train-episodes", type=positive_int, default=40,
+                        help="synthetic demos recorded, or with --data whole-task episodes chained (default 40)")
     parser.add_argument("--test-episodes", type=positive_int, default=3, help="whole-task episodes streamed (default 3)")
     parser.add_argument("--epochs", type=positive_int, default=15,
                         help="training epochs (default 15, about 60 s on 2 cores; a fixed count gives the same "
@@ -81,18 +83,23 @@ def run(args) -> int:
 
     # 2. demonstrations
     if args.data:
+        from envs.errors import MissingSplitError
         from envs.importers import import_kinect
 
-        train_eps = import_kinect(args.data, "train")
-        valid_eps = import_kinect(args.data, "valid")
-        from envs.errors import MissingSplitError
-
+        # Train on whole-task episodes chained like the stream: every public clip starts at the
+        # rest position, so a chained clip is moved by some 20 cm and a model of unmoved clips
+        # reads it wrongly (actor A's valid clips chained: accuracy 0.30 against 0.92).
+        train_clips, valid_clips = import_kinect(args.data, "train"), import_kinect(args.data, "valid")
+        train_eps = chain_episodes(train_clips, graph, args.train_episodes, args.seed + 1)
         try:
             test_clips, test_from = import_kinect(args.data, "test"), "test (actor B, a new person)"
+            valid_eps = chain_episodes(valid_clips, graph, max(args.test_episodes, 5), args.seed + 2)
         except MissingSplitError:  # stream actor A's validation clips instead, and say so
-            test_clips, test_from = valid_eps, "valid (actor A: the file has no test split)"
+            test_clips, test_from = valid_clips, "valid (actor A: the file has no test split)"
+            valid_eps = None  # early stopping then holds out some of the chained training episodes
         test_eps = chain_episodes(test_clips, graph, args.test_episodes, args.seed)
-        source = f"Kinect file {args.data}: train {len(train_eps)} clips; streaming {test_from}"
+        source = (f"Kinect file {args.data}: {len(train_clips)} train clips chained into whole-task episodes; "
+                  f"streaming {test_from}")
     else:
         from envs.synthetic import synthesize_episodes
 

@@ -26,6 +26,25 @@ def test_demo_runs_end_to_end_small(tmp_path, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("with_test", [True, False])
+def test_demo_on_a_kinect_file_trains_on_chained_whole_task_episodes(tmp_path, capsys, with_test):
+    from envs.dataset import load_dataset
+
+    from ..predictor.test_cli import _kinect_file  # noqa: TID252
+
+    data = _kinect_file(tmp_path / "kinect.pkl", test=with_test)
+    out = tmp_path / "demo"
+    code = main(["demo", "--data", str(data), "--out", str(out), "--train-episodes", "3", "--test-episodes", "1",
+                 "--train-seconds", "4", "--epochs", "1"])
+    assert code == 0, capsys.readouterr().err
+    demos = load_dataset(out / "demos")  # what it trained on: whole-task episodes, not the single clips
+    assert len(demos) == 3 and {e.kind for e in demos} == {"task"}
+    source = json.loads((out / "summary.json").read_text())["source"]
+    assert "train clips chained into whole-task episodes" in source
+    assert ("test (actor B" if with_test else "valid (actor A: the file has no test split)") in source
+
+
+@pytest.mark.slow
 def test_progress_json_keys_and_bad_input(tmp_path, capsys):
     import taskgraph as tg
     from predictor.config import PredictorConfig

@@ -125,9 +125,20 @@ def test_errors_are_binned_by_frames_since_the_true_switch(card_graph):
     assert "first 5 frames" in line and "raw 10 of 16 (62%)" in line and "filtered 6 of 6 (100%)" in line
 
 
-def test_action_frames(card_graph, episode):
-    frames = action_frames([episode], card_graph)
-    assert frames.shape == (12,) and np.all(frames > 0)
+def test_action_frames(card_graph):
+    from envs.episode import Episode
+
+    def clip(labels):
+        n = len(labels)
+        return Episode(np.zeros((n, 1, 3), np.float32), np.array(labels), np.ones(n, bool), np.arange(n) / 20.0)
+
+    # take_card (0): runs of 20 and 30 frames; bring_back (11): 4 frames; take_red_sharpie (1): 12
+    frames = action_frames([clip([0] * 20 + [11] * 4 + [1] * 12), clip([0] * 30)], card_graph)
+    assert frames[0] == 25 and frames[1] == 12
+    assert frames[11] == 9  # 4 frames on average, counted as 9: the decoder's 8 phases need more than 8
+    overall = (20 + 4 + 12 + 30) / 4  # an action never seen gets the mean of all runs
+    assert frames[2] == overall and frames.shape == (12,)
+    assert action_frames([clip([11] * 4)], card_graph, at_least=1)[11] == 4
     with pytest.raises(DataError, match="no action segments"):
         action_frames([], card_graph)
 
