@@ -15,7 +15,7 @@ import numpy as np
 from .episode import Episode
 from .errors import StreamError
 
-__all__ = ["ClipLibrary", "chain_episodes"]
+__all__ = ["ClipLibrary", "chain_episodes", "task_episodes", "with_clips_chained"]
 
 
 class ClipLibrary:
@@ -114,6 +114,14 @@ def _insert_off_graph(graph, execution, rng):
     raise StreamError(f"task {graph.name!r}: found no place to insert an off-graph action")
 
 
+def with_clips_chained(episodes, graph, *, count: int, seed: int, off_graph: bool = False) -> list[Episode]:
+    """The ``task`` episodes as they are, then ``count`` whole-task episodes chained from the ``action`` clips
+    (none when there are no clips)."""
+    tasks = [ep for ep in episodes if ep.kind == "task"]
+    clips = [ep for ep in episodes if ep.kind == "action"]
+    return tasks + (chain_episodes(clips, graph, count, seed, off_graph=off_graph) if clips else [])
+
+
 def task_episodes(graph, source: str, *, count: int, seed: int, off_graph: bool = False) -> list[Episode]:
     """Whole-task episodes to stream from ``source``: a synthetic subject's name, or a dataset folder
     (its ``task`` episodes as they are, and ``count`` episodes chained from its ``action`` clips).
@@ -125,10 +133,8 @@ def task_episodes(graph, source: str, *, count: int, seed: int, off_graph: bool 
     if os.path.isdir(source):
         from .dataset import load_dataset
 
-        dataset = load_dataset(source, graph)
-        tasks = [ep for ep in dataset.episodes if ep.kind == "task"]
-        clips = [ep for ep in dataset.episodes if ep.kind == "action"]
-        return tasks + (chain_episodes(clips, graph, count, seed, off_graph=off_graph) if clips else [])
+        return with_clips_chained(load_dataset(source, graph).episodes, graph, count=count, seed=seed,
+                                  off_graph=off_graph)
     if source not in synthetic.SUBJECTS:
         raise StreamError(f"{source!r} is neither a dataset folder nor a synthetic subject "
                           f"({', '.join(synthetic.SUBJECTS)})")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from . import positive_int
+
 HELP = "train the multi-task intention and trajectory predictor for a task on recorded demonstrations"
 DESCRIPTION = (
     "Train the paper's encoder-decoder-classifier on a dataset folder of demonstrations of the task\n"
@@ -17,6 +19,7 @@ EXAMPLES = [
     "aog train tasks/card_making.aog --demos demos/card --out card.pt",
     "aog train tasks/card_making.aog --demos demos/card --valid demos/card_valid --config train.yaml --out card.pt",
     "aog train tasks/card_making.aog --demos demos/card --mode intention --no-augment --epochs 30 --out card_int.pt",
+    "aog train tasks/card_making.aog --demos demos/kinect_train --valid demos/kinect_valid --chain 40 --out card.pt",
 ]
 
 #: flag dest -> (config section, key)
@@ -36,6 +39,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--valid", metavar="DIR", help="dataset folder for early stopping (default: hold out "
                         "a stratified 20%% of --demos episodes)")
     parser.add_argument("--out", required=True, metavar="MODEL", help="model file to write (e.g. card.pt)")
+    parser.add_argument("--chain", type=positive_int, metavar="N",
+                        help="train on N whole-task episodes chained from the action clips of --demos (and N/4 "
+                        "from those of --valid), as 'aog progress --episodes' streams them: each clip moved to "
+                        "start where the previous ended. A model of single clips reads such a stream poorly "
+                        "when every clip starts at a rest position (the public data). Task episodes are used "
+                        "as they are")
     parser.add_argument("--config", metavar="YAML", help="config file: keys of PredictorConfig/TrainConfig, "
                         "flat or under model:/train:")
     group = parser.add_argument_group("model (override --config)")
@@ -95,22 +104,32 @@ def run(args) -> int:
     import yaml
 
     import taskgraph as tg
+    from envs.chain import with_clips_chained
     from envs.dataset import load_dataset
     from predictor.config import config_to_dict
+    from predictor.errors import DataError
     from predictor.io import model_header, save_model
     from predictor.train import plot_training_curve, train_model
     from taskgraph.atomic import write_text
 
     graph = tg.load(args.task)
     config, train = resolve_config(args)
-    demos = load_dataset(args.demos, graph)
+    episodes = load_dataset(args.demos, graph).episodes
     valid = load_dataset(args.valid, graph).episodes if args.valid else None
-    print(f"training a {config.mode} model for task {graph.name!r} on {len(demos)} episodes from {args.demos}",
-          file=sys.stderr)
-    result = train_model(demos.episodes, graph, config, train, valid_episodes=valid, quiet=args.quiet)
+    if args.chain:
+        if not any(ep.kind == "action" for ep in episodes):
+            raise DataError(f"{args.demos}: error: --chain needs action clips to chain; the dataset holds only "
+                            "task episodes (train on them as they are, without --chain)")
+        episodes = with_clips_chained(episodes, graph, count=args.chain, seed=train.seed)
+        if valid is not None:
+            valid = with_clips_chained(valid, graph, count=max(1, args.chain // 4), seed=train.seed + 1)
+    print(f"training a {config.mode} model for task {graph.name!r} on {len(episodes)} episodes from {args.demos}"
+          + (f" ({args.chain} chained from its clips)" if args.chain else ""), file=sys.stderr)
+    result = train_model(episodes, graph, config, train, valid_episodes=valid, quiet=args.quiet)
     best = result.history[result.best_epoch - 1] if result.best_epoch else result.history[-1]
     training = {
         "demos": str(args.demos), "valid": str(args.valid) if args.valid else f"held-out {train.valid_fraction:.0%}",
+        "chained_episodes": args.chain,
         "train_episodes": result.train_episodes, "valid_episodes": result.valid_episodes,
         "train_windows": result.train_windows, "valid_windows": result.valid_windows,
         "epochs": len(result.history), "best_epoch": result.best_epoch, "stopped": result.stopped,

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from aog.cli import main
+from predictor.io import read_header
 
 from ..conftest import CARD_TASK, SMALL_AOG
 
@@ -222,3 +223,23 @@ def test_evaluate_adapt_rows_and_refusals(tmp_path, capsys):
                 run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", *extra, "--steps", bad)
             assert stop.value.code == 2
             assert f"--steps: takes a comma list of integers >= 1, e.g. 1,2,5; got '{bad}'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_train_chain_trains_on_whole_task_episodes_chained_from_clips(tmp_path, card_demos, capsys):
+    data = _kinect_file(tmp_path / "kinect.pkl", test=False)
+    for split in ("train", "valid"):
+        code, _, err = run(capsys, "record", CARD_TASK, "--from-kinect", data, "--split", split, "--out",
+                           tmp_path / split, "-q")
+        assert code == 0, err
+    out = tmp_path / "chained.pt"
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", tmp_path / "train", "--valid", tmp_path / "valid",
+                       "--chain", 4, "--out", out, *TINY_FLAGS)
+    assert code == 0, err
+    assert "on 4 episodes from" in err and "(4 chained from its clips)" in err
+    training = read_header(out)["training"]
+    assert training["chained_episodes"] == 4 and training["train_episodes"] == 4 and training["valid_episodes"] == 1
+    # a dataset without clips has nothing to chain
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", card_demos / "train", "--chain", 4, "--out",
+                       tmp_path / "x.pt", *TINY_FLAGS)
+    assert code == 2 and "--chain needs action clips to chain" in err and not (tmp_path / "x.pt").exists()
