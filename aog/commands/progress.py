@@ -46,7 +46,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("task", metavar="TASK.aog", help="the task file")
     parser.add_argument("--model", required=True, help="a model trained for this task (aog train)")
     source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--episodes", metavar="DIR", help="a dataset folder: task episodes as they are, action clips chained")
+    source.add_argument("--episodes", metavar="DIR",
+                        help="a dataset folder: task episodes as they are, action clips chained (each moved to "
+                        "start where the previous ended; a model of single clips that all start at rest, like "
+                        "the public data, reads them poorly: train it with 'aog train --chain N')")
     source.add_argument("--synthetic", metavar="SUBJECT", help="a synthetic subject (see aog record --help)")
     parser.add_argument("--chain", type=positive_int, default=10, metavar="N",
                         help="episodes to chain from action clips, or to synthesise (default 10)")
