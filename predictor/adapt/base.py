@@ -254,6 +254,15 @@ class Adaptor:
     def _reset_state(self) -> None:
         pass
 
+    def _adapt_weights(self, params, *, compile: bool = False) -> None:
+        """Choose the weights to adapt (the ``params`` patterns, less those off the trajectory's path)
+        and build their Jacobian: sets ``names``, ``jacobian`` and ``n``."""
+        from .select import select_parameters
+
+        self.names = trajectory_parameters(self.model, select_parameters(self.model, params))
+        self.jacobian = TrajectoryJacobian(self.model, self.names, self.output_scale, compile=compile)
+        self.n = self.jacobian.n
+
     def describe(self) -> dict:
         """The settings, as plain data (for result tables and JSON)."""
         return {"method": self.name, "intention": self.intention}

@@ -24,16 +24,8 @@ trained with mirrored arcs (which leaves less to adapt): SGD 1e-3: -8.2 %, 3e-3:
 
 from __future__ import annotations
 
-from .base import (
-    Adaptor,
-    AdaptorError,
-    TrajectoryJacobian,
-    _check_positive,
-    as_observed,
-    as_window,
-    trajectory_parameters,
-)
-from .select import DEFAULT_PARAMS, select_parameters
+from .base import Adaptor, AdaptorError, _check_positive, as_observed, as_window
+from .select import DEFAULT_PARAMS
 
 __all__ = ["ADAM_LR", "SGD_LR", "AdamAdaptor", "SgdAdaptor"]
 
@@ -48,9 +40,7 @@ class _GradientAdaptor(Adaptor):
         self.lr = _check_positive("lr", lr)
         super().__init__(model, output_scale=output_scale, copy_model=copy_model,
                          intention=intention)
-        self.names = trajectory_parameters(self.model, select_parameters(self.model, params))
-        self.jacobian = TrajectoryJacobian(self.model, self.names, self.output_scale)
-        self.n = self.jacobian.n
+        self._adapt_weights(params)
         self._reset_state()
 
     def _loss_grad(self, x, mask, y):

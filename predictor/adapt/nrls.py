@@ -59,16 +59,8 @@ import functools
 import itertools
 import os
 
-from .base import (
-    Adaptor,
-    AdaptorError,
-    TrajectoryJacobian,
-    _check_positive,
-    as_observed,
-    as_window,
-    trajectory_parameters,
-)
-from .select import BLOCKS, DEFAULT_PARAMS, parameter_blocks, select_parameters
+from .base import Adaptor, AdaptorError, _check_positive, as_observed, as_window
+from .select import BLOCKS, DEFAULT_PARAMS, parameter_blocks
 
 __all__ = ["DEFAULTS", "TILED_ABOVE", "NrlsAdaptor"]
 
@@ -424,9 +416,7 @@ class NrlsAdaptor(Adaptor):
         self.symmetrize = symmetrize
         self.tile = tile
         self.tile_threads = tile_threads
-        self.names = trajectory_parameters(self.model, select_parameters(self.model, params))
-        self.jacobian = TrajectoryJacobian(self.model, self.names, self.output_scale, compile=compile)
-        self.n = self.jacobian.n
+        self._adapt_weights(params, compile=compile)
         self._eye: dict = {}  # m -> identity (m, m), float64
         self._reset_state()
 
