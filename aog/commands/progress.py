@@ -156,8 +156,7 @@ def _report(r: dict) -> str:
         lines.append(f"{kind:<12}{acc[kind]:>10.3f}{q[kind]:>13.3f}{latency:>16}")
     ratio = r["filtered_error_ratio"]
     lines.append(f"filtered errors / raw errors: {'-' if ratio is None else f'{ratio:.2f}'}")
-    if "errors_by_frames_since_switch" in r:
-        lines.append(early_errors(r))
+    lines.append(early_errors(r))
     lines.append(f"progress error: {r['progress_mae_actions']:.2f} actions (mean absolute)")
     if r.get("recovery_frames") is not None:
         lines.append(f"recovery after an off-graph action: {r['recovery_frames']:.1f} frames")
