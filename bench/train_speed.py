@@ -7,6 +7,14 @@ epochs, the time per epoch, the torch thread count, the machine's load average b
 
     .venv/bin/python bench/train_speed.py                       # 2 threads, the shared data file
     .venv/bin/python bench/train_speed.py --threads 1 --json    # machine-readable
+
+``aog train`` compiles the training step of a run this long with ``torch.compile`` (``compile: auto``):
+the first run of a model shape on a machine spends about a minute compiling, later runs load the
+compiled code from torch's cache. Time both, and the eager step:
+
+    TORCHINDUCTOR_CACHE_DIR=$(mktemp -d) .venv/bin/python bench/train_speed.py   # first run on a machine
+    .venv/bin/python bench/train_speed.py                                       # cached
+    .venv/bin/python bench/train_speed.py --compile off                         # eager
 """
 
 from __future__ import annotations
@@ -28,6 +36,9 @@ def main(argv=None) -> int:
     parser.add_argument("--data", default=str(DEFAULT_DATA), help="the public Kinect file")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2: the target's 2 cores)")
     parser.add_argument("--epochs", type=int, help="override TrainConfig.epochs")
+    parser.add_argument("--compile", choices=("auto", "on", "off"), default="auto",
+                        help="TrainConfig.compile (default auto, as aog train: on for this run). The first "
+                             "compile on a machine takes about a minute; torch caches it (TORCHINDUCTOR_CACHE_DIR)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
 
@@ -45,7 +56,7 @@ def main(argv=None) -> int:
     graph = tg.load(default_task_path())
     train_eps = import_kinect(args.data, "train")
     valid_eps = import_kinect(args.data, "valid")
-    train = TrainConfig(threads=args.threads)
+    train = TrainConfig(threads=args.threads, compile=args.compile)
     if args.epochs:
         train = dataclasses.replace(train, epochs=args.epochs)
     load_before = os.getloadavg()
@@ -62,6 +73,7 @@ def main(argv=None) -> int:
         "best_epoch": result.best_epoch,
         "stopped": result.stopped,
         "train_windows": result.train_windows,
+        "compiled": result.compiled,
         "threads": args.threads,
         "cpus": os.cpu_count(),
         "load_average_before": [round(x, 2) for x in load_before],
@@ -76,7 +88,8 @@ def main(argv=None) -> int:
         print(json.dumps(out, indent=2))
     else:
         print(f"trained in {out['seconds']:.1f} s ({out['epochs']} epochs, {out['seconds_per_epoch']:.2f} s/epoch, "
-              f"{out['train_windows']} windows, {args.threads} threads; target <= 60 s)")
+              f"{out['train_windows']} windows, {args.threads} threads, "
+              f"{'compiled' if result.compiled else 'eager'}; target <= 60 s)")
         print(f"actor A valid: accuracy {out['valid_accuracy']:.4f}, MSE {out['valid_mse_cm2']:.3f} cm^2")
         print(f"load average before {out['load_average_before']}, after {out['load_average_after']} "
               f"on {out['cpus']} CPUs (the figure is meaningful only on an idle machine)")

@@ -126,12 +126,14 @@ class TrainConfig:
     seed: int = 0
     threads: int = 0  # torch threads; 0 leaves torch's default
     max_seconds: float = 0.0  # stop after this many seconds of training; 0 means no limit
+    compile: str = "auto"  # torch.compile the training step: auto (long runs, a C++ compiler on PATH) | on | off
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
     def __post_init__(self) -> None:
         if isinstance(self.augment, dict):
             self.augment = _build(AugmentConfig, self.augment, "augment.")
         _check_choice("schedule", self.schedule, SCHEDULES)
+        _check_choice("compile", self.compile, ("auto", "on", "off"))
         for name in ("batch_size", "epochs"):
             _check_positive_int(name, getattr(self, name))
         if not isinstance(self.patience, int) or self.patience < 0:

@@ -36,6 +36,7 @@ class TrainResult:
     train_windows: int = 0
     valid_windows: int = 0
     valid_indices: list[int] | None = None  # held-out episode indices when the split was made here
+    compiled: bool = False  # the training step ran through torch.compile
 
 
 def seed_everything(seed: int) -> None:
@@ -96,6 +97,34 @@ def score_windows(model, windows: Windows, batch_size: int = 2048) -> dict:
     result["accuracy"] = correct / max(n, 1)
     result["mse_cm2"] = mse_cm2(np.concatenate(sq), windows.future) if sq else float("nan")
     return result
+
+
+#: ``compile: auto`` compiles runs of at least this many batches. The first compile of a model shape on a
+#: machine takes about a minute on 2 cores (torch caches it on disk); a compiled step of the default model
+#: is about 2.4x faster (9 ms against 22 ms at batch 128), so a run this long gains from the second time on.
+COMPILE_MIN_BATCHES = 1000
+
+
+def _compile_wanted(train: TrainConfig, batches: int) -> bool:
+    if train.compile == "off" or batches == 0:
+        if train.compile == "on":
+            raise DataError(f"compile: on needs at least one full batch of {train.batch_size} training windows")
+        return False
+    if train.compile == "on":
+        return True
+    import shutil
+
+    has_compiler = any(shutil.which(name) for name in ("g++", "c++", "clang++"))
+    return batches >= COMPILE_MIN_BATCHES and has_compiler and sys.platform != "win32"
+
+
+def _batch_loss(model):
+    """The training loss of one batch: forward and loss in one function (what ``torch.compile`` compiles)."""
+
+    def batch_loss(history, mask, future, labels):
+        return model.loss(model(history, mask), future, labels).total
+
+    return batch_loss
 
 
 def _windows(episodes, graph, config: PredictorConfig, what: str) -> Windows:
@@ -177,6 +206,12 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
         result = TrainResult(model=model, train_episodes=len(episodes), valid_episodes=len(valid_episodes),
                              train_windows=len(base), valid_windows=len(valid), valid_indices=held)
         best_loss, best_state, bad_epochs = math.inf, None, 0
+        eager_loss = _batch_loss(model)
+        # compiled, every batch is full: another shape would compile again
+        result.compiled = _compile_wanted(train, train.epochs * (len(base) // train.batch_size))
+        batch_loss = torch.compile(eager_loss, dynamic=False) if result.compiled else eager_loss
+        if result.compiled:
+            bar.set_description(f"train {config.mode} (compiling: about a minute the first time)")
         start = time.perf_counter()
         for epoch in bar:
             if train.augment.enabled:
@@ -189,16 +224,29 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
             order = torch.from_numpy(rng.permutation(len(windows))[: len(base)])
             model.train()
             running, seen = 0.0, 0
-            for begin in range(0, len(order), train.batch_size):
+            end = len(order) - len(order) % train.batch_size if result.compiled else len(order)
+            for begin in range(0, end, train.batch_size):
                 idx = order[begin : begin + train.batch_size]
-                out = model(history[idx], mask[idx])
-                terms = model.loss(out, future[idx], labels[idx])
                 opt.zero_grad(set_to_none=True)
-                terms.total.backward()
+                try:
+                    loss = batch_loss(history[idx], mask[idx], future[idx], labels[idx])
+                    loss.backward()
+                except Exception as exc:  # noqa: BLE001 - torch.compile fails in many ways (no compiler, ...)
+                    if batch_loss is eager_loss or seen:
+                        raise
+                    reason = f"{type(exc).__name__}: {(str(exc).strip().splitlines() or [''])[0]}"
+                    if train.compile == "on":
+                        raise DataError(f"torch.compile failed ({reason}); set compile: off") from exc
+                    print(f"warning: torch.compile failed ({reason}); training without it "
+                          "(set compile: off to skip the attempt)", file=sys.stderr)
+                    result.compiled, batch_loss = False, eager_loss
+                    opt.zero_grad(set_to_none=True)
+                    loss = batch_loss(history[idx], mask[idx], future[idx], labels[idx])
+                    loss.backward()
                 if train.grad_clip > 0:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), train.grad_clip)
                 opt.step()
-                running += float(terms.total.detach()) * len(idx)
+                running += float(loss.detach()) * len(idx)
                 seen += len(idx)
             scores = score_windows(model, valid)
             record = {"epoch": epoch, "loss": running / max(seen, 1), "val_loss": scores["loss"],
@@ -213,6 +261,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
             if config.mode != "intention":
                 postfix["val_mse"] = f"{record['val_mse_cm2']:.2f}cm2"
             bar.set_postfix(postfix)
+            bar.set_description(f"train {config.mode}")
             if not math.isfinite(record["loss"]):
                 raise DataError(f"training diverged at epoch {epoch} (loss {record['loss']}); "
                                 "lower lr or keep grad_clip on")

@@ -29,7 +29,7 @@ _OVERRIDES = {
     "min_history": ("model", "min_history"),
     "epochs": ("train", "epochs"), "lr": ("train", "lr"), "batch_size": ("train", "batch_size"),
     "seed": ("train", "seed"), "patience": ("train", "patience"), "threads": ("train", "threads"),
-    "max_seconds": ("train", "max_seconds"),
+    "max_seconds": ("train", "max_seconds"), "compile": ("train", "compile"),
 }
 
 
@@ -66,6 +66,10 @@ def add_arguments(parser) -> None:
     group.add_argument("--seed", type=int, help="default 0")
     group.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     group.add_argument("--max-seconds", dest="max_seconds", type=float, help="stop training after this long")
+    group.add_argument("--compile", choices=("auto", "on", "off"),
+                       help="torch.compile the training step, about 2x faster per step; the first run of a model "
+                            "shape on a machine spends about a minute compiling (torch caches it). auto (default): "
+                            "for runs of 1000+ batches when a C++ compiler is on PATH")
     group.add_argument("--augment", action=argparse.BooleanOptionalAction, default=None,
                        help="perturb training episodes each epoch: shift, rotation, scaling, time warping, bent "
                        "arcs, moved items (default: on)")

@@ -118,3 +118,67 @@ def test_plots_are_written(tmp_path, episodes):
     plot_training_curve(fit.history, tmp_path / "t.png")
     for name in ("c.png", "p.png", "t.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_compile_auto_is_for_long_runs_with_a_compiler(monkeypatch):
+    from predictor import train as T
+
+    monkeypatch.setattr("shutil.which", lambda name: f"/usr/bin/{name}")
+    assert T._compile_wanted(TrainConfig(), T.COMPILE_MIN_BATCHES)
+    assert not T._compile_wanted(TrainConfig(), T.COMPILE_MIN_BATCHES - 1)
+    assert not T._compile_wanted(TrainConfig(compile="off"), 10**6)
+    assert T._compile_wanted(TrainConfig(compile="on"), 1)
+    with pytest.raises(DataError, match="full batch of 128"):
+        T._compile_wanted(TrainConfig(compile="on"), 0)
+    monkeypatch.setattr("shutil.which", lambda name: None)
+    assert not T._compile_wanted(TrainConfig(), 10**6)
+
+
+def test_a_failing_compile_falls_back_to_eager_unless_asked_for(episodes, monkeypatch, capsys):
+    from predictor import train as T
+
+    graph, eps = episodes
+
+    def broken_compile(fn, **kwargs):
+        def call(*args):
+            raise RuntimeError("no C++ compiler found")
+        return call
+
+    monkeypatch.setattr(torch, "compile", broken_compile)
+    with pytest.raises(DataError, match=r"torch.compile failed \(RuntimeError: no C\+\+ compiler found\); set compile: off"):
+        train_model(eps, graph, TINY, TrainConfig(epochs=1, batch_size=32, compile="on"), quiet=True)
+    monkeypatch.setattr(T, "COMPILE_MIN_BATCHES", 1)
+    monkeypatch.setattr("shutil.which", lambda name: f"/usr/bin/{name}")
+    result = train_model(eps, graph, TINY, TrainConfig(epochs=2, batch_size=32), quiet=True)
+    assert not result.compiled and len(result.history) == 2
+    assert all(np.isfinite(r["loss"]) for r in result.history)
+    assert "torch.compile failed (RuntimeError: no C++ compiler found); training without it" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # about 30 s: the first torch.compile in a process
+@pytest.mark.skipif(not any(__import__("shutil").which(c) for c in ("g++", "c++", "clang++")),
+                    reason="torch.compile needs a C++ compiler on PATH")
+def test_the_compiled_training_step_matches_eager(episodes):
+    from predictor.data import make_windows
+    from predictor.model import MultiTaskPredictor
+    from predictor.train import _batch_loss
+
+    graph, eps = episodes
+    config = PredictorConfig(n_history=4, horizon=2, hidden=8, classifier_hidden=8, min_history=2)  # short: compiles sooner
+    windows = make_windows(eps, graph, config.n_history, config.horizon, min_history=config.min_history)
+    history, future, labels, mask = (t[:64] for t in windows.tensors())
+    assert not mask.all()  # short windows padded: the mask's path is compiled too
+    torch.manual_seed(0)
+    model = MultiTaskPredictor(config, len(graph.actions))
+    model.fit_normalisation(history, future, mask)
+    grads = []
+    for fn in (_batch_loss(model), torch.compile(_batch_loss(model), dynamic=False)):
+        model.zero_grad(set_to_none=True)
+        loss = fn(history, mask, future, labels)
+        loss.backward()
+        grads.append((loss.detach(), [p.grad.clone() for p in model.parameters()]))
+    (eager_loss, eager_grads), (compiled_loss, compiled_grads) = grads
+    assert float(eager_loss) > 0
+    torch.testing.assert_close(compiled_loss, eager_loss, rtol=1e-4, atol=1e-5)
+    for (name, _), a, b in zip(model.named_parameters(), eager_grads, compiled_grads):
+        torch.testing.assert_close(b, a, rtol=1e-3, atol=1e-5, msg=lambda m, name=name: f"{name}: {m}")
