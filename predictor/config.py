@@ -133,6 +133,8 @@ class TrainConfig:
         if isinstance(self.augment, dict):
             self.augment = _build(AugmentConfig, self.augment, "augment.")
         _check_choice("schedule", self.schedule, SCHEDULES)
+        if isinstance(self.compile, bool):  # YAML 1.1 reads a bare on / off as a boolean
+            self.compile = "on" if self.compile else "off"
         _check_choice("compile", self.compile, ("auto", "on", "off"))
         for name in ("batch_size", "epochs"):
             _check_positive_int(name, getattr(self, name))

@@ -105,10 +105,13 @@ def score_windows(model, windows: Windows, batch_size: int = 2048) -> dict:
 COMPILE_MIN_BATCHES = 1000
 
 
-def _compile_wanted(train: TrainConfig, batches: int) -> bool:
+def _compile_wanted(train: TrainConfig, windows: int) -> bool:
+    """Whether to compile a run over ``windows`` training windows (``train.epochs`` epochs of full batches)."""
+    batches = train.epochs * (windows // train.batch_size)
     if train.compile == "off" or batches == 0:
         if train.compile == "on":
-            raise DataError(f"compile: on needs at least one full batch of {train.batch_size} training windows")
+            raise DataError(f"compile: on needs at least one full batch of {train.batch_size} training windows; "
+                            f"these episodes give {windows}")
         return False
     if train.compile == "on":
         return True
@@ -208,7 +211,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
         best_loss, best_state, bad_epochs = math.inf, None, 0
         eager_loss = _batch_loss(model)
         # compiled, every batch is full: another shape would compile again
-        result.compiled = _compile_wanted(train, train.epochs * (len(base) // train.batch_size))
+        result.compiled = _compile_wanted(train, len(base))
         batch_loss = torch.compile(eager_loss, dynamic=False) if result.compiled else eager_loss
         if result.compiled:
             bar.set_description(f"train {config.mode} (compiling: about a minute the first time)")

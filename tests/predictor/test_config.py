@@ -34,6 +34,7 @@ def test_bad_predictor_config(kw, message):
     ({"valid_fraction": 1.0}, r"valid_fraction must be in \(0, 1\)"),
     ({"grad_clip": -1}, "grad_clip must be a number >= 0"),
     ({"threads": -2}, "threads must be an integer >= 0"),
+    ({"compile": "yes please"}, "compile must be one of auto, on, off; got 'yes please'"),
     ({"augment": {"scale": 1.5}}, "augment.scale, augment.time_warp and augment.arc_scale must be < 1"),
     ({"augment": {"rotate_deg": -1}}, "augment.rotate_deg must be a number >= 0"),
     ({"augment": {"arc_mirror": 1.5}}, r"augment.arc_mirror is a probability in \[0, 1\]; got 1.5"),
@@ -91,3 +92,12 @@ def test_load_config_reads_exponents_without_a_dot(tmp_path):
     path.write_text("epochs: 1e1\n")  # a float where a whole number is needed is still refused
     with pytest.raises(ConfigError, match="epochs must be an integer >= 1; got 10.0"):
         load_config(path)
+
+
+def test_compile_reads_yaml_s_on_and_off(tmp_path):
+    # YAML 1.1 reads a bare on / off as True / False
+    path = tmp_path / "train.yaml"
+    for text, expected in (("compile: on\n", "on"), ("compile: off\n", "off"), ("compile: auto\n", "auto"),
+                           ("compile: 'on'\n", "on")):
+        path.write_text(text)
+        assert load_config(path)[1].compile == expected, text

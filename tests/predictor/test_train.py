@@ -124,14 +124,16 @@ def test_compile_auto_is_for_long_runs_with_a_compiler(monkeypatch):
     from predictor import train as T
 
     monkeypatch.setattr("shutil.which", lambda name: f"/usr/bin/{name}")
-    assert T._compile_wanted(TrainConfig(), T.COMPILE_MIN_BATCHES)
-    assert not T._compile_wanted(TrainConfig(), T.COMPILE_MIN_BATCHES - 1)
-    assert not T._compile_wanted(TrainConfig(compile="off"), 10**6)
-    assert T._compile_wanted(TrainConfig(compile="on"), 1)
-    with pytest.raises(DataError, match="full batch of 128"):
-        T._compile_wanted(TrainConfig(compile="on"), 0)
+    auto = TrainConfig(epochs=10, batch_size=100)
+    enough = T.COMPILE_MIN_BATCHES * 10  # windows: 10 epochs of COMPILE_MIN_BATCHES / 10 batches
+    assert T._compile_wanted(auto, enough)
+    assert not T._compile_wanted(auto, enough - 100)
+    assert not T._compile_wanted(TrainConfig(compile="off"), 10**7)
+    assert T._compile_wanted(TrainConfig(compile="on", batch_size=100), 100)
+    with pytest.raises(DataError, match="full batch of 100 training windows; these episodes give 99"):
+        T._compile_wanted(TrainConfig(compile="on", batch_size=100), 99)
     monkeypatch.setattr("shutil.which", lambda name: None)
-    assert not T._compile_wanted(TrainConfig(), 10**6)
+    assert not T._compile_wanted(auto, 10**7)
 
 
 def test_a_failing_compile_falls_back_to_eager_unless_asked_for(episodes, monkeypatch, capsys):
