@@ -213,8 +213,11 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
         # compiled, every batch is full: another shape would compile again
         result.compiled = _compile_wanted(train, len(base))
         batch_loss = torch.compile(eager_loss, dynamic=False) if result.compiled else eager_loss
-        if result.compiled:
+        if result.compiled and show:
             bar.set_description(f"train {config.mode} (compiling: about a minute the first time)")
+        elif result.compiled and not quiet:
+            print("compiling the training step (torch.compile): about a minute the first time on a machine",
+                  file=sys.stderr)
         start = time.perf_counter()
         for epoch in bar:
             if train.augment.enabled:

@@ -137,7 +137,7 @@ def run(args) -> int:
         "train_episodes": result.train_episodes, "valid_episodes": result.valid_episodes,
         "train_windows": result.train_windows, "valid_windows": result.valid_windows,
         "epochs": len(result.history), "best_epoch": result.best_epoch, "stopped": result.stopped,
-        "seconds": round(result.seconds, 2), "val_acc": best["val_acc"], "val_mse_cm2": best["val_mse_cm2"],
+        "seconds": round(result.seconds, 2), "compiled": result.compiled, "val_acc": best["val_acc"], "val_mse_cm2": best["val_mse_cm2"],
         "history": result.history,
     }
     save_model(args.out, result.model, model_header(graph, result.model, train, training=training))
@@ -148,7 +148,7 @@ def run(args) -> int:
                + yaml.safe_dump(config_to_dict(config, train), sort_keys=False))
     why = {"early": "stopped early", "time": "stopped at the time limit", "epochs": "all epochs"}[result.stopped]
     lines = [(f"wrote {args.out} ({len(result.history)} epochs, {why}; best epoch {result.best_epoch}; "
-              f"{result.seconds:.1f} s)")]
+              f"{result.seconds:.1f} s{', compiled' if result.compiled else ''})")]
     if config.mode != "trajectory":
         lines.append(f"validation intention accuracy: {best['val_acc']:.4f}")
     if config.mode != "intention":
