@@ -2,7 +2,8 @@
 
 ``train_model`` windows the episodes, fits the normalisation on the training split only, and
 runs Adam (lr 0.01, batch 128, the paper's) with gradient clipping, a plateau learning-rate
-schedule and early stopping on held-out episodes, keeping the best validation epoch.
+schedule and early stopping on held-out episodes, keeping the best validation epoch. Long runs
+compile the training step with ``torch.compile`` (``TrainConfig.compile``).
 """
 
 from __future__ import annotations
@@ -237,14 +238,15 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
                 try:
                     loss = batch_loss(history[idx], mask[idx], future[idx], labels[idx])
                     loss.backward()
-                except Exception as exc:  # noqa: BLE001 - torch.compile fails in many ways (no compiler, ...)
+                except Exception as exc:  # torch.compile fails in many ways (no compiler, a full disk, ...)
                     if batch_loss is eager_loss or seen:
                         raise
                     reason = f"{type(exc).__name__}: {(str(exc).strip().splitlines() or [''])[0]}"
                     if train.compile == "on":
-                        raise DataError(f"torch.compile failed ({reason}); set compile: off") from exc
+                        raise DataError(f"torch.compile failed ({reason}); train without it: --compile off "
+                                        "(compile: off in a config file)") from exc
                     print(f"warning: torch.compile failed ({reason}); training without it "
-                          "(set compile: off to skip the attempt)", file=sys.stderr)
+                          "(--compile off skips the attempt)", file=sys.stderr)
                     result.compiled, batch_loss = False, eager_loss
                     opt.zero_grad(set_to_none=True)
                     loss = batch_loss(history[idx], mask[idx], future[idx], labels[idx])

@@ -137,7 +137,8 @@ def run(args) -> int:
         "train_episodes": result.train_episodes, "valid_episodes": result.valid_episodes,
         "train_windows": result.train_windows, "valid_windows": result.valid_windows,
         "epochs": len(result.history), "best_epoch": result.best_epoch, "stopped": result.stopped,
-        "seconds": round(result.seconds, 2), "compiled": result.compiled, "val_acc": best["val_acc"], "val_mse_cm2": best["val_mse_cm2"],
+        "seconds": round(result.seconds, 2), "compiled": result.compiled,
+        "val_acc": best["val_acc"], "val_mse_cm2": best["val_mse_cm2"],
         "history": result.history,
     }
     save_model(args.out, result.model, model_header(graph, result.model, train, training=training))

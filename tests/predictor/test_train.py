@@ -147,7 +147,7 @@ def test_a_failing_compile_falls_back_to_eager_unless_asked_for(episodes, monkey
         return call
 
     monkeypatch.setattr(torch, "compile", broken_compile)
-    with pytest.raises(DataError, match=r"torch.compile failed \(RuntimeError: no C\+\+ compiler found\); set compile: off"):
+    with pytest.raises(DataError, match=r"torch.compile failed \(RuntimeError: no C\+\+ compiler found\); train without it: --compile off"):
         train_model(eps, graph, TINY, TrainConfig(epochs=1, batch_size=32, compile="on"), quiet=True)
     monkeypatch.setattr(T, "COMPILE_MIN_BATCHES", 1)
     monkeypatch.setattr("shutil.which", lambda name: f"/usr/bin/{name}")
