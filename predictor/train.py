@@ -131,6 +131,14 @@ def _batch_loss(model):
     return batch_loss
 
 
+def _backward(batch_loss, batch, opt):
+    """Zero the gradients, then the loss of one batch and its backward pass; returns the loss."""
+    opt.zero_grad(set_to_none=True)
+    loss = batch_loss(*batch)
+    loss.backward()
+    return loss
+
+
 def _windows(episodes, graph, config: PredictorConfig, what: str) -> Windows:
     windows = make_windows(episodes, graph, config.n_history, config.horizon, min_history=config.min_history)
     if len(windows) == 0:
@@ -234,10 +242,9 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
             end = len(order) - len(order) % train.batch_size if result.compiled else len(order)
             for begin in range(0, end, train.batch_size):
                 idx = order[begin : begin + train.batch_size]
-                opt.zero_grad(set_to_none=True)
+                batch = (history[idx], mask[idx], future[idx], labels[idx])
                 try:
-                    loss = batch_loss(history[idx], mask[idx], future[idx], labels[idx])
-                    loss.backward()
+                    loss = _backward(batch_loss, batch, opt)
                 except Exception as exc:  # torch.compile fails in many ways (no compiler, a full disk, ...)
                     if batch_loss is eager_loss or seen:
                         raise
@@ -248,9 +255,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
                     print(f"warning: torch.compile failed ({reason}); training without it "
                           "(--compile off skips the attempt)", file=sys.stderr)
                     result.compiled, batch_loss = False, eager_loss
-                    opt.zero_grad(set_to_none=True)
-                    loss = batch_loss(history[idx], mask[idx], future[idx], labels[idx])
-                    loss.backward()
+                    loss = _backward(batch_loss, batch, opt)
                 if train.grad_clip > 0:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), train.grad_clip)
                 opt.step()

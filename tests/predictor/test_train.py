@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 import torch
@@ -158,7 +160,7 @@ def test_a_failing_compile_falls_back_to_eager_unless_asked_for(episodes, monkey
 
 
 @pytest.mark.slow  # about 30 s: the first torch.compile in a process
-@pytest.mark.skipif(not any(__import__("shutil").which(c) for c in ("g++", "c++", "clang++")),
+@pytest.mark.skipif(not any(shutil.which(c) for c in ("g++", "c++", "clang++")),
                     reason="torch.compile needs a C++ compiler on PATH")
 def test_the_compiled_training_step_matches_eager(episodes):
     from predictor.data import make_windows
