@@ -38,11 +38,12 @@ def add_arguments(parser) -> None:
                         help="synthetic demos recorded, or with --data whole-task episodes chained (default 40)")
     parser.add_argument("--test-episodes", type=positive_int, default=3, help="whole-task episodes streamed (default 3)")
     parser.add_argument("--epochs", type=positive_int, default=15,
-                        help="training epochs (default 15, about 60 s on 2 cores; a fixed count gives the same "
+                        help="training epochs (default 15: about 30 s on 2 cores with the compiled training step, "
+                        "after about 55 s of compiling the first time on a machine; a fixed count gives the same "
                         "model and table on every run)")
     parser.add_argument("--train-seconds", type=float, default=100.0,
-                        help="stop training early past this many seconds, so that a slower machine still finishes "
-                        "within 3 minutes (default 100)")
+                        help="stop training early past this many seconds, compiling included, so that a slower "
+                        "machine still finishes within 3 minutes (default 100)")
     parser.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
 
 
