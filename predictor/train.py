@@ -248,6 +248,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
                 except Exception as exc:  # torch.compile fails in many ways (no compiler, a full disk, ...)
                     if batch_loss is eager_loss or seen:
                         raise
+                    loss = _backward(eager_loss, batch, opt)  # an error of the data or model raises here
                     reason = f"{type(exc).__name__}: {(str(exc).strip().splitlines() or [''])[0]}"
                     if train.compile == "on":
                         raise DataError(f"torch.compile failed ({reason}); train without it: --compile off "
@@ -255,7 +256,6 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
                     print(f"warning: torch.compile failed ({reason}); training without it "
                           "(--compile off skips the attempt)", file=sys.stderr)
                     result.compiled, batch_loss = False, eager_loss
-                    loss = _backward(batch_loss, batch, opt)
                 if train.grad_clip > 0:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), train.grad_clip)
                 opt.step()

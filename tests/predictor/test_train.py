@@ -159,6 +159,25 @@ def test_a_failing_compile_falls_back_to_eager_unless_asked_for(episodes, monkey
     assert "torch.compile failed (RuntimeError: no C++ compiler found); training without it" in capsys.readouterr().err
 
 
+def test_an_error_eager_training_also_raises_is_not_blamed_on_compile(episodes, monkeypatch):
+    from predictor import train as T
+
+    graph, eps = episodes
+
+    class ModelBug(Exception):
+        pass
+
+    def failing_loss(model):
+        def batch_loss(*batch):
+            raise ModelBug("the model's own error")
+        return batch_loss
+
+    monkeypatch.setattr(T, "_batch_loss", failing_loss)
+    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: lambda *args: fn(*args))  # "compiled": another object
+    with pytest.raises(ModelBug, match="the model's own error"):  # as it is, not as a compile failure
+        train_model(eps, graph, TINY, TrainConfig(epochs=1, batch_size=32, compile="on"), quiet=True)
+
+
 @pytest.mark.slow  # about 30 s: the first torch.compile in a process
 @pytest.mark.skipif(not any(shutil.which(c) for c in ("g++", "c++", "clang++")),
                     reason="torch.compile needs a C++ compiler on PATH")
