@@ -32,11 +32,13 @@ DEFAULT_DATA = Path(os.environ.get("AOG_KINECT_DATA", ROOT.parent / "shared" / "
 
 
 def main(argv=None) -> int:
+    from predictor.config import COMPILE_MODES
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default=str(DEFAULT_DATA), help="the public Kinect file")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2: the target's 2 cores)")
     parser.add_argument("--epochs", type=int, help="override TrainConfig.epochs")
-    parser.add_argument("--compile", choices=("auto", "on", "off"), default="auto",
+    parser.add_argument("--compile", choices=COMPILE_MODES, default="auto",
                         help="TrainConfig.compile (default auto, as aog train: on for this run). The first "
                              "compile on a machine takes about a minute; torch caches it (TORCHINDUCTOR_CACHE_DIR)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")

@@ -24,6 +24,7 @@ OUTPUTS = ("velocity", "position")
 INPUT_FRAMES = ("absolute", "relative")
 L2_UNITS = ("relative", "cm2")
 SCHEDULES = ("none", "plateau", "cosine")
+COMPILE_MODES = ("auto", "on", "off")
 
 
 @dataclass
@@ -135,7 +136,7 @@ class TrainConfig:
         _check_choice("schedule", self.schedule, SCHEDULES)
         if isinstance(self.compile, bool):  # YAML 1.1 reads a bare on / off as a boolean
             self.compile = "on" if self.compile else "off"
-        _check_choice("compile", self.compile, ("auto", "on", "off"))
+        _check_choice("compile", self.compile, COMPILE_MODES)
         for name in ("batch_size", "epochs"):
             _check_positive_int(name, getattr(self, name))
         if not isinstance(self.patience, int) or self.patience < 0:

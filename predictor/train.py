@@ -20,7 +20,8 @@ from .config import PredictorConfig, TrainConfig
 from .data import Windows, augment_episode, make_windows, split_episodes
 from .errors import DataError
 
-__all__ = ["TrainResult", "plot_training_curve", "predict_windows", "score_windows", "seed_everything", "train_model"]
+__all__ = ["TrainResult", "has_cpp_compiler", "plot_training_curve", "predict_windows", "score_windows", "seed_everything",
+           "train_model"]
 
 
 @dataclass
@@ -116,10 +117,14 @@ def _compile_wanted(train: TrainConfig, windows: int) -> bool:
         return False
     if train.compile == "on":
         return True
+    return batches >= COMPILE_MIN_BATCHES and has_cpp_compiler() and sys.platform != "win32"
+
+
+def has_cpp_compiler() -> bool:
+    """True when a C++ compiler, which ``torch.compile`` needs on the CPU, is on PATH."""
     import shutil
 
-    has_compiler = any(shutil.which(name) for name in ("g++", "c++", "clang++"))
-    return batches >= COMPILE_MIN_BATCHES and has_compiler and sys.platform != "win32"
+    return any(shutil.which(name) for name in ("g++", "c++", "clang++"))
 
 
 def _batch_loss(model):

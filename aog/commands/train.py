@@ -34,6 +34,8 @@ _OVERRIDES = {
 
 
 def add_arguments(parser) -> None:
+    from predictor.config import COMPILE_MODES
+
     parser.add_argument("task", metavar="TASK.aog", help="the task file the demonstrations belong to")
     parser.add_argument("--demos", required=True, metavar="DIR", help="dataset folder of training demonstrations")
     parser.add_argument("--valid", metavar="DIR", help="dataset folder for early stopping (default: hold out "
@@ -66,7 +68,7 @@ def add_arguments(parser) -> None:
     group.add_argument("--seed", type=int, help="default 0")
     group.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     group.add_argument("--max-seconds", dest="max_seconds", type=float, help="stop training after this long")
-    group.add_argument("--compile", choices=("auto", "on", "off"),
+    group.add_argument("--compile", choices=COMPILE_MODES,
                        help="torch.compile the training step, about 2x faster per step; the first run of a model "
                             "shape on a machine spends about a minute compiling (torch caches it). auto (default): "
                             "for runs of 1000+ batches when a C++ compiler is on PATH")

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import shutil
-
 import numpy as np
 import pytest
 import torch
 
 from predictor.config import PredictorConfig, TrainConfig
 from predictor.errors import DataError, ShapeError
-from predictor.train import train_model
+from predictor.train import has_cpp_compiler, train_model
 
 TINY = PredictorConfig(n_history=8, horizon=4, hidden=8, classifier_hidden=8, min_history=4)
 
@@ -179,7 +177,7 @@ def test_an_error_eager_training_also_raises_is_not_blamed_on_compile(episodes, 
 
 
 @pytest.mark.slow  # about 30 s: the first torch.compile in a process
-@pytest.mark.skipif(not any(shutil.which(c) for c in ("g++", "c++", "clang++")),
+@pytest.mark.skipif(not has_cpp_compiler(),
                     reason="torch.compile needs a C++ compiler on PATH")
 def test_the_compiled_training_step_matches_eager(episodes):
     from predictor.data import make_windows
