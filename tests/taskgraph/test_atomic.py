@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from taskgraph.atomic import atomic_path, write_text
+from taskgraph.atomic import atomic_path, check_output, write_text
 
 
 def test_a_failed_write_leaves_the_old_file_and_no_temp_file(tmp_path):
@@ -22,3 +22,44 @@ def test_a_folder_as_target_is_refused_naming_the_folder(tmp_path):
         write_text(tmp_path, "x")
     assert exc.value.filename == str(tmp_path) and "give a file name" in exc.value.strerror
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_new_file_gets_the_umask_mode_and_a_rewrite_keeps_the_old_mode(tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        write_text(tmp_path / "new.txt", "x")
+        kept = tmp_path / "kept.txt"
+        kept.write_text("old")
+        kept.chmod(0o640)
+        write_text(kept, "new")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "new.txt").stat().st_mode) == 0o644  # mkstemp alone gives 0600
+    assert stat.S_IMODE(kept.stat().st_mode) == 0o640 and kept.read_text() == "new"
+
+
+def test_a_temp_file_that_cannot_be_made_is_reported_under_the_target_name(tmp_path, monkeypatch):
+    import errno
+    import tempfile
+
+    def refuse(**kwargs):
+        raise PermissionError(errno.EACCES, "Permission denied", str(tmp_path / ".x.png.abc.tmp.png"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    with pytest.raises(PermissionError) as exc:
+        write_text(tmp_path / "x.png", "x")
+    assert exc.value.filename == str(tmp_path / "x.png") and exc.value.errno == errno.EACCES
+
+
+def test_check_output_refuses_what_a_write_would_fail_on_and_creates_nothing(tmp_path):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(IsADirectoryError, match="is a folder"):
+        check_output(tmp_path)
+    with pytest.raises(NotADirectoryError, match="file is a file") as exc:
+        check_output(tmp_path / "file" / "sub" / "out.json")
+    assert exc.value.filename == str(tmp_path / "file" / "sub" / "out.json")
+    check_output(tmp_path / "new" / "deeper" / "out.json")  # folders a write would create are fine
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
