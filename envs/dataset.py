@@ -30,7 +30,7 @@ from taskgraph.atomic import write_bytes, write_text
 
 from .episode import KINDS, Episode, EpisodeError
 from .errors import DatasetError, EpisodeRejected, GraphMismatchError
-from .validate import validate_episode
+from .validate import check_recording, validate_episode
 
 __all__ = [
     "EPISODES_DIR",
@@ -76,7 +76,9 @@ def _entry_line(entry: dict) -> str:
 
 
 def _header_text(header: dict) -> str:
-    return yaml.safe_dump({k: header[k] for k in HEADER_KEYS}, sort_keys=False, allow_unicode=True)
+    """The manifest's keys but ``episodes``: ours in their order, then any a user added, kept as they were."""
+    ordered = {k: header[k] for k in HEADER_KEYS} | {k: v for k, v in header.items() if k not in HEADER_KEYS}
+    return yaml.safe_dump(ordered, sort_keys=False, allow_unicode=True)
 
 
 def _fail(where: Path, message: str) -> DatasetError:
@@ -92,6 +94,8 @@ def read_manifest(path: str | os.PathLike) -> dict:
     root = Path(path)
     if root.is_file():
         raise _fail(root, "is a file, not a dataset folder")
+    if not root.exists():
+        raise _fail(root, "no such folder (record a dataset there with 'aog record')")
     manifest_path = root / MANIFEST_NAME
     if not manifest_path.is_file():
         raise _fail(root, f"not a dataset: {MANIFEST_NAME} not found (record one with 'aog record')")
@@ -115,11 +119,14 @@ def read_manifest(path: str | os.PathLike) -> dict:
         raise _fail(manifest_path, f"missing key(s): {', '.join(missing)}")
     if data["units"] != UNITS:
         raise _fail(manifest_path, f"units must be {UNITS!r}; got {data['units']!r}")
-    if not isinstance(data["labels"], dict) or not all(isinstance(v, int) for v in data["labels"].values()):
+    labels = data["labels"]
+    if not isinstance(labels, dict) or not all(isinstance(v, int) and not isinstance(v, bool) for v in labels.values()):
         raise _fail(manifest_path, "labels must map action names to integer labels")
-    if not isinstance(data["joints"], list) or not data["joints"]:
+    joints = data["joints"]
+    if not isinstance(joints, list) or not joints or not all(isinstance(j, str) for j in joints):
         raise _fail(manifest_path, "joints must be a non-empty list of joint names")
-    if not isinstance(data["fps"], (int, float)) or not data["fps"] > 0:
+    fps = data["fps"]
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (math.isfinite(fps) and fps > 0):
         raise _fail(manifest_path, f"fps must be a positive number; got {data['fps']!r}")
     episodes = data.get("episodes") or []
     if not isinstance(episodes, list):
@@ -204,6 +211,10 @@ def _read_episode(root: Path, entry: dict, joints: int) -> Episode:
         raise _fail(path, f"holds {episode.frames} frames but {MANIFEST_NAME} says {entry['frames']}")
     if episode.positions.shape[1] != joints:
         raise _fail(path, f"holds {episode.positions.shape[1]} joints but the dataset records {joints}")
+    try:
+        check_recording(episode)  # what any reader relies on, task or not
+    except EpisodeRejected as exc:
+        raise _fail(path, str(exc)) from exc
     return episode
 
 
@@ -344,9 +355,15 @@ class DatasetWriter:
             self._exists = True
 
 
+def _is_temp(name: str) -> bool:
+    return name.startswith(".") and ".tmp" in name
+
+
 def _is_leftover(entry: os.DirEntry) -> bool:
-    """A temp file of an interrupted atomic write, or an episodes folder without a manifest."""
-    return (entry.name.startswith(".") and ".tmp" in entry.name) or (entry.name == EPISODES_DIR and entry.is_dir())
+    """A temp file of an interrupted atomic write, or an episodes folder holding nothing else."""
+    if entry.name == EPISODES_DIR and entry.is_dir():
+        return all(_is_temp(e.name) for e in os.scandir(entry.path))
+    return _is_temp(entry.name)
 
 
 def open_writer(
@@ -393,7 +410,8 @@ def open_writer(
                     f"the dataset records {key} {manifest[key]!r}, not {header[key]!r}; "
                     "record into a new folder or match its settings",
                 )
-        return DatasetWriter(root, {k: manifest[k] for k in HEADER_KEYS}, manifest["episodes"], exists=True)
+        kept = {k: v for k, v in manifest.items() if k != "episodes"}  # keys a user added survive an append
+        return DatasetWriter(root, kept, manifest["episodes"], exists=True)
     if root.is_dir():
         others = [e.name for e in os.scandir(root) if not _is_leftover(e)]
         if others:

@@ -34,6 +34,7 @@ __all__ = [
 
 KINECT_FPS = 20.0  # the paper: "an approximate frequency of 20Hz"
 KINECT_FRAME = "kinect_camera"
+MAX_KINECT_CM = 1e5  # 1 km: past this a "position" is garbage, and past float32's range it would become inf
 #: Split -> subject: actor A recorded the training and validation splits, actor B the test split.
 KINECT_SUBJECTS = {"train": "actorA", "valid": "actorA", "test": "actorB"}
 #: Unit name -> factor to metres.
@@ -75,8 +76,8 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
     part = data[split]
     if not isinstance(part, dict) or not all(k in part for k in ("traj", "action")):
         raise DatasetError(f"{path}: error: split {split!r} must be a dict with lists 'traj' and 'action'")
-    trajs, actions = list(part["traj"]), list(part["action"])
-    ids = list(part.get("id", [None] * len(trajs)))
+    trajs, actions = _column(path, split, part, "traj"), _column(path, split, part, "action")
+    ids = _column(path, split, part, "id") if "id" in part else [None] * len(trajs)
     if not (len(trajs) == len(actions) == len(ids)):
         raise DatasetError(
             f"{path}: error: split {split!r} has {len(trajs)} trajectories, {len(actions)} actions and "
@@ -86,11 +87,20 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
     for i, (traj, action, clip_id) in enumerate(zip(trajs, actions, ids)):
         where = f"{path}: error: {split}/{i}"
         try:
-            cm = np.asarray(traj, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise DatasetError(f"{where}: trajectory is not numeric ({exc})") from exc
+            cm = np.asarray(traj)
+        except (TypeError, ValueError) as exc:  # ragged rows
+            raise DatasetError(f"{where}: trajectory is not a (T, 3) array of numbers ({exc})") from exc
+        if cm.dtype.kind not in "iuf":
+            raise DatasetError(f"{where}: trajectory must hold real numbers; got dtype {cm.dtype}")
+        cm = cm.astype(np.float64)
         if cm.ndim != 2 or cm.shape[1] != 3 or cm.shape[0] == 0:
             raise DatasetError(f"{where}: trajectory must be (T, 3) with T >= 1; got {cm.shape}")
+        finite = np.isfinite(cm).all(axis=1)  # (T,) frames with a position; the others are marked invalid
+        if not finite.any():
+            raise DatasetError(f"{where}: no frame of the trajectory holds a finite position")
+        if np.abs(cm[finite]).max() > MAX_KINECT_CM:
+            raise DatasetError(f"{where}: a position of {np.abs(cm[finite]).max():.4g} cm is out of range "
+                               f"(more than {MAX_KINECT_CM:g} cm from the camera); the file's units are cm")
         if isinstance(action, bool) or not isinstance(action, (int, np.integer)):
             raise DatasetError(f"{where}: action must be an integer label; got {action!r}")
         frames = cm.shape[0]
@@ -98,7 +108,7 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
         episodes.append(Episode(
             positions=(cm * UNIT_SCALE["cm"]).astype(np.float32),  # (T, 3) cm -> m
             labels=np.full(frames, int(action), dtype=np.int64),
-            valid=np.isfinite(cm).all(axis=1),
+            valid=finite,
             timestamps=np.arange(frames, dtype=np.float64) / KINECT_FPS,
             subject=KINECT_SUBJECTS[split],
             session=split,
@@ -107,6 +117,13 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
             meta=meta,
         ))
     return episodes
+
+
+def _column(path: Path, split: str, part: dict, key: str) -> list:
+    value = part[key]
+    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__"):
+        raise DatasetError(f"{path}: error: split {split!r}: {key!r} must be a list; got {type(value).__name__}")
+    return list(value)
 
 
 def _number(where: str, column: str, text: str) -> float:

@@ -188,7 +188,8 @@ def load_layout(path: str | os.PathLike | None, graph) -> Layout:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise LayoutError(
-            f"{where}: layout file not found; write one (see docs/environments.md) or pass layout= explicitly"
+            f"{where}: layout file not found: synthetic subjects need one beside the task file, saying where "
+            "each action's objects are (see docs/environments.md)"
         ) from None
     except OSError as exc:
         raise LayoutError(f"{where}: cannot read the layout: {exc.strerror or exc}") from exc

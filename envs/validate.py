@@ -7,7 +7,7 @@ import numpy as np
 from .episode import Episode
 from .errors import EpisodeRejected
 
-__all__ = ["validate_episode"]
+__all__ = ["check_recording", "validate_episode"]
 
 
 def validate_episode(graph, episode: Episode, *, allow_partial: bool = False) -> None:
@@ -32,19 +32,7 @@ def validate_episode(graph, episode: Episode, *, allow_partial: bool = False) ->
     frames = episode.frames
     if frames == 0:
         raise EpisodeRejected("the episode has no frames")
-    t = episode.timestamps
-    bad = np.flatnonzero(~np.isfinite(t))
-    if bad.size:
-        i = int(bad[0])
-        raise EpisodeRejected(f"frame {i}: timestamp {t[i]} is not a finite number of seconds", frame=i)
-    bad = np.flatnonzero(np.diff(t) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
-        raise EpisodeRejected(
-            f"frame {i}: timestamp {t[i]:.6g} s is not after frame {i - 1}'s {t[i - 1]:.6g} s; "
-            "timestamps must strictly increase",
-            frame=i,
-        )
+    _check_timestamps(episode)
     known = np.array(sorted(graph.labels.values()), dtype=np.int64)
     bad = np.flatnonzero(~np.isin(episode.labels, known))
     if bad.size:
@@ -56,18 +44,7 @@ def validate_episode(graph, episode: Episode, *, allow_partial: bool = False) ->
             frame=i,
             label=label,
         )
-    finite = np.isfinite(episode.positions).all(axis=(1, 2))  # (T,)
-    bad = np.flatnonzero(episode.valid & ~finite)
-    if bad.size:
-        i = int(bad[0])
-        j = int(np.flatnonzero(~np.isfinite(episode.positions[i]).all(axis=1))[0])
-        xyz = ", ".join(f"{v:.4g}" for v in episode.positions[i, j].tolist())
-        raise EpisodeRejected(
-            f"frame {i}: joint {j} position ({xyz}) is not finite although the frame is marked valid; "
-            "mark the frame invalid or drop it",
-            frame=i,
-            label=int(episode.labels[i]),
-        )
+    _check_positions(episode)
     segments = episode.segments()
     if episode.kind == "action":
         if len(segments) > 1:
@@ -108,4 +85,41 @@ def validate_episode(graph, episode: Episode, *, allow_partial: bool = False) ->
             f"{tracker.pending_recurring!r} must follow it",
             frame=end,
             label=int(episode.labels[end]),
+        )
+
+
+def check_recording(episode: Episode) -> None:
+    """The rules that need no task graph (2 and 4 of :func:`validate_episode`); raise :class:`EpisodeRejected`."""
+    _check_timestamps(episode)
+    _check_positions(episode)
+
+
+def _check_timestamps(episode: Episode) -> None:
+    t = episode.timestamps
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        i = int(bad[0])
+        raise EpisodeRejected(f"frame {i}: timestamp {t[i]} is not a finite number of seconds", frame=i)
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise EpisodeRejected(
+            f"frame {i}: timestamp {t[i]:.6g} s is not after frame {i - 1}'s {t[i - 1]:.6g} s; "
+            "timestamps must strictly increase",
+            frame=i,
+        )
+
+
+def _check_positions(episode: Episode) -> None:
+    finite = np.isfinite(episode.positions).all(axis=(1, 2))  # (T,)
+    bad = np.flatnonzero(episode.valid & ~finite)
+    if bad.size:
+        i = int(bad[0])
+        j = int(np.flatnonzero(~np.isfinite(episode.positions[i]).all(axis=1))[0])
+        xyz = ", ".join(f"{v:.4g}" for v in episode.positions[i, j].tolist())
+        raise EpisodeRejected(
+            f"frame {i}: joint {j} position ({xyz}) is not finite although the frame is marked valid; "
+            "mark the frame invalid or drop it",
+            frame=i,
+            label=int(episode.labels[i]),
         )

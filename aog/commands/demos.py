@@ -154,4 +154,4 @@ def run(args) -> int:
         print(render_summary(info))
         if args.plot:
             print(f"wrote {args.plot}")
-    return 0
+    return 1 if info.get("invalid") else 0  # as aog record does when it refuses an episode

@@ -15,7 +15,8 @@ DESCRIPTION = (
     "dataset that loads, with every episode recorded before the interruption.\n"
     "\n"
     "sources (exactly one):\n"
-    "  --synthetic            whole-task episodes from a synthetic subject (--subject, --episodes, --seed)\n"
+    "  --synthetic            whole-task episodes from a synthetic subject (--subject, --episodes, --seed);\n"
+    "                         needs TASK.layout.yaml beside the task (where its objects are)\n"
     "  --from-kinect FILE     one 'action' clip per trajectory of the public Kinect dataset (--split);\n"
     "                         WARNING: the file is a pickle, and loading a pickle can run arbitrary code:\n"
     "                         only load files you trust. This is the only pickle aog ever loads.\n"
@@ -157,6 +158,10 @@ def run(args) -> int:
         if intervals.size and abs(np.median(intervals) * fps - 1.0) > 0.1:
             print(f"aog record: warning: the CSV's median frame interval {np.median(intervals):.4g} s does not "
                   f"match {fps:g} Hz; pass --fps for a new dataset", file=sys.stderr)
+        reach = np.concatenate([np.linalg.norm(e.positions[e.valid], axis=-1).ravel() for e in episodes])
+        if reach.size and np.median(reach) > 10.0:  # further than a room: likely cm or mm read as m
+            print(f"aog record: warning: the wrist's median distance from the origin is {np.median(reach):.4g} m; if the "
+                  "file is in cm or mm, pass --units cm or --units mm", file=sys.stderr)
     accepted, refused = [], 0
     for number, episode in enumerate(episodes):
         try:
@@ -177,10 +182,15 @@ def run(args) -> int:
                 writer.append(episode)
                 bar.update(1)
     frames = sum(e.frames for e in accepted)
+    invalid = [int((~e.valid).sum()) for e in accepted]
+    if sum(invalid):
+        print(f"note: {sum(invalid)} of {frames} frames, in {sum(n > 0 for n in invalid)} episodes, hold no finite "
+              "position and are marked invalid", file=sys.stderr)
+    seconds = sum(e.duration for e in accepted)  # from the timestamps, whatever the rate
     refusal = f"; refused {refused} (reasons above)" if refused else ""
     if not accepted:
         print(f"recorded 0 of {len(episodes)} episodes: nothing written to {args.out}{refusal}")
     else:
-        print(f"recorded {len(accepted)} of {len(episodes)} episodes ({frames} frames, {frames / fps:.1f} s at "
-              f"{fps:g} Hz) into {args.out}, which now holds {len(writer.entries)} episodes{refusal}")
+        print(f"recorded {len(accepted)} of {len(episodes)} episodes ({frames} frames, {seconds:.1f} s) into "
+              f"{args.out}, which now holds {len(writer.entries)} episodes{refusal}")
     return 1 if refused else 0

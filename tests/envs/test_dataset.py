@@ -14,6 +14,7 @@ import taskgraph as tg
 from envs.dataset import (
     ARRAYS,
     FORMAT_VERSION,
+    HEADER_KEYS,
     MANIFEST_NAME,
     DatasetError,
     EpisodeRejected,
@@ -301,10 +302,56 @@ def test_episode_file_with_other_frame_count(recorded):
         load_dataset(recorded)
 
 
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda a: a["positions"].__setitem__((1, 0, 2), np.nan),
+         r"frame 1: joint 0 position \(.*nan\) is not finite although the frame is marked valid"),
+        (lambda a: a["timestamps"].__setitem__(2, a["timestamps"][0]), r"frame 2: timestamp .* is not after frame 1"),
+    ],
+)
+def test_an_episode_file_breaking_a_recording_rule_is_refused_by_name(recorded, change, message):
+    path = recorded / "episodes" / "000001.npz"
+    with np.load(path) as archive:
+        arrays = {k: archive[k].copy() for k in archive.files}
+    change(arrays)
+    np.savez(path, **arrays)
+    with pytest.raises(DatasetError, match=re.escape(str(path)) + ": error: " + message):
+        load_dataset(recorded)
+
+
 def test_missing_episode_file(recorded):
     (recorded / "episodes" / "000001.npz").unlink()
     with pytest.raises(DatasetError, match=r"000001\.npz: error: episode file listed in dataset\.yaml is missing"):
         load_dataset(recorded)
+
+
+def test_episodes_without_a_manifest_are_not_overwritten(tmp_path, card_graph):
+    """A folder whose dataset.yaml was deleted still holds recordings: it is refused, not reused."""
+    path = tmp_path / "ds"
+    with open_writer(path, card_graph) as writer:
+        writer.append(action_episode(0))
+    (path / MANIFEST_NAME).unlink()
+    before = (path / "episodes" / "000000.npz").read_bytes()
+    with pytest.raises(DatasetError, match="the folder is not empty and is not a dataset .* episodes"):
+        open_writer(path, card_graph)
+    assert (path / "episodes" / "000000.npz").read_bytes() == before
+    (path / "episodes" / "000000.npz").unlink()
+    (path / "episodes" / ".000000.npz.abc.tmp.npz").write_bytes(b"temp")  # an interrupted first write
+    with open_writer(path, card_graph) as writer:
+        assert writer.append(action_episode(1))["file"] == "episodes/000000.npz"
+
+
+def test_keys_a_user_added_to_the_manifest_survive_an_append(tmp_path, card_graph):
+    path = tmp_path / "ds"
+    with open_writer(path, card_graph) as writer:
+        writer.append(action_episode(0))
+    _edit_manifest(path, lambda m: m.update(notes="lab 2, morning session"))
+    with open_writer(path, card_graph) as writer:
+        writer.append(action_episode(1))
+    manifest = read_manifest(path)
+    assert manifest["notes"] == "lab 2, morning session" and len(manifest["episodes"]) == 2
+    assert list(manifest)[: len(HEADER_KEYS)] == list(HEADER_KEYS)
 
 
 def _edit_manifest(path, change):
@@ -322,6 +369,10 @@ def _edit_manifest(path, change):
         (lambda m: m.pop("fps"), r"missing key\(s\): fps"),
         (lambda m: m.update(units="cm"), r"units must be 'm'; got 'cm'"),
         (lambda m: m.update(fps=0), r"fps must be a positive number; got 0"),
+        (lambda m: m.update(fps=float("inf")), r"fps must be a positive number; got inf"),
+        (lambda m: m.update(fps=True), r"fps must be a positive number; got True"),
+        (lambda m: m.update(joints=[5]), r"joints must be a non-empty list of joint names"),
+        (lambda m: m.update(labels={"take_card": True}), r"labels must map action names to integer labels"),
         (lambda m: m.update(joints=[]), r"joints must be a non-empty list"),
         (lambda m: m.update(labels=["a"]), r"labels must map action names to integer labels"),
         (lambda m: m["episodes"][1].pop("kind"), r"episode entry 1 lacks key\(s\): kind"),

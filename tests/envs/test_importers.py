@@ -80,6 +80,14 @@ def test_kinect_test_split_is_actor_b(tmp_path):
          r"train/0: trajectory must be \(T, 3\) with T >= 1; got \(3, 2\)"),
         ({"train": {"traj": [np.zeros((3, 3))], "action": ["cut"]}},
          r"train/0: action must be an integer label; got 'cut'"),
+        ({"train": {"traj": 5, "action": [1]}}, r"split 'train': 'traj' must be a list; got int"),
+        ({"train": {"traj": [np.zeros((3, 3))], "action": None}}, r"split 'train': 'action' must be a list; got NoneType"),
+        ({"train": {"traj": [np.zeros((3, 3))], "action": [1], "id": 7}}, r"split 'train': 'id' must be a list; got int"),
+        ({"train": {"traj": [np.zeros((3, 3), complex)], "action": [1]}},
+         r"train/0: trajectory must hold real numbers; got dtype complex128"),
+        ({"train": {"traj": [np.full((3, 3), np.nan)], "action": [1]}},
+         r"train/0: no frame of the trajectory holds a finite position"),
+        ({"train": {"traj": [np.full((3, 3), 1e300)], "action": [1]}}, r"train/0: a position of 1e\+300 cm is out of range"),
     ],
 )
 def test_kinect_bad_structure(tmp_path, data, message):

@@ -24,13 +24,13 @@ TASK = str(ROOT / "tasks" / "card_making.aog")
 
 
 def csv_text(graph, episodes: dict[str, list[str]], frames_per=3) -> str:
-    """CSV rows for episodes given as action sequences; positions encode (episode number, frame)."""
+    """CSV rows for episodes given as action sequences; positions (m) encode (episode number, frame / 100)."""
     rows = ["t,x,y,z,label,episode"]
     for number, (key, actions) in enumerate(episodes.items()):
         frame = 0
         for action in actions:
             for _ in range(frames_per):
-                rows.append(f"{frame * 0.05:.2f},{number},{frame},0.5,{action},{key}")
+                rows.append(f"{frame * 0.05:.2f},{number},{frame / 100:.2f},0.5,{action},{key}")
                 frame += 1
     return "\n".join(rows) + "\n"
 
@@ -61,6 +61,16 @@ def test_record_csv_all_accepted(tmp_path, card_graph, capsys):
     ds = load_dataset(tmp_path / "ds", card_graph)
     assert len(ds) == 1 and ds[0].kind == "task" and ds[0].subject == "one"
     assert ds.manifest["frame"] == "unspecified"
+
+
+def test_record_warns_when_a_csv_in_cm_is_read_as_metres(tmp_path, card_graph, capsys):
+    path = tmp_path / "cm.csv"
+    path.write_text("t,x,y,z,label\n" + "".join(f"{i / 20},{40 + i},{-20},{150},take_card\n" for i in range(6)))
+    assert main(["record", TASK, "--from-csv", str(path), "--kind", "action", "--out", str(tmp_path / "m")]) == 0
+    assert "median distance from the origin is 15" in capsys.readouterr().err
+    assert main(["record", TASK, "--from-csv", str(path), "--kind", "action", "--units", "cm",
+                 "--out", str(tmp_path / "cm")]) == 0
+    assert capsys.readouterr().err == ""
 
 
 def test_record_refuses_one_and_records_the_rest(tmp_path, card_graph, good_and_bad_csv, capsys):
@@ -247,6 +257,20 @@ def test_demos_summary(small_dataset, card_graph, capsys):
                          "seconds": pytest.approx({"mean": 0.15, "min": 0.15, "max": 0.15})}
 
 
+def test_demos_exits_1_when_an_episode_fails_the_task_check(tmp_path, capsys):
+    from envs.dataset import open_writer
+
+    graph = tg.load(TASK)
+    blocked = next(a for a in graph.actions if a not in tg.allowed_next(graph, set()))  # needs a precondition
+    ep = Episode(np.zeros((4, 3)), np.full(4, graph.labels[blocked]), np.ones(4, bool), np.arange(4) / 20)
+    with open_writer(tmp_path / "ds", graph) as writer:
+        writer.append(ep)  # not validated: a dataset edited or written by other tools
+    capsys.readouterr()
+    assert main(["demos", str(tmp_path / "ds"), "--task", TASK]) == 1
+    assert "checked against the task: 0 of 1 episodes valid" in capsys.readouterr().out
+    assert main(["demos", str(tmp_path / "ds")]) == 0  # without --task nothing is checked
+
+
 def test_demos_plot(small_dataset, tmp_path, capsys):
     picture = tmp_path / "demos.png"
     assert main(["demos", str(small_dataset), "--plot", str(picture)]) == 0
@@ -271,6 +295,9 @@ def test_demos_bad_input(small_dataset, small_graph, tmp_path, capsys):
     assert main(["demos", str(small_dataset), "--task", str(small)]) == 2
     assert "graph hash" in capsys.readouterr().err
     assert main(["demos", str(tmp_path / "nothing")]) == 2
+    assert "nothing: error: no such folder" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["demos", str(tmp_path / "empty")]) == 2
     assert "not a dataset: dataset.yaml not found" in capsys.readouterr().err
     victim = small_dataset / "episodes" / "000000.npz"
     victim.write_bytes(victim.read_bytes()[:100])
