@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import random
 from collections.abc import Iterable, Iterator
-from functools import lru_cache
 
 from .errors import TaskGraphError
 from .model import GOAL, AndOrGraph
 
 __all__ = [
+    "MAX_DONE_SETS",
+    "MAX_PLANS",
     "plans",
     "is_satisfied",
     "progress",
@@ -28,6 +29,17 @@ __all__ = [
 ]
 
 
+#: The most plans a task may have. Progress and the allowed next actions are computed over the plans,
+#: so a task with many more (say 20 independent either-or choices: 2^20 plans) would make every query slow.
+MAX_PLANS = 4096
+#: The most sets of done actions that counting (and uniformly sampling) executions visits, a few seconds.
+MAX_DONE_SETS = 200_000
+
+
+def _where(graph: AndOrGraph) -> str:
+    return f"{graph.source}: error: " if graph.source else ""
+
+
 class _Analysis:
     """Bit-mask tables for one graph; built lazily and kept on the graph object."""
 
@@ -39,7 +51,7 @@ class _Analysis:
         self._dnf_memo: dict[str, tuple[int, ...]] = {}
         self.plans = _minimal(self._dnf(graph.expression(GOAL)))
         self.plan_sizes = [p.bit_count() for p in self.plans]
-        self.count = lru_cache(maxsize=None)(self._count)
+        self._counts: dict[int, int] = {}
 
     # Requirements in disjunctive normal form over bit masks, precondition closure included.
     def _dnf(self, expr: tuple) -> tuple[int, ...]:
@@ -54,10 +66,22 @@ class _Analysis:
             return self._dnf_memo[name]
         parts = [self._dnf(child) for child in expr[1]]
         if op == "or":
-            return _minimal(m for part in parts for m in part)
+            return self._bounded(_minimal(m for part in parts for m in part) if sum(map(len, parts)) <= 16 * MAX_PLANS
+                                 else None)
         terms: tuple[int, ...] = (0,)
         for part in parts:
-            terms = _minimal(a | b for a in terms for b in part)
+            terms = self._bounded(_minimal(a | b for a in terms for b in part) if len(terms) * len(part) <= 16 * MAX_PLANS
+                                  else None)
+        return terms
+
+    def _bounded(self, terms: tuple[int, ...] | None) -> tuple[int, ...]:
+        """``terms``, unless there are too many (None: too many even to reduce)."""
+        if terms is None or len(terms) > MAX_PLANS:
+            raise TaskGraphError(
+                f"{_where(self.graph)}task {self.graph.name!r} has more than {MAX_PLANS} plans (ways to choose "
+                "among its '|' alternatives); aog computes progress over its plans and supports up to "
+                f"{MAX_PLANS}: merge alternatives that lead to the same result into one action"
+            )
         return terms
 
     def holds(self, expr: tuple, done: int) -> bool:
@@ -90,10 +114,20 @@ class _Analysis:
             if not done & self.bit[a] and in_plan & self.bit[a] and self.holds(self.graph.precondition(a), done)
         ]
 
-    def _count(self, done: int) -> int:
-        if self.complete(done):
-            return 1
-        return sum(self.count(done | self.bit[a]) for a in self.allowed(done))
+    def count(self, done: int) -> int:
+        """Number of executions that complete the task from ``done`` (memoised over done sets)."""
+        known = self._counts.get(done)
+        if known is not None:
+            return known
+        if len(self._counts) >= MAX_DONE_SETS:
+            raise TaskGraphError(
+                f"{_where(self.graph)}task {self.graph.name!r} reaches more than {MAX_DONE_SETS} sets of done "
+                "actions (many actions that may happen in any order): too many to count its executions or "
+                "sample them uniformly"
+            )
+        total = 1 if self.complete(done) else sum(self.count(done | self.bit[a]) for a in self.allowed(done))
+        self._counts[done] = total
+        return total
 
     def mask(self, names: Iterable[str]) -> int:
         m = 0
@@ -188,7 +222,8 @@ def explain_not_allowed(graph: AndOrGraph, action: str, done: Iterable[str], las
         terms = an._dnf(pre)
         missing = min((t & ~mask for t in terms), key=lambda m: (m.bit_count(), m))
         names = [a for a in an.steps if missing & an.bit[a]]
-        return f"the precondition of {action!r} is not satisfied: missing {', '.join(names)}"
+        others = "" if len(terms) == 1 else f" (the least missing of {len(terms)} alternatives)"
+        return f"the precondition of {action!r} is not satisfied: missing {', '.join(names)}{others}"
     return f"{action!r} belongs to no plan that contains what was done"
 
 

@@ -16,7 +16,9 @@ import itertools
 import math
 import os
 import random
+import sys
 import textwrap
+import warnings
 from pathlib import Path
 
 import networkx as nx
@@ -35,6 +37,7 @@ FONT = 7.5  # points
 CHAR_W = 0.62 * FONT / 72  # a generous width of one character of bold DejaVu Sans
 LINE_H = 1.3 * FONT / 72
 WRAP = 18  # characters per line of a label
+MAX_LINES = 4  # lines of a description or caption, the last one shortened with "[...]"
 SEP = 0.25  # free space between neighbours on a layer
 PALETTE = ("#eeac6e", "#f7d86c", "#b8d8b1", "#a9c9ea", "#d7b2dd", "#f2b0b0", "#c9c19d")
 INTERNAL = (NodeKind.AND, NodeKind.OR)
@@ -48,10 +51,11 @@ def _lines(graph, n) -> list[str]:
     """An action's name then its wrapped description; a box's wrapped caption."""
     node = graph.node(n)
     if node.kind is NodeKind.ACTION:
-        return [n, *textwrap.wrap(node.description, WRAP)]
+        name = n if len(n) <= 2 * WRAP else n[: 2 * WRAP - 3] + "..."  # textwrap cannot break a name
+        return [name, *textwrap.wrap(node.description, WRAP, max_lines=MAX_LINES)]
     if node.kind is NodeKind.GOAL:
-        return textwrap.wrap(f"Goal: {graph.description or graph.name}", WRAP)
-    return textwrap.wrap(node.description or n, WRAP)
+        return textwrap.wrap(f"Goal: {graph.description or graph.name}", WRAP, max_lines=MAX_LINES)
+    return textwrap.wrap(node.description or n, WRAP, max_lines=MAX_LINES)
 
 
 def _extent(graph, n) -> tuple[float, float, float]:
@@ -301,12 +305,21 @@ def draw_graph(graph: AndOrGraph, path: str | os.PathLike, title: str | None = N
     suffix = Path(path).suffix.lower()
     if suffix not in SUFFIXES:
         raise TaskGraphError(f"{path}: error: the picture must end in one of {', '.join(SUFFIXES)}")
-    fig, _ = _figure(graph, title)
     import matplotlib
     import matplotlib.pyplot as plt
 
-    try:  # SVG keeps its text as text, so it stays searchable and small
-        with atomic_path(path) as tmp, matplotlib.rc_context({"svg.fonttype": "none"}):
-            fig.savefig(tmp, format=suffix[1:], dpi=150)
-    finally:
-        plt.close(fig)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        fig, _ = _figure(graph, title)
+        try:  # SVG keeps its text as text, so it stays searchable and small
+            with atomic_path(path) as tmp, matplotlib.rc_context({"svg.fonttype": "none"}):
+                fig.savefig(tmp, format=suffix[1:], dpi=150)
+        finally:
+            plt.close(fig)
+    glyphs = [w for w in caught if "missing from font" in str(w.message)]
+    for w in caught:
+        if w not in glyphs:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    if glyphs:  # one plain line, not matplotlib's one per character
+        print(f"{path}: warning: the font lacks some characters of the task's names or texts; they show as boxes",
+              file=sys.stderr)

@@ -41,6 +41,8 @@ class Diagnostic:
             head = f"{self.filename}: {self.severity}: {self.message}"
         else:
             head = f"{self.filename}:{self.line}:{self.column}: {self.severity}: {self.message}"
+        if len(head) > 4 * _MAX_SHOWN:  # a message quoting a huge name
+            head = head[: 4 * _MAX_SHOWN] + "..."
         out = [head]
         if self.line is not None and self.source_line is not None:
             number = f"{self.line:>4}"
@@ -52,11 +54,12 @@ class Diagnostic:
                 left = max(0, start - _MAX_SHOWN // 2)
                 text = ("..." if left else "") + text[left : left + _MAX_SHOWN] + "..."
                 start = start - left + (3 if left else 0)
-                width = min(width, _MAX_SHOWN)
+                width = min(width, len(text) - 3 - start)  # the caret stops where the shown text does
             out.append(f"{number} | {text}")
             out.append(f"{gutter} | {' ' * start}{'^' * width}")
         if self.hint:
-            out.append(f"  hint: {self.hint}")
+            hint = self.hint if len(self.hint) <= 4 * _MAX_SHOWN else self.hint[: 4 * _MAX_SHOWN] + "..."
+            out.append(f"  hint: {hint}")
         return "\n".join(out)
 
 

@@ -16,11 +16,12 @@ from lark import Lark, Token, Transformer
 from .errors import AogSyntaxError, AogValidationError, Diagnostic, TaskGraphError
 from .model import GOAL, AndOrGraph, NodeKind
 
-__all__ = ["parse", "load", "KEYWORDS", "MAX_NESTING"]
+__all__ = ["parse", "load", "KEYWORDS", "MAX_LABEL", "MAX_NESTING"]
 
 KEYWORDS = frozenset({"task", "action", "subtask", "goal", "recur", "after"})
 #: Deepest nesting of ``&``/``|`` groups accepted; deeper input is refused, not recursed into.
 MAX_NESTING = 64
+MAX_LABEL = 2**31 - 1  #: the largest label an action may bind
 
 # Known-bad snippets: lark matches the failing parser state against these to name the mistake.
 _SYNTAX_EXAMPLES = {
@@ -295,7 +296,9 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
     seen_labels: dict[int, Token] = {}
     for i, s in enumerate(actions):
         value = int(s.label.value) if s.label is not None else i
-        if s.label is not None and value in seen_labels:
+        if value > MAX_LABEL:  # recorded labels are int64, and a model's outputs are indexed by them
+            rep.token(s.label, f"label {s.label.value} is too large", hint=f"labels run from 0 to {MAX_LABEL}")
+        elif s.label is not None and value in seen_labels:
             rep.token(s.label, f"label {value} is already used by {seen_labels[value].value!r}")
         seen_labels.setdefault(value, s.name)
         labels.setdefault(s.name.value, value)
@@ -411,11 +414,12 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
         head = named[0]
         tok = preconds[head].name if head in preconds else next(s.name for s in stmts if s.kind == "subtask"
                                                                  and s.name.value == head)
-        rep.token(tok, "cycle: " + " <- ".join(named + [head]),
-                  hint="an action cannot (indirectly) require itself")
+        what = "a subtask" if g.nodes[head]["kind"] == NodeKind.SUBTASK else "an action"
+        rep.token(tok, "cycle: " + " <- ".join(named + [head]), hint=f"{what} cannot (indirectly) require itself")
     if rep.errors:
         raise AogValidationError(rep.errors)
     g.graph["warnings"] = rep.warnings
+    g.graph["source"] = rep.filename  # before the plans below, whose errors name the file
     graph = AndOrGraph(g)
 
     from .algorithms import plans  # local: algorithms needs a built graph
@@ -434,6 +438,7 @@ def parse(text: str, filename: str = "<string>") -> AndOrGraph:
     Raises :class:`AogSyntaxError` or :class:`AogValidationError` with every problem found;
     warnings are kept in ``graph.graph["warnings"]`` as :class:`Diagnostic` objects.
     """
+    text = text.replace("\r\n", "\n").replace("\r", "\n")  # lark counts lines by "\n" only: old Mac files too
     rep = _Reporter(filename, text)
     if "\0" in text:
         pos = text.index("\0")
@@ -444,9 +449,7 @@ def parse(text: str, filename: str = "<string>") -> AndOrGraph:
         stmts = _parser().parse(text)
     except lark.exceptions.UnexpectedInput as exc:
         raise _syntax_error(exc, text, rep) from exc
-    graph = _build(stmts, rep)
-    graph.graph.graph["source"] = filename
-    return graph
+    return _build(stmts, rep)
 
 
 def load(path: str | os.PathLike) -> AndOrGraph:

@@ -19,13 +19,22 @@ EXAMPLES = [
 
 def add_arguments(parser) -> None:
     parser.add_argument("files", nargs="+", metavar="FILE", help=".aog file(s) to check")
-    parser.add_argument("--json", action="store_true", help="print a JSON summary (one object per file)")
+    parser.add_argument("--json", action="store_true",
+                        help="print a JSON summary: one object per file (a list for several files) with 'file', "
+                        "'ok', and either the task's summary and 'warnings' or the 'errors'")
 
 
 def summary(graph) -> dict:
-    """The JSON summary of a valid task graph, as ``aog check --json`` prints it."""
+    """The JSON summary of a valid task graph, as ``aog check --json`` prints it.
+
+    ``executions`` is None when the task reaches too many sets of done actions to count them.
+    """
     import taskgraph as tg
 
+    try:
+        executions = tg.count_executions(graph)
+    except tg.TaskGraphError:
+        executions = None
     return {
         "task": graph.name,
         "actions": list(graph.actions),
@@ -33,12 +42,17 @@ def summary(graph) -> dict:
         "recurring": list(graph.recurring),
         "subtasks": list(graph.subtasks),
         "plans": len(tg.plans(graph)),
-        "executions": tg.count_executions(graph),
+        "executions": executions,
     }
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 def run(args) -> int:
     import taskgraph as tg
+    from taskgraph.algorithms import MAX_DONE_SETS
 
     results, failed = [], False
     for path in args.files:
@@ -47,17 +61,22 @@ def run(args) -> int:
         except tg.TaskGraphError as exc:
             print(exc, file=sys.stderr)
             failed = True
+            found = [d.render() for d in getattr(exc, "diagnostics", [])] or [str(exc)]
+            results.append({"file": str(path), "ok": False, "errors": found})
             continue
-        for warning in graph.graph.graph.get("warnings", []):
-            print(warning.render(), file=sys.stderr)
-        info = summary(graph)
+        warnings = [w.render() for w in graph.graph.graph.get("warnings", [])]
+        for warning in warnings:
+            print(warning, file=sys.stderr)
+        info = {"file": str(path), "ok": True, **summary(graph), "warnings": warnings}
         results.append(info)
         if not args.json:
+            executions = (_count(info["executions"], "execution") if info["executions"] is not None else
+                          f"executions not counted (more than {MAX_DONE_SETS} sets of done actions)")
             print(
-                f"{path}: ok: task {info['task']!r}, {len(info['actions'])} actions "
-                f"({len(info['recurring'])} recurring), {len(info['subtasks'])} subtasks, "
-                f"{info['plans']} plan{'s' if info['plans'] != 1 else ''}, {info['executions']} executions"
+                f"{path}: ok: task {info['task']!r}, {_count(len(info['actions']), 'action')} "
+                f"({len(info['recurring'])} recurring), {_count(len(info['subtasks']), 'subtask')}, "
+                f"{_count(info['plans'], 'plan')}, {executions}"
             )
-    if args.json and results:
+    if args.json:
         print(json.dumps(results[0] if len(args.files) == 1 else results, indent=2))
     return 2 if failed else 0

@@ -22,16 +22,20 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    import os
     import sys
 
     import taskgraph as tg
     from taskgraph.atomic import write_text
 
     graph = tg.load(args.file)
+    if args.output and os.path.exists(args.output) and os.path.samefile(args.output, args.file):
+        raise tg.TaskGraphError(f"{args.output}: error: -o names the task file itself; choose another output name")
     if args.dot:
         text = tg.to_dot(graph)
         if args.output:
             write_text(args.output, text)
+            print(f"wrote {args.output}")
         else:
             sys.stdout.write(text)
         return 0

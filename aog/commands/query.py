@@ -32,15 +32,20 @@ def bar(fraction: float, width: int = 30) -> str:
 def render_state(graph, tracker) -> str:
     state = tracker.state()
     satisfied = set(state["subtasks_satisfied"])
+    if not state["complete"]:
+        complete = "no"
+    elif state["progress"] < 1.0:  # the goal's actions were done before their preconditions
+        complete = "no: the goal holds, but only through actions done out of order (see the violations)"
+    else:
+        complete = "yes"
     lines = [
-        f"task      {graph.name}: {graph.description}",
+        f"task      {graph.name}" + (f": {graph.description}" if graph.description else ""),
         f"done      {', '.join(tracker.history) or '(nothing yet)'}",
         f"progress  {bar(state['progress'])}",
-        f"complete  {'yes' if state['complete'] else 'no'}",
-        "subtasks  " + "  ".join(
-            f"[{'x' if s in satisfied else ' '}] {graph.node(s).description or s}" for s in graph.subtasks
-        ),
-        f"next      {', '.join(state['allowed_next']) or '(nothing: the task is complete)'}",
+        f"complete  {complete}",
+        *(["subtasks  " + "  ".join(f"[{'x' if s in satisfied else ' '}] {graph.node(s).description or s}"
+                                    for s in graph.subtasks)] if graph.subtasks else []),
+        f"next      {', '.join(state['allowed_next']) or '(nothing: the goal holds)'}",
     ]
     for v in tracker.violations:
         lines.append(f"violation step {v.index + 1}, {v.action}: {v.reason}")
@@ -59,7 +64,7 @@ def run(args) -> int:
         except tg.UnknownActionError as exc:
             raise tg.TaskGraphError(f"{args.file}: error: --done: {exc}") from exc
     if args.json:
-        print(json.dumps(tracker.state(), indent=2))
+        print(json.dumps({"task": graph.name, "done": list(tracker.history), **tracker.state()}, indent=2))
     else:
         print(render_state(graph, tracker))
     return 0

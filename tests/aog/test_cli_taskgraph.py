@@ -37,6 +37,25 @@ def test_check_reports_every_file_and_exits_2(tmp_path, capsys):
     assert f"{bad}:3:9: error: unknown name 'b' in the goal\n   3 | goal <- b\n     |         ^" in err
 
 
+def test_check_json_names_each_file_and_keeps_the_failures_and_warnings(tmp_path, capsys):
+    bad = tmp_path / "bad.aog"
+    bad.write_text("task t\naction a\ngoal <- b\n")
+    odd = tmp_path / "odd.aog"
+    odd.write_text("task t\naction a\naction spare\ngoal <- a\n")  # spare: needed by no plan, a warning
+    code, out, _ = run(capsys, "check", "--json", str(bad), str(odd))
+    assert code == 2
+    failed, passed = json.loads(out)
+    assert failed["file"] == str(bad) and failed["ok"] is False
+    assert failed["errors"] == [f"{bad}:3:9: error: unknown name 'b' in the goal\n   3 | goal <- b\n     |         ^\n"
+                                "  hint: declare it with 'action' or 'subtask'"]
+    assert passed["file"] == str(odd) and passed["ok"] is True and passed["executions"] == 1
+    assert len(passed["warnings"]) == 1 and "'spare' is not needed by any plan" in passed["warnings"][0]
+    code, out, _ = run(capsys, "check", "--json", str(bad))
+    assert code == 2 and json.loads(out)["ok"] is False  # one file: one object, failed or not
+    code, out, _ = run(capsys, "check", str(odd))
+    assert "task 't', 2 actions (0 recurring), 0 subtasks, 1 plan, 1 execution\n" in out
+
+
 def test_check_warnings_go_to_stderr_and_exit_0(tmp_path, capsys):
     warn = tmp_path / "w.aog"
     warn.write_text("task t\naction a\naction b\ngoal <- a\n")
@@ -89,9 +108,19 @@ def test_query_readable_summary(capsys):
 
 def test_draw_dot(tmp_path, capsys):
     out_file = tmp_path / "g.dot"
-    code, _, _ = run(capsys, "draw", str(CARD_TASK), "--dot", "-o", str(out_file))
+    code, out, _ = run(capsys, "draw", str(CARD_TASK), "--dot", "-o", str(out_file))
     text = out_file.read_text()
     assert code == 0 and text.startswith('digraph "card_making"') and '"take_card" -> "&' in text
+    assert out == f"wrote {out_file}\n"
+
+
+def test_draw_refuses_to_write_over_its_own_task_file(tmp_path, capsys):
+    task = tmp_path / "t.aog"
+    task.write_text("task t\naction a\ngoal <- a\n")
+    for extra in (["--dot"], []):
+        code, _, err = run(capsys, "draw", str(task), *extra, "-o", str(task))
+        assert code == 2 and "-o names the task file itself" in err
+    assert task.read_text() == "task t\naction a\ngoal <- a\n"
 
 
 def test_help_ends_with_examples(capsys):
@@ -106,3 +135,19 @@ def test_console_script_runs_without_importing_torch():
     probe = "import sys, aog.cli; aog.cli.main(['check', sys.argv[1]]); print('torch' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", probe, str(CARD_TASK)], capture_output=True, text=True, check=True)
     assert result.stdout.strip().endswith("False")
+
+
+def test_query_does_not_call_a_goal_reached_out_of_order_complete(tmp_path, capsys):
+    task = tmp_path / "tea.aog"
+    task.write_text("task tea\naction cup\naction milk\naction lemon\naction stir\n"
+                    "stir <- cup & (milk | lemon)\ngoal <- stir\n")
+    code, out, _ = run(capsys, "query", str(task), "--done", "stir")
+    assert code == 0
+    assert "complete  no: the goal holds, but only through actions done out of order" in out
+    assert "missing cup, milk (the least missing of 2 alternatives)" in out
+    assert out.startswith("task      tea\n") and "subtasks" not in out  # no description, no subtasks: no blanks
+    code, out, _ = run(capsys, "query", str(task), "--done", "cup,lemon,stir", "--json")
+    state = json.loads(out)
+    assert state["task"] == "tea" and state["done"] == ["cup", "lemon", "stir"] and state["complete"] is True
+    code, out, _ = run(capsys, "query", str(task), "--done", "cup,lemon,stir")
+    assert "complete  yes" in out

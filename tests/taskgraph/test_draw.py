@@ -172,3 +172,21 @@ def test_cli_draw_writes_a_png(card_graph, tmp_path, capsys):
 def test_importing_draw_does_not_import_matplotlib():
     code = "import sys, taskgraph.draw; sys.exit('matplotlib' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+def test_characters_the_font_lacks_give_one_plain_warning(tmp_path, capsys, recwarn):
+    graph = tg.parse('task t "private \ue000\ue001"\naction a "\ue002"\ngoal <- a\n')  # private use: no font has them
+    draw_graph(graph, tmp_path / "g.png")
+    err = capsys.readouterr().err
+    assert err.count("warning: the font lacks some characters") == 1
+    assert not [w for w in recwarn if "missing from font" in str(w.message)]
+
+
+def test_a_huge_name_or_description_does_not_make_a_huge_picture():
+    def extent(name, text):
+        graph = tg.parse(f'task t\naction {name} "{text}"\ngoal <- {name}\n')
+        return _extent(graph, name)
+
+    normal = extent("a" * 36, "b " * 40)  # both at the caps: 36 characters of name, 4 lines
+    left, right, half = extent("a" * 5000, "b " * 2000)
+    assert right - left <= normal[1] - normal[0] + 1e-9 and half <= normal[2] + 1e-9

@@ -152,6 +152,11 @@ ERRORS = [
         "task t\naction a = 1\naction b = 1\ngoal <- a & b\n",
         "x.aog:3:12: error: label 1 is already used by 'a'\n   3 | action b = 1\n     |            ^",
     ),
+    (  # a label too large for the int64 labels of recorded data
+        "task t\naction a = 2147483648\naction b = 1\ngoal <- a & b\n",
+        "x.aog:2:12: error: label 2147483648 is too large\n   2 | action a = 2147483648\n     |            ^^^^^^^^^^\n"
+        "  hint: labels run from 0 to 2147483647",
+    ),
     (  # explicit labels on some actions but not all
         "task t\naction a = 1\naction b\ngoal <- a & b\n",
         "x.aog:3:8: error: action 'b' has no label, but other actions have explicit labels\n   3 | action b\n"
@@ -175,7 +180,7 @@ ERRORS = [
     (
         "task t\naction a\nsubtask s <- a & s\ngoal <- s\n",
         "x.aog:3:9: error: cycle: s <- s\n   3 | subtask s <- a & s\n     |         ^\n"
-        "  hint: an action cannot (indirectly) require itself",
+        "  hint: a subtask cannot (indirectly) require itself",
     ),
     (  # no goal
         "task t\naction a\n",
@@ -307,6 +312,15 @@ def test_load_accepts_a_utf8_signature_and_crlf_line_ends(tmp_path):
         tg.load(path)
 
 
+def test_old_mac_line_ends_are_located_on_their_own_lines(tmp_path):
+    path = tmp_path / "mac.aog"
+    path.write_bytes(b"task t\raction a\raction b\rb <- a & zz\rgoal <- b\r")
+    with pytest.raises(tg.AogValidationError) as exc:
+        tg.load(path)
+    assert str(exc.value).startswith(f"{path}:4:10: error: unknown name 'zz' in the precondition of 'b'\n"
+                                     "   4 | b <- a & zz\n     |          ^^\n")
+
+
 def test_a_megabyte_of_garbage_fails_fast_with_a_location(tmp_path):
     import random
     import time
@@ -333,3 +347,13 @@ def test_card_task_round_trips_through_canonical_text(card_graph):
     again = tg.parse(card_graph.canonical_text)
     assert again.canonical_text == card_graph.canonical_text
     assert again.labels == card_graph.labels
+
+
+def test_a_huge_name_gives_a_bounded_message_with_the_caret_under_the_shown_text():
+    name = "x" * 5000
+    with pytest.raises(tg.AogValidationError) as exc:
+        tg.parse(f"task t\naction {name}\ngoal <- {name}y\n", "long.aog")
+    head, source, caret, hint = str(exc.value).split("\n")
+    assert head.startswith("long.aog:3:9: error: unknown name 'xxx") and head.endswith("...") and len(head) < 500
+    assert len(caret) <= len(source) and caret.lstrip(" |").startswith("^")
+    assert hint.startswith("  hint: did you mean") and len(hint) < 500

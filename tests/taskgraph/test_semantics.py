@@ -140,3 +140,37 @@ def test_brute_force_progress_on_small_or_graph():
     for done in itertools.chain.from_iterable(itertools.combinations("abc", k) for k in range(4)):
         expected = max(len({"a", "b"} & set(done)) / 2, len({"c"} & set(done)))
         assert tg.progress(g, done) == expected
+
+
+def test_a_task_past_the_plan_limit_is_refused_quickly_naming_the_file(tmp_path, monkeypatch):
+    import time
+
+    from taskgraph import algorithms
+
+    monkeypatch.setattr(algorithms, "MAX_PLANS", 64)
+    pairs = 7  # 2^7 = 128 plans
+    text = "task t\n" + "".join(f"action a{i}\naction b{i}\n" for i in range(pairs))
+    text += "goal <- " + " & ".join(f"(a{i} | b{i})" for i in range(pairs)) + "\n"
+    path = tmp_path / "choices.aog"
+    path.write_text(text)
+    start = time.perf_counter()
+    with pytest.raises(tg.TaskGraphError, match=rf"^{path}: error: task 't' has more than 64 plans"):
+        tg.load(path)
+    assert time.perf_counter() - start < 5.0
+    path.write_text(text.replace(f" & (a{pairs - 1} | b{pairs - 1})", ""))  # 64 plans: at the limit, accepted
+    assert len(tg.plans(tg.load(path))) == 64
+
+
+def test_counting_past_the_done_set_limit_is_refused_naming_the_file(tmp_path, monkeypatch):
+    from taskgraph import algorithms
+
+    monkeypatch.setattr(algorithms, "MAX_DONE_SETS", 100)
+    path = tmp_path / "wide.aog"
+    path.write_text("task t\n" + "".join(f"action a{i}\n" for i in range(8)) + "goal <- "
+                    + " & ".join(f"a{i}" for i in range(8)) + "\n")  # 2^8 = 256 done sets
+    graph = tg.load(path)
+    with pytest.raises(tg.TaskGraphError, match=rf"^{path}: error: task 't' reaches more than 100 sets of done"):
+        tg.count_executions(graph)
+    monkeypatch.setattr(algorithms, "MAX_DONE_SETS", 256)
+    graph = tg.load(path)
+    assert tg.count_executions(graph) == 40320  # 8!
