@@ -59,6 +59,8 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
     path = Path(path)
     if split not in KINECT_SUBJECTS:
         raise DatasetError(f"unknown split {split!r}; expected one of: {', '.join(KINECT_SUBJECTS)}")
+    if path.is_dir():
+        raise DatasetError(f"{path}: error: is a folder; give the public Kinect dataset's file (a joblib .pkl)")
     if not path.is_file():
         raise DatasetError(f"{path}: error: no such file (the public Kinect dataset, a joblib .pkl)")
     import joblib  # the project's only pickle load

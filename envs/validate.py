@@ -7,7 +7,9 @@ import numpy as np
 from .episode import Episode
 from .errors import EpisodeRejected
 
-__all__ = ["check_recording", "validate_episode"]
+__all__ = ["MAX_POSITION_M", "check_recording", "validate_episode"]
+
+MAX_POSITION_M = 1e4  #: a valid position further than this from the origin (10 km) is garbage, not a wrist
 
 
 def validate_episode(graph, episode: Episode, *, allow_partial: bool = False) -> None:
@@ -111,14 +113,17 @@ def _check_timestamps(episode: Episode) -> None:
 
 
 def _check_positions(episode: Episode) -> None:
-    finite = np.isfinite(episode.positions).all(axis=(1, 2))  # (T,)
-    bad = np.flatnonzero(episode.valid & ~finite)
+    with np.errstate(invalid="ignore"):
+        ok = np.abs(episode.positions) <= MAX_POSITION_M  # (T, J, 3); NaN compares False
+    bad = np.flatnonzero(episode.valid & ~ok.all(axis=(1, 2)))
     if bad.size:
         i = int(bad[0])
-        j = int(np.flatnonzero(~np.isfinite(episode.positions[i]).all(axis=1))[0])
+        j = int(np.flatnonzero(~ok[i].all(axis=1))[0])
         xyz = ", ".join(f"{v:.4g}" for v in episode.positions[i, j].tolist())
+        problem = ("is not finite" if not np.isfinite(episode.positions[i, j]).all()
+                   else f"is more than {MAX_POSITION_M:g} m from the origin (positions are in metres)")
         raise EpisodeRejected(
-            f"frame {i}: joint {j} position ({xyz}) is not finite although the frame is marked valid; "
+            f"frame {i}: joint {j} position ({xyz}) {problem} although the frame is marked valid; "
             "mark the frame invalid or drop it",
             frame=i,
             label=int(episode.labels[i]),

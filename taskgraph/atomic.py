@@ -36,8 +36,7 @@ def check_output(path: str | os.PathLike) -> None:
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it is fsynced and renamed onto ``path``."""
     target = Path(path)
-    if target.is_dir():  # else the rename fails naming the temp file
-        raise IsADirectoryError(errno.EISDIR, "is a folder; give a file name", str(target))
+    check_output(target)  # a folder, or a file where a folder should be: else the errors name the temp file
     target.parent.mkdir(parents=True, exist_ok=True)
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp" + target.suffix, dir=target.parent)

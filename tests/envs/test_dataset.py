@@ -232,8 +232,10 @@ def test_non_empty_folder_that_is_not_a_dataset_is_refused(tmp_path, card_graph)
 
 
 def test_missing_folder_or_manifest(tmp_path):
-    with pytest.raises(DatasetError, match=r"not a dataset: dataset\.yaml not found"):
+    with pytest.raises(DatasetError, match=r"nowhere: error: no such folder"):
         load_dataset(tmp_path / "nowhere")
+    with pytest.raises(DatasetError, match=r"not a dataset: dataset\.yaml not found"):
+        load_dataset(tmp_path)
 
 
 def test_graph_hash_mismatch(tmp_path, card_graph, small_graph):
@@ -308,6 +310,8 @@ def test_episode_file_with_other_frame_count(recorded):
         (lambda a: a["positions"].__setitem__((1, 0, 2), np.nan),
          r"frame 1: joint 0 position \(.*nan\) is not finite although the frame is marked valid"),
         (lambda a: a["timestamps"].__setitem__(2, a["timestamps"][0]), r"frame 2: timestamp .* is not after frame 1"),
+        (lambda a: a["positions"].__setitem__((2, 0, 0), 1e30),
+         r"frame 2: joint 0 position \(1e\+30, .*\) is more than 10000 m from the origin"),
     ],
 )
 def test_an_episode_file_breaking_a_recording_rule_is_refused_by_name(recorded, change, message):
