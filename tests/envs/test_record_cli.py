@@ -358,3 +358,15 @@ def test_killed_recording_leaves_a_loadable_dataset(tmp_path, card_graph):
         assert old.positions.tobytes() == new.positions.tobytes() and np.array_equal(old.labels, new.labels)
     for number, episode in enumerate(second.episodes[len(first):]):
         assert episode.positions[0, 0, 0] == number  # the second run starts again from clip 0
+
+
+def test_record_kinect_notes_the_frames_it_marks_invalid(tmp_path, capsys):
+    import joblib
+
+    traj = np.tile([10.0, 20.0, 150.0], (12, 1))
+    traj[[3, 4]] = np.nan
+    path = tmp_path / "gaps.pkl"
+    joblib.dump({"train": {"traj": [traj, traj[:6].copy(), np.tile([1.0, 2.0, 3.0], (5, 1))],
+                           "action": [0, 0, 0], "id": ["a", "b", "c"]}}, path)
+    assert main(["record", TASK, "--from-kinect", str(path), "--out", str(tmp_path / "ds"), "-q"]) == 0
+    assert "note: 4 of 23 frames, in 2 episodes, hold no finite position and are marked invalid" in capsys.readouterr().err
