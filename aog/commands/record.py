@@ -192,5 +192,6 @@ def run(args) -> int:
         print(f"recorded 0 of {len(episodes)} episodes: nothing written to {args.out}{refusal}")
     else:
         print(f"recorded {len(accepted)} of {len(episodes)} episodes ({frames} frames, {seconds:.1f} s) into "
-              f"{args.out}, which now holds {len(writer.entries)} episodes{refusal}")
+              f"{args.out}, which now holds {len(writer.entries)} episode{'' if len(writer.entries) == 1 else 's'}"
+              f"{refusal}")
     return 1 if refused else 0
