@@ -16,6 +16,7 @@ from .model import GOAL, AndOrGraph
 __all__ = [
     "MAX_DONE_SETS",
     "MAX_PLANS",
+    "TooManyPlansError",
     "plans",
     "is_satisfied",
     "progress",
@@ -34,6 +35,10 @@ __all__ = [
 MAX_PLANS = 4096
 #: The most sets of done actions that counting (and uniformly sampling) executions visits, a few seconds.
 MAX_DONE_SETS = 200_000
+
+
+class TooManyPlansError(TaskGraphError):
+    """The task has more than :data:`MAX_PLANS` plans (the parser reports it at the goal)."""
 
 
 def _where(graph: AndOrGraph) -> str:
@@ -77,7 +82,7 @@ class _Analysis:
     def _bounded(self, terms: tuple[int, ...] | None) -> tuple[int, ...]:
         """``terms``, unless there are too many (None: too many even to reduce)."""
         if terms is None or len(terms) > MAX_PLANS:
-            raise TaskGraphError(
+            raise TooManyPlansError(
                 f"{_where(self.graph)}task {self.graph.name!r} has more than {MAX_PLANS} plans (ways to choose "
                 "among its '|' alternatives); aog computes progress over its plans and supports up to "
                 f"{MAX_PLANS}: merge alternatives that lead to the same result into one action"

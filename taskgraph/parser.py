@@ -422,9 +422,15 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
     g.graph["source"] = rep.filename  # before the plans below, whose errors name the file
     graph = AndOrGraph(g)
 
-    from .algorithms import plans  # local: algorithms needs a built graph
+    from .algorithms import MAX_PLANS, TooManyPlansError, plans  # local: algorithms needs a built graph
 
-    needed = set().union(*plans(graph)) if plans(graph) else set()
+    try:
+        needed = set().union(*plans(graph))
+    except TooManyPlansError:
+        rep.token(goals[0].keyword, f"the task has more than {MAX_PLANS} plans (ways to choose among its '|' "
+                  "alternatives)", hint="aog computes progress over the plans: merge alternatives that lead "
+                  "to the same result into one action")
+        raise AogValidationError(rep.errors) from None
     for st in actions:
         if st.name.value not in needed and st.name.value not in recurring:
             rep.token(st.name, f"action {st.name.value!r} is not needed by any plan", severity="warning",

@@ -154,8 +154,10 @@ def test_a_task_past_the_plan_limit_is_refused_quickly_naming_the_file(tmp_path,
     path = tmp_path / "choices.aog"
     path.write_text(text)
     start = time.perf_counter()
-    with pytest.raises(tg.TaskGraphError, match=rf"^{path}: error: task 't' has more than 64 plans"):
+    with pytest.raises(tg.AogValidationError) as exc:
         tg.load(path)
+    assert str(exc.value).startswith(f"{path}:{2 * pairs + 2}:1: error: the task has more than 64 plans (ways to "
+                                     "choose among its '|' alternatives)\n")
     assert time.perf_counter() - start < 5.0
     path.write_text(text.replace(f" & (a{pairs - 1} | b{pairs - 1})", ""))  # 64 plans: at the limit, accepted
     assert len(tg.plans(tg.load(path))) == 64
