@@ -96,7 +96,7 @@ class AugmentConfig:
         for name in ("rotate_deg", "translate_m", "scale", "time_warp", "noise_m", "arc_mirror", "arc_rotate_deg",
                      "arc_scale", "arc_min_m", "place_jitter_m"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or value < 0:
+            if not _is_number(value) or value < 0:
                 raise ConfigError(f"augment.{name} must be a number >= 0; got {value!r}")
         if self.arc_mirror > 1:
             raise ConfigError(f"augment.arc_mirror is a probability in [0, 1]; got {self.arc_mirror!r}")
@@ -141,16 +141,23 @@ class TrainConfig:
             _check_positive_int(name, getattr(self, name))
         if not isinstance(self.patience, int) or self.patience < 0:
             raise ConfigError(f"patience must be an integer >= 0; got {self.patience!r}")
-        if not (isinstance(self.lr, (int, float)) and self.lr > 0):
+        if not (_is_number(self.lr) and self.lr > 0):
             raise ConfigError(f"lr must be a number > 0 (the paper uses 0.01); got {self.lr!r}")
-        if not 0.0 < float(self.valid_fraction) < 1.0:
+        if not (_is_number(self.valid_fraction) and 0.0 < self.valid_fraction < 1.0):
             raise ConfigError(f"valid_fraction must be in (0, 1); got {self.valid_fraction!r}")
         for name in ("grad_clip", "weight_decay", "max_seconds"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or value < 0:
+            if not _is_number(value) or value < 0:
                 raise ConfigError(f"{name} must be a number >= 0; got {value!r}")
-        if not isinstance(self.threads, int) or self.threads < 0:
-            raise ConfigError(f"threads must be an integer >= 0; got {self.threads!r}")
+        for name in ("threads", "seed"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ConfigError(f"{name} must be an integer >= 0; got {value!r}")
+
+
+def _is_number(value: Any) -> bool:
+    """A finite int or float (not a bool, which YAML gives for yes/no)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:

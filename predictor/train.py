@@ -144,16 +144,21 @@ def _backward(batch_loss, batch, opt):
     return loss
 
 
-def _windows(episodes, graph, config: PredictorConfig, what: str) -> Windows:
+def _where(source) -> str:
+    """``"PATH: error: "``, the start of a message about the episodes read from ``source``; ``""`` without one."""
+    return f"{source}: error: " if source else ""
+
+
+def _windows(episodes, graph, config: PredictorConfig, what: str, source=None) -> Windows:
     windows = make_windows(episodes, graph, config.n_history, config.horizon, min_history=config.min_history)
     if len(windows) == 0:
-        raise DataError(f"the {what} episodes give no windows: each needs at least min_history + horizon = "
-                        f"{config.min_history + config.horizon} frames")
+        raise DataError(f"{_where(source)}the {what} episodes give no windows: each needs at least min_history + "
+                        f"horizon = {config.min_history + config.horizon} frames")
     return windows
 
 
 def train_model(episodes, graph, config: PredictorConfig | None = None, train: TrainConfig | None = None, *,
-                valid_episodes=None, quiet: bool = False, log=None) -> TrainResult:
+                valid_episodes=None, quiet: bool = False, log=None, source=None, valid_source=None) -> TrainResult:
     """Train one predictor for ``graph`` on ``episodes``.
 
     Parameters
@@ -170,6 +175,9 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
         No progress bar (it is also off when stderr is not a terminal).
     log : callable, optional
         Called with each epoch's record (a dict).
+    source, valid_source : str or path, optional
+        Where ``episodes`` and ``valid_episodes`` were read from (dataset folders): an error about
+        them starts with ``"PATH: error: "``. Held-out episodes are from ``source``.
 
     Returns
     -------
@@ -183,15 +191,19 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
     train = train or TrainConfig()
     episodes = list(episodes)
     if not episodes:
-        raise DataError("no training episodes")
+        raise DataError(f"{_where(source)}no training episodes")
     held = None
     if valid_episodes is None:
-        train_idx, held = split_episodes(episodes, train.valid_fraction, train.seed)
+        valid_source = source
+        try:
+            train_idx, held = split_episodes(episodes, train.valid_fraction, train.seed)
+        except DataError as exc:
+            raise DataError(f"{_where(source)}{exc}") from exc
         valid_episodes = [episodes[i] for i in held]
         episodes = [episodes[i] for i in train_idx]
     valid_episodes = list(valid_episodes)
     if not valid_episodes:
-        raise DataError("no validation episodes for early stopping")
+        raise DataError(f"{_where(valid_source)}no validation episodes for early stopping")
 
     threads_before = torch.get_num_threads()
     if train.threads:
@@ -199,11 +211,11 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
     try:
         seed_everything(train.seed)
         rng = np.random.default_rng(train.seed)
-        base = _windows(episodes, graph, config, "training")
+        base = _windows(episodes, graph, config, "training", source)
         if train.augment.enabled and train.augment.valid:  # a fixed perturbed copy, drawn once
             valid_rng = np.random.default_rng([train.seed, 1])
             valid_episodes = valid_episodes + [augment_episode(ep, valid_rng, train.augment) for ep in valid_episodes]
-        valid = _windows(valid_episodes, graph, config, "validation")
+        valid = _windows(valid_episodes, graph, config, "validation", valid_source)
         model = MultiTaskPredictor(config, len(graph.actions))
         history_t, future_t, _, mask_t = base.tensors()
         model.fit_normalisation(history_t, future_t, mask_t)  # training split only
@@ -236,7 +248,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
         for epoch in bar:
             if train.augment.enabled:
                 windows = _windows([augment_episode(ep, rng, train.augment) for ep in episodes], graph, config,
-                                   "augmented training")
+                                   "augmented training", source)
             else:
                 windows = base
             history, future, labels, mask = windows.tensors()

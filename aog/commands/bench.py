@@ -1,8 +1,8 @@
-"""aog bench: performance benchmarks, one subcommand each (``adapt`` now; ``online`` will follow).
+"""aog bench: performance benchmarks, one subcommand each (``adapt``, ``online``).
 
 Each benchmark is a module of the source tree's ``bench/`` folder with ``run_bench(**options) -> dict``
-and ``format_table(result) -> str``; :data:`BENCHMARKS` maps the subcommand to it and to the
-function that adds its options.
+and ``format_table(result) -> str``; :data:`BENCHMARKS` maps the subcommand to it, to the function
+that adds its options and to the one that checks them and returns ``run_bench``'s keyword arguments.
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -39,14 +40,29 @@ class BenchError(Exception):
     exit_code = 2
 
 
-def _int_list(text: str, what: str, allowed=None) -> tuple[int, ...]:
+def _usage_error(args, message: str) -> BenchError:
+    """An invalid option, reported as argparse reports one: the benchmark's usage line, then
+    ``aog bench NAME: error: MESSAGE``."""
+    return BenchError(f"{args.bench_usage}aog bench {args.benchmark}: error: {message}")
+
+
+def _int_list(args, text: str, what: str, allowed=None) -> tuple[int, ...]:
     try:
         values = tuple(int(v) for v in text.split(",") if v.strip())
     except ValueError:
         values = ()
     if not values or (allowed is not None and any(v not in allowed for v in values)) or min(values) < 1:
         choices = f" from {', '.join(map(str, allowed))}" if allowed is not None else " of integers >= 1"
-        raise BenchError(f"aog bench: error: {what} must be a comma-separated list{choices}; got {text!r}")
+        raise _usage_error(args, f"{what} must be a comma-separated list{choices}; got {text!r}")
+    return values
+
+
+def _threads(args) -> tuple[int, ...]:
+    """--threads, refused above the CPU count: more threads than CPUs only time the contention."""
+    values = _int_list(args, args.threads, "--threads")
+    cpus = os.cpu_count()
+    if cpus and max(values) > cpus:
+        raise _usage_error(args, f"--threads must be at most {cpus}, the number of CPUs here; got {args.threads!r}")
     return values
 
 
@@ -56,7 +72,7 @@ def _add_adapt(parser) -> None:
                         help="adapted layers by size: 192 (decoder.out.weight) and/or 12288 (encoder.weight_hh)")
     parser.add_argument("--steps", default="1,2,5", help="k values (stacked steps), default 1,2,5")
     parser.add_argument("--blocks", default="dense,neuron", help="P layouts: dense, tensor, neuron, unit, gate")
-    parser.add_argument("--threads", default="1,2", help="torch thread counts, default 1,2")
+    parser.add_argument("--threads", default="1,2", help="torch thread counts, each at most the CPU count (default 1,2)")
     parser.add_argument("--samples", type=int, default=None, help="timed updates per setting (default: by size)")
     parser.add_argument("--reference-samples", type=int, default=None,
                         help="timed reference updates per setting (default: by size; 0 skips the reference)")
@@ -65,48 +81,47 @@ def _add_adapt(parser) -> None:
     parser.add_argument("--quick", action="store_true", help="a few samples per setting (a smoke run, ~30 s)")
 
 
-def _run_adapt(module, args) -> dict:
+def _adapt_options(args) -> dict:
     blocks = tuple(b.strip() for b in args.blocks.split(",") if b.strip())
     bad = [b for b in blocks if b not in ("dense", "tensor", "neuron", "unit", "gate")]
     if not blocks or bad:
-        raise BenchError(f"aog bench: error: --blocks must list some of dense, tensor, neuron, unit, gate; "
-                         f"got {args.blocks!r}")
+        raise _usage_error(args, f"--blocks must list some of dense, tensor, neuron, unit, gate; got {args.blocks!r}")
     for name in ("samples", "reference_samples"):
         value = getattr(args, name)
         if value is not None and value < (1 if name == "samples" else 0):
-            raise BenchError(f"aog bench: error: --{name.replace('_', '-')} must be >= "
-                             f"{1 if name == 'samples' else 0}; got {value}")
+            raise _usage_error(args, f"--{name.replace('_', '-')} must be >= {1 if name == 'samples' else 0}; "
+                               f"got {value}")
     log = None if args.json else (lambda r: print(f"  {r['params']:>5} k={r['k']} {r['block']:<6} t={r['threads']}: "
                                                   f"{r['median_ms']:.2f} ms", file=sys.stderr, flush=True))
-    return module.run_bench(sizes=_int_list(args.sizes, "--sizes", (192, 12288)),
-                            steps=_int_list(args.steps, "--steps", tuple(range(1, 11))), blocks=blocks,
-                            threads=_int_list(args.threads, "--threads"), samples=args.samples,
-                            reference_samples=args.reference_samples, quick=args.quick, compile=args.compile,
-                            log=log)
+    return {"sizes": _int_list(args, args.sizes, "--sizes", (192, 12288)),
+            "steps": _int_list(args, args.steps, "--steps", tuple(range(1, 11))), "blocks": blocks,
+            "threads": _threads(args), "samples": args.samples, "reference_samples": args.reference_samples,
+            "quick": args.quick, "compile": args.compile, "log": log}
 
 
 def _add_online(parser) -> None:
     parser.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")
     parser.add_argument("--frames", type=int, default=600, help="timed frames per setting (default 600)")
-    parser.add_argument("--threads", default="1,2", help="torch thread counts, default 1,2")
+    parser.add_argument("--threads", default="1,2", help="torch thread counts, each at most the CPU count (default 1,2)")
     parser.add_argument("--block", default="neuron", choices=("dense", "tensor", "neuron", "unit", "gate"),
                         help="NRLS-PAA covariance blocks (default neuron)")
     parser.add_argument("--steps", type=int, default=5, help="k (default 5)")
 
 
-def _run_online(module, args) -> dict:
-    if args.frames < 1 or not 1 <= args.steps <= 10:
-        raise BenchError(f"aog bench: error: --frames must be >= 1 and --steps in 1..10; got {args.frames}, {args.steps}")
-    return module.run_bench(frames=args.frames, threads=_int_list(args.threads, "--threads"), block=args.block,
-                            k=args.steps)
+def _online_options(args) -> dict:
+    if args.frames < 1:
+        raise _usage_error(args, f"--frames must be >= 1; got {args.frames}")
+    if not 1 <= args.steps <= 10:
+        raise _usage_error(args, f"--steps must be in 1..10; got {args.steps}")
+    return {"frames": args.frames, "threads": _threads(args), "block": args.block, "k": args.steps}
 
 
-#: subcommand -> (module in bench/, help, add-arguments function, run function)
+#: subcommand -> (module in bench/, help, add-arguments function, options function: checks them, gives run_bench's)
 BENCHMARKS = {
     "adapt": ("adapt_bench", "NRLS-PAA update speed: 192 and 12288 parameters, k = 1, 2, 5, dense and decoupled",
-              _add_adapt, _run_adapt),
+              _add_adapt, _adapt_options),
     "online": ("online_bench", "the full online step per frame: prediction + NRLS-PAA (k=5, decoupled) + graph "
-               "decoding + tracking", _add_online, _run_online),
+               "decoding + tracking", _add_online, _online_options),
 }
 
 
@@ -121,6 +136,7 @@ def add_arguments(parser) -> None:
         p.add_argument("--traceback", action="store_true", default=argparse.SUPPRESS,
                        help="show the full traceback of an error")
         add(p)
+        p.set_defaults(bench_usage=p.format_usage())
 
 
 def load_benchmark(module_name: str):
@@ -140,9 +156,10 @@ def load_benchmark(module_name: str):
 
 
 def run(args) -> int:
-    module_name, _, _, runner = BENCHMARKS[args.benchmark]
+    module_name, _, _, options = BENCHMARKS[args.benchmark]
+    kwargs = options(args)  # before the import: a bad option costs nothing
     module = load_benchmark(module_name)
-    result = runner(module, args)
+    result = module.run_bench(**kwargs)
     if args.json:
         print(json.dumps(result, indent=2))
     else:

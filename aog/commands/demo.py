@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from . import positive_int
+from .train import non_negative_int, positive_seconds
 
 HELP = "the main job: record demos, train a predictor, stream a new person with and without NRLS-PAA"
 DESCRIPTION = (
@@ -22,10 +23,16 @@ DESCRIPTION = (
 EXAMPLES = [
     "aog demo",
     "aog demo --out demo-output --train-subject steady --test-subject lefty",
-    "aog demo --data human_kinect.pkl",
+    "aog demo --data ../shared/data/human_kinect_actorA.pkl --out demo-kinect",
 ]
 
 DEFAULT_TASK = Path(__file__).resolve().parents[2] / "tasks" / "card_making.aog"
+
+
+class DemoError(Exception):
+    """An option of aog demo is invalid. Exit code 2."""
+
+    exit_code = 2
 
 
 def add_arguments(parser) -> None:
@@ -41,10 +48,10 @@ def add_arguments(parser) -> None:
                         help="training epochs (default 15: about 30 s on 2 cores with the compiled training step, "
                         "after about 55 s of compiling the first time on a machine; a fixed count gives the same "
                         "model and table on every run)")
-    parser.add_argument("--train-seconds", type=float, default=100.0,
+    parser.add_argument("--train-seconds", type=positive_seconds, default=100.0,
                         help="stop training early past this many seconds, compiling included, so that a slower "
                         "machine still finishes within 3 minutes (default 100)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="seed of every random choice (default 0)")
 
 
 def _say(text: str) -> None:
@@ -64,7 +71,7 @@ def run(args) -> int:
     from predictor.online import OnlinePipeline, action_frames
     from predictor.train import plot_training_curve, train_model
     from predictor.whole_task import whole_task_metrics
-    from taskgraph.atomic import write_text
+    from taskgraph.atomic import check_output, write_text
     from taskgraph.draw import draw_graph
 
     from .check import summary
@@ -72,17 +79,15 @@ def run(args) -> int:
 
     started = time.perf_counter()
     torch.set_num_threads(2)
+    # every input and option is checked, and the demonstrations made, before anything is written
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     graph = tg.load(args.task)
-    info = summary(graph)
-    _say(f"== 1. task {graph.name}: {len(info['actions'])} actions, {info['plans']} plan, "
-         f"{info['executions']} executions")
-    picture = out / f"{graph.name}_graph.png"
-    draw_graph(graph, picture)
-    _say(f"   wrote {picture}")
-
-    # 2. demonstrations
+    outputs = {name: out / name for name in (f"{graph.name}_graph.png", "model.pt", "training_curve.png",
+                                             "timeline.png", "adaptation_error.png", "summary.json")}
+    for path in outputs.values():
+        check_output(path)
+    demos = out / "demos"
+    demos_writer = open_writer(demos, graph)  # refuses a file or a dataset of another task; writes nothing yet
     if args.data:
         from envs.errors import MissingSplitError
         from envs.importers import import_kinect
@@ -102,16 +107,28 @@ def run(args) -> int:
         source = (f"Kinect file {args.data}: {len(train_clips)} train clips chained into whole-task episodes; "
                   f"streaming {test_from}")
     else:
-        from envs.synthetic import synthesize_episodes
+        from envs.synthetic import SUBJECTS, synthesize_episodes
 
+        for option, name in (("--train-subject", args.train_subject), ("--test-subject", args.test_subject)):
+            if name not in SUBJECTS:
+                raise DemoError(f"aog demo: error: {option} must be one of {', '.join(SUBJECTS)}; got {name!r}")
         train_eps = synthesize_episodes(graph, subject=args.train_subject, episodes=args.train_episodes,
                                         seed=args.seed)
         valid_eps = None
         test_eps = synthesize_episodes(graph, subject=args.test_subject, episodes=args.test_episodes,
                                        seed=args.seed + 1000)
         source = f"synthetic: learn from {args.train_subject!r}, stream the new person {args.test_subject!r}"
-    demos = out / "demos"
-    with open_writer(demos, graph) as writer:
+
+    out.mkdir(parents=True, exist_ok=True)
+    info = summary(graph)
+    _say(f"== 1. task {graph.name}: {len(info['actions'])} actions, {info['plans']} plan, "
+         f"{info['executions']} executions")
+    picture = outputs[f"{graph.name}_graph.png"]
+    draw_graph(graph, picture)
+    _say(f"   wrote {picture}")
+
+    # 2. demonstrations
+    with demos_writer as writer:
         if len(writer.entries) == 0:
             for ep in train_eps:
                 writer.append(ep, validate=True, graph=graph)
@@ -122,13 +139,13 @@ def run(args) -> int:
     train_cfg = TrainConfig(epochs=args.epochs, max_seconds=args.train_seconds, seed=args.seed, threads=2)
     result = train_model(train_eps, graph, PredictorConfig(), train_cfg, valid_episodes=valid_eps)
     durations = action_frames(train_eps, graph)
-    model_path = out / "model.pt"
+    model_path = outputs["model.pt"]
     best = result.history[result.best_epoch - 1] if result.best_epoch else result.history[-1]
     save_model(model_path, result.model, model_header(
         graph, result.model, train_cfg, action_frames=durations.tolist(),
         training={"epochs": len(result.history), "best_epoch": result.best_epoch, "seconds": round(result.seconds, 1),
                   "val_acc": best["val_acc"], "val_mse_cm2": best["val_mse_cm2"], "history": result.history}))
-    curve = out / "training_curve.png"
+    curve = outputs["training_curve.png"]
     plot_training_curve(result.history, curve, title=f"{graph.name}: training on {args.data or args.train_subject}")
     _say(f"== 3. trained in {result.seconds:.0f} s ({len(result.history)} epochs, best {result.best_epoch}): "
          f"validation accuracy {best['val_acc']:.3f}, MSE {best['val_mse_cm2']:.2f} cm^2; wrote {model_path}, {curve}")
@@ -143,15 +160,15 @@ def run(args) -> int:
     metrics = {name: whole_task_metrics(traces, graph) for name, traces in runs.items()}
     _say(f"== 4. streamed {len(test_eps)} whole-task episodes ({metrics['none']['frames']} frames) of the new person\n")
     _say(_table(metrics))
-    timeline = out / "timeline.png"
+    timeline = outputs["timeline.png"]
     plot_timeline(runs["nrls"][0], runs["none"][0], graph, timeline,
                   title=f"{graph.name}: new person, NRLS-PAA k=5 (neuron blocks) vs none")
-    errors = out / "adaptation_error.png"
+    errors = outputs["adaptation_error.png"]
     labels = {"none": "without adaptation", "nrls": "NRLS-PAA k=5"}
     plot_running_errors({labels[name]: np.concatenate([t.error_cm2 for t in traces]) for name, traces in runs.items()},
                         errors, title="trajectory error on the new person",
                         colours={"without adaptation": "tab:red", "NRLS-PAA k=5": "tab:blue"})
-    summary_file = out / "summary.json"
+    summary_file = outputs["summary.json"]
     write_text(summary_file, json.dumps({"source": source, "metrics": metrics,
                                          "seconds": round(time.perf_counter() - started, 1)}, indent=2) + "\n")
     _say(f"\nwrote {timeline}, {errors}, {summary_file}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from . import positive_int
@@ -16,10 +17,10 @@ DESCRIPTION = (
     "MODEL_STEM.config.yaml (the resolved configuration). Config precedence: flags > --config > defaults."
 )
 EXAMPLES = [
-    "aog train tasks/card_making.aog --demos demos/card --out card.pt",
-    "aog train tasks/card_making.aog --demos demos/card --valid demos/card_valid --config train.yaml --out card.pt",
-    "aog train tasks/card_making.aog --demos demos/card --mode intention --no-augment --epochs 30 --out card_int.pt",
-    "aog train tasks/card_making.aog --demos demos/kinect_train --valid demos/kinect_valid --chain 40 --out card.pt",
+    "aog train tasks/card_making.aog --demos data/card --out card.pt",
+    "aog train tasks/card_making.aog --demos data/card --valid data/card_valid --config train.yaml --out card.pt",
+    "aog train tasks/card_making.aog --demos data/card --mode intention --no-augment --epochs 30 --out card_int.pt",
+    "aog train tasks/card_making.aog --demos data/kinect --valid data/kinect_valid --chain 40 --out kinect.pt",
 ]
 
 #: flag dest -> (config section, key)
@@ -31,6 +32,28 @@ _OVERRIDES = {
     "seed": ("train", "seed"), "patience": ("train", "patience"), "threads": ("train", "threads"),
     "max_seconds": ("train", "max_seconds"), "compile": ("train", "compile"),
 }
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: a whole number >= 0 (a seed)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {text!r}")
+    return value
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0; got {text!r}")
+    return value
 
 
 def add_arguments(parser) -> None:
@@ -45,8 +68,9 @@ def add_arguments(parser) -> None:
                         help="train on N whole-task episodes chained from the action clips of --demos (and N/4 "
                         "from those of --valid), as 'aog progress --episodes' streams them: each clip moved to "
                         "start where the previous ended. A model of single clips reads such a stream poorly "
-                        "when every clip starts at a rest position (the public data). Task episodes are used "
-                        "as they are")
+                        "when every clip starts at a rest position (the public data). Task episodes beside "
+                        "the clips are used as they are; a dataset of task episodes only is refused (train on it "
+                        "without --chain)")
     parser.add_argument("--config", metavar="YAML", help="config file: keys of PredictorConfig/TrainConfig, "
                         "flat or under model:/train:")
     group = parser.add_argument_group("model (override --config)")
@@ -65,9 +89,10 @@ def add_arguments(parser) -> None:
     group.add_argument("--lr", type=float, help="Adam learning rate (default 0.01)")
     group.add_argument("--batch-size", dest="batch_size", type=int, help="default 128")
     group.add_argument("--patience", type=int, help="early-stopping patience in epochs (default 6)")
-    group.add_argument("--seed", type=int, help="default 0")
-    group.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
-    group.add_argument("--max-seconds", dest="max_seconds", type=float, help="stop training after this long")
+    group.add_argument("--seed", type=non_negative_int, help="default 0")
+    group.add_argument("--threads", type=positive_int, help="torch threads (default: torch's choice)")
+    group.add_argument("--max-seconds", dest="max_seconds", type=positive_seconds,
+                       help="stop training after this many seconds (default: no limit)")
     group.add_argument("--compile", choices=COMPILE_MODES,
                        help="torch.compile the training step, about 2x faster per step; the first run of a model "
                             "shape on a machine spends about a minute compiling (torch caches it). auto (default): "
@@ -75,7 +100,8 @@ def add_arguments(parser) -> None:
     group.add_argument("--augment", action=argparse.BooleanOptionalAction, default=None,
                        help="perturb training episodes each epoch: shift, rotation, scaling, time warping, bent "
                        "arcs, moved items (default: on)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or progress lines on stderr (errors "
+                        "and warnings still print there); the results still go to stdout")
 
 
 def resolve_config(args):
@@ -116,8 +142,12 @@ def run(args) -> int:
     from predictor.errors import DataError
     from predictor.io import model_header, save_model
     from predictor.train import plot_training_curve, train_model
-    from taskgraph.atomic import write_text
+    from taskgraph.atomic import check_output, write_text
 
+    curve = sidecar(args.out, ".curve.png")
+    config_file = sidecar(args.out, ".config.yaml")
+    for path in (args.out, curve, config_file):  # before any work: a bad output must not cost a training run
+        check_output(path)
     graph = tg.load(args.task)
     config, train = resolve_config(args)
     episodes = load_dataset(args.demos, graph).episodes
@@ -129,9 +159,11 @@ def run(args) -> int:
         episodes = with_clips_chained(episodes, graph, count=args.chain, seed=train.seed)
         if valid is not None:
             valid = with_clips_chained(valid, graph, count=max(1, args.chain // 4), seed=train.seed + 1)
-    print(f"training a {config.mode} model for task {graph.name!r} on {len(episodes)} episodes from {args.demos}"
-          + (f" ({args.chain} chained from its clips)" if args.chain else ""), file=sys.stderr)
-    result = train_model(episodes, graph, config, train, valid_episodes=valid, quiet=args.quiet)
+    if not args.quiet:
+        print(f"training a {config.mode} model for task {graph.name!r} on {len(episodes)} episodes from {args.demos}"
+              + (f" ({args.chain} chained from its clips)" if args.chain else ""), file=sys.stderr)
+    result = train_model(episodes, graph, config, train, valid_episodes=valid, quiet=args.quiet,
+                         source=args.demos, valid_source=args.valid)
     best = result.history[result.best_epoch - 1] if result.best_epoch else result.history[-1]
     training = {
         "demos": str(args.demos), "valid": str(args.valid) if args.valid else f"held-out {train.valid_fraction:.0%}",
@@ -143,12 +175,11 @@ def run(args) -> int:
         "val_acc": best["val_acc"], "val_mse_cm2": best["val_mse_cm2"],
         "history": result.history,
     }
-    save_model(args.out, result.model, model_header(graph, result.model, train, training=training))
-    curve = sidecar(args.out, ".curve.png")
+    # the model last: a side file that cannot be written leaves the old model in place
     plot_training_curve(result.history, curve, title=f"{graph.name}: {config.mode} model")
-    config_file = sidecar(args.out, ".config.yaml")
     write_text(config_file, "# resolved configuration of " + str(args.out) + "\n"
                + yaml.safe_dump(config_to_dict(config, train), sort_keys=False))
+    save_model(args.out, result.model, model_header(graph, result.model, train, training=training))
     why = {"early": "stopped early", "time": "stopped at the time limit", "epochs": "all epochs"}[result.stopped]
     lines = [(f"wrote {args.out} ({len(result.history)} epochs, {why}; best epoch {result.best_epoch}; "
               f"{result.seconds:.1f} s{', compiled' if result.compiled else ''})")]

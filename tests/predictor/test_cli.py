@@ -234,7 +234,7 @@ def test_train_chain_trains_on_whole_task_episodes_chained_from_clips(tmp_path, 
         assert code == 0, err
     out = tmp_path / "chained.pt"
     code, _, err = run(capsys, "train", CARD_TASK, "--demos", tmp_path / "train", "--valid", tmp_path / "valid",
-                       "--chain", 4, "--out", out, *TINY_FLAGS)
+                       "--chain", 4, "--out", out, *[f for f in TINY_FLAGS if f != "--quiet"])
     assert code == 0, err
     assert "on 4 episodes from" in err and "(4 chained from its clips)" in err
     training = read_header(out)["training"]

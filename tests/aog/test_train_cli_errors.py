@@ -1,0 +1,249 @@
+"""aog train, demo, bench and reproduce: bad options and outputs refused up front, old outputs kept, --quiet."""
+
+from __future__ import annotations
+
+import os
+import shlex
+
+import pytest
+
+from aog.cli import main
+
+from ..conftest import CARD_TASK
+from ..predictor.conftest import make_episode
+
+TINY = ["--hidden", "8", "--epochs", "1", "--seed", "1", "--min-history", "5", "--compile", "off"]
+OLD_MODEL = b"the old model, which a failed run must keep"
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def refused(capsys, *argv) -> str:
+    """argparse's refusal: exit 2; returns stderr."""
+    with pytest.raises(SystemExit) as stop:
+        main([str(a) for a in argv])
+    assert stop.value.code == 2
+    return capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    """A dataset folder of 3 synthetic card-making episodes."""
+    import taskgraph as tg
+    from envs.dataset import open_writer
+    from envs.synthetic import synthesize_episodes
+
+    graph = tg.load(CARD_TASK)
+    root = tmp_path_factory.mktemp("demos") / "card"
+    with open_writer(root, graph) as writer:
+        for ep in synthesize_episodes(graph, subject="steady", episodes=3, seed=0):
+            writer.append(ep)
+    return root
+
+
+def _dataset(path, episodes):
+    import taskgraph as tg
+    from envs.dataset import open_writer
+
+    with open_writer(path, tg.load(CARD_TASK)) as writer:
+        for ep in episodes:
+            writer.append(ep)
+    return path
+
+
+# 1, 2: every output is checked before training, and the model is written last
+@pytest.mark.parametrize("folder", ["m.curve.png", "m.config.yaml", "m.pt"])
+def test_train_refuses_an_output_that_is_a_folder_before_training(tmp_path, demos, capsys, folder):
+    out = tmp_path / "c3" / "m.pt"
+    out.parent.mkdir()
+    if folder != "m.pt":
+        out.write_bytes(OLD_MODEL)
+    (out.parent / folder).mkdir()
+    code, stdout, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", out, *TINY)
+    assert code == 2 and f"{out.parent / folder}: error: is a folder" in err
+    assert "training a" not in err and stdout == ""  # refused before any work
+    if folder != "m.pt":
+        assert out.read_bytes() == OLD_MODEL
+
+
+def test_train_refuses_an_output_under_a_file(tmp_path, demos, capsys):
+    (tmp_path / "plain").write_text("")
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "plain" / "m.pt", *TINY)
+    assert code == 2 and "cannot be created" in err and "training a" not in err
+
+
+def test_train_that_fails_writing_a_side_file_keeps_the_old_model(tmp_path, demos, capsys, monkeypatch):
+    import predictor.train
+
+    def fail(*args, **kwargs):
+        raise PermissionError(13, "cannot be written", str(tmp_path / "m.curve.png"))
+
+    monkeypatch.setattr(predictor.train, "plot_training_curve", fail)
+    out = tmp_path / "m.pt"
+    out.write_bytes(OLD_MODEL)
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", out, *TINY)
+    assert code == 2 and "m.curve.png: error: cannot be written" in err
+    assert out.read_bytes() == OLD_MODEL
+
+
+# 5: --quiet prints nothing on stderr; the results stay on stdout
+def test_train_quiet_prints_only_the_results(tmp_path, demos, capsys):
+    code, stdout, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "m.pt", *TINY)
+    assert code == 0 and "training a multi model" in err
+    code, stdout, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "q.pt", *TINY,
+                            "--quiet")
+    assert code == 0 and err == ""
+    assert f"wrote {tmp_path / 'q.pt'}" in stdout and "validation intention accuracy" in stdout
+
+
+# 4: option values
+@pytest.mark.parametrize("argv, message", [
+    (["--max-seconds", "nan"], "argument --max-seconds: expected a number of seconds > 0; got 'nan'"),
+    (["--max-seconds", "inf"], "argument --max-seconds: expected a number of seconds > 0; got 'inf'"),
+    (["--max-seconds", "-1"], "argument --max-seconds: expected a number of seconds > 0; got '-1'"),
+    (["--threads", "0"], "argument --threads: expected a positive integer; got 0"),
+    (["--seed", "-1"], "argument --seed: expected an integer >= 0; got '-1'"),
+])
+def test_train_refuses_bad_option_values(tmp_path, demos, capsys, argv, message):
+    err = refused(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "m.pt", *TINY, *argv)
+    assert f"aog train: error: {message}" in err and not (tmp_path / "m.pt").exists()
+
+
+@pytest.fixture
+def no_benchmark(monkeypatch):
+    """Fail the test if a benchmark starts: a bad option must be refused before."""
+    from aog.commands import bench
+
+    def load(name):
+        pytest.fail(f"the benchmark {name} started")
+
+    monkeypatch.setattr(bench, "load_benchmark", load)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["online", "--frames", "0"], "aog bench online: error: --frames must be >= 1; got 0\n"),
+    (["online", "--steps", "0"], "aog bench online: error: --steps must be in 1..10; got 0\n"),
+    (["online", "--steps", "11"], "aog bench online: error: --steps must be in 1..10; got 11\n"),
+    (["online", "--threads", "0"], ("aog bench online: error: --threads must be a comma-separated list of integers "
+                                    ">= 1; got '0'\n")),
+    (["online", "--threads", f"1,{(os.cpu_count() or 1) + 1}"],
+     (f"aog bench online: error: --threads must be at most {os.cpu_count()}, the number of CPUs here; "
+      f"got '1,{(os.cpu_count() or 1) + 1}'\n")),
+    (["adapt", "--threads", f"{(os.cpu_count() or 1) + 1}"],
+     f"aog bench adapt: error: --threads must be at most {os.cpu_count()}"),
+    (["adapt", "--samples", "0"], "aog bench adapt: error: --samples must be >= 1; got 0\n"),
+])
+def test_bench_refuses_bad_options_one_message_each(capsys, no_benchmark, argv, message):
+    code, _, err = run(capsys, "bench", *argv)
+    assert code == 2 and message in err
+    assert err.startswith(f"usage: aog bench {argv[0]} ")  # as argparse reports a usage error
+    assert err.count("error:") == 1
+
+
+@pytest.mark.parametrize("argv", [["--seeds", "0"], ["--epochs", "0"], ["--threads", "0"]])
+def test_reproduce_refuses_counts_below_one(tmp_path, capsys, argv):
+    err = refused(capsys, "reproduce", "--data", tmp_path / "k.pkl", *argv)
+    assert f"argument {argv[0]}: expected a positive integer; got 0" in err
+
+
+def test_reproduce_checks_its_json_output_first(tmp_path, capsys):
+    (tmp_path / "t.json").mkdir()
+    code, _, err = run(capsys, "reproduce", "--data", tmp_path / "missing.pkl", "--json", tmp_path / "t.json")
+    assert code == 2 and f"{tmp_path / 't.json'}: error: is a folder" in err and "missing.pkl" not in err
+
+
+# 3: aog demo validates every option and input before writing anything
+@pytest.mark.parametrize("argv, message", [
+    (["--train-subject", "nobody"], ("aog demo: error: --train-subject must be one of steady, brisk, careful, lefty, "
+                                     "shaky; got 'nobody'")),
+    (["--test-subject", "nobody"], "aog demo: error: --test-subject must be one of"),
+    (["--data", "MISSING"], "missing.pkl: error: no such file"),
+])
+def test_demo_refuses_bad_input_before_writing(tmp_path, capsys, argv, message):
+    out = tmp_path / "X"
+    argv = [str(tmp_path / "missing.pkl") if a == "MISSING" else a for a in argv]
+    code, stdout, err = run(capsys, "demo", "--out", out, "--train-episodes", "1", "--test-episodes", "1",
+                            "--epochs", "1", *argv)
+    assert code == 2 and message in err
+    assert stdout == "" and not out.exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--train-seconds", "-5"], "argument --train-seconds: expected a number of seconds > 0; got '-5'"),
+    (["--train-seconds", "nan"], "argument --train-seconds: expected a number of seconds > 0; got 'nan'"),
+    (["--seed", "-1"], "argument --seed: expected an integer >= 0; got '-1'"),
+])
+def test_demo_refuses_bad_option_values(tmp_path, capsys, argv, message):
+    err = refused(capsys, "demo", "--out", tmp_path / "X", *argv)
+    assert f"aog demo: error: {message}" in err and not (tmp_path / "X").exists()
+
+
+def test_demo_refuses_outputs_it_cannot_write_before_writing(tmp_path, capsys):
+    (tmp_path / "F").write_text("a file")
+    code, stdout, err = run(capsys, "demo", "--out", tmp_path / "F", "--train-episodes", "1", "--epochs", "1")
+    assert code == 2 and "cannot be created" in err and stdout == ""
+    out = tmp_path / "X"
+    (out / "demos").mkdir(parents=True)
+    (out / "demos" / "junk.txt").write_text("")  # not a dataset: the demo cannot record there
+    code, stdout, err = run(capsys, "demo", "--out", out, "--train-episodes", "1", "--epochs", "1")
+    assert code == 2 and f"{out / 'demos'}: error: the folder is not empty" in err
+    assert stdout == "" and sorted(p.name for p in out.iterdir()) == ["demos"]
+
+
+# 7: train's errors about the episodes name the dataset folder
+def test_train_errors_about_the_episodes_name_the_folder(tmp_path, demos, capsys):
+    empty = _dataset(tmp_path / "empty", [])
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", empty, "--out", tmp_path / "m.pt", *TINY)
+    assert code == 2 and f"{empty}: error: no training episodes" in err
+    short = _dataset(tmp_path / "short", [make_episode([0] * 8)])
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--valid", short, "--out", tmp_path / "m.pt",
+                       *TINY)
+    assert code == 2 and f"{short}: error: the validation episodes give no windows" in err
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", short, "--out", tmp_path / "m.pt", *TINY)
+    assert code == 2 and f"{short}: error: need at least 2 episodes to hold some out" in err
+    assert not (tmp_path / "m.pt").exists()
+
+
+# 6: the --help examples are valid invocations and chain: record -> train -> evaluate
+def _examples(command: str) -> list[list[str]]:
+    import importlib
+
+    module = importlib.import_module(f"aog.commands.{command}")
+    return [shlex.split(line.split(" > ")[0])[1:] for line in module.EXAMPLES]
+
+
+@pytest.mark.parametrize("command", ["train", "demo", "bench", "reproduce"])
+def test_help_examples_parse(command):
+    from aog.cli import _parser
+
+    for argv in _examples(command):
+        assert _parser().parse_args(argv).command == command
+
+
+def _option(argv: list[str], name: str) -> str:
+    return argv[argv.index(name) + 1]
+
+
+def test_help_examples_chain_record_train_evaluate():
+    record, train, evaluate = _examples("record")[0], _examples("train")[0], _examples("evaluate")[0]
+    assert _option(train, "--demos") == _option(record, "--out")
+    assert train[1] == record[1] == "tasks/card_making.aog"
+    assert evaluate[1] == _option(train, "--out")
+    kinect = _option(_examples("record")[1], "--from-kinect")
+    assert _option(_examples("demo")[2], "--data") == kinect
+    assert all(_option(argv, "--data") == kinect for argv in _examples("reproduce"))
+
+
+def test_train_chain_help_and_behaviour_agree(tmp_path, demos, capsys):
+    from aog.cli import _parser
+
+    text = _parser()._subparsers._group_actions[0].choices["train"].format_help()
+    assert "a dataset of task episodes only is refused" in " ".join(text.split())
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--chain", "3", "--out", tmp_path / "m.pt",
+                       *TINY)
+    assert code == 2 and f"{demos}: error: --chain needs action clips to chain" in err
+    assert not (tmp_path / "m.pt").exists()
