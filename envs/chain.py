@@ -69,18 +69,20 @@ class ClipLibrary:
         return np.concatenate(chunks), np.concatenate(labels), list(execution), [len(c) for c in chunks]
 
 
-def chain_episodes(episodes, graph, count: int, seed: int, *, fps: float = 20.0, off_graph: bool = False):
+def chain_episodes(episodes, graph, count: int, seed: int, *, fps: float = 20.0, off_graph: bool = False,
+                   where: str = "clips"):
     """``count`` whole-task episodes chained from the clips in ``episodes``.
 
     With ``off_graph=True`` each episode gets one extra action inserted at a random point where
     the graph does not allow it (a deviating person), recorded in ``meta["off_graph"]`` as
-    ``(action, first frame)``; such an episode is not a valid execution.
+    ``(action, first frame)``; such an episode is not a valid execution. ``where`` names the
+    clips' source in errors.
     """
     import taskgraph as tg
 
     if count < 1:
         raise StreamError(f"count must be >= 1; got {count}")
-    library = ClipLibrary(episodes, graph)
+    library = ClipLibrary(episodes, graph, where=where)
     rng = np.random.default_rng(seed)
     subject = "+".join(library.subjects) or "unknown"
     out = []
@@ -114,30 +116,31 @@ def _insert_off_graph(graph, execution, rng):
     raise StreamError(f"task {graph.name!r}: found no place to insert an off-graph action")
 
 
-def with_clips_chained(episodes, graph, *, count: int, seed: int, off_graph: bool = False) -> list[Episode]:
+def with_clips_chained(episodes, graph, *, count: int, seed: int, off_graph: bool = False,
+                       where: str = "clips") -> list[Episode]:
     """The ``task`` episodes as they are, then ``count`` whole-task episodes chained from the ``action`` clips
     (none when there are no clips)."""
     tasks = [ep for ep in episodes if ep.kind == "task"]
     clips = [ep for ep in episodes if ep.kind == "action"]
-    return tasks + (chain_episodes(clips, graph, count, seed, off_graph=off_graph) if clips else [])
+    return tasks + (chain_episodes(clips, graph, count, seed, off_graph=off_graph, where=where) if clips else [])
 
 
-def task_episodes(graph, source: str, *, count: int, seed: int, off_graph: bool = False) -> list[Episode]:
-    """Whole-task episodes to stream from ``source``: a synthetic subject's name, or a dataset folder
-    (its ``task`` episodes as they are, and ``count`` episodes chained from its ``action`` clips).
+def task_episodes(graph, source: str, *, count: int, seed: int, off_graph: bool = False,
+                  dataset: bool = False) -> list[Episode]:
+    """Whole-task episodes to stream from ``source``: a synthetic subject's name, or with ``dataset=True``
+    a dataset folder (its ``task`` episodes as they are, and ``count`` episodes chained from its ``action``
+    clips). A folder named like a subject is never read as one, nor a subject's name as a folder.
 
     With ``off_graph=True`` one off-graph action is inserted into each synthesised or chained episode.
+    Raises :class:`StreamError` for an unknown subject, and for a dataset without episodes or with a
+    label that is not an action of ``graph`` (naming the folder or the episode file).
     """
     from . import synthetic
 
-    if os.path.isdir(source):
-        from .dataset import load_dataset
-
-        return with_clips_chained(load_dataset(source, graph).episodes, graph, count=count, seed=seed,
-                                  off_graph=off_graph)
+    if dataset:
+        return _dataset_episodes(graph, source, count=count, seed=seed, off_graph=off_graph)
     if source not in synthetic.SUBJECTS:
-        raise StreamError(f"{source!r} is neither a dataset folder nor a synthetic subject "
-                          f"({', '.join(synthetic.SUBJECTS)})")
+        raise StreamError(f"unknown synthetic subject {source!r}; choose one of {', '.join(synthetic.SUBJECTS)}")
     if not off_graph:
         return synthetic.synthesize_episodes(graph, subject=source, episodes=count, seed=seed)
     import taskgraph as tg
@@ -152,3 +155,21 @@ def task_episodes(graph, source: str, *, count: int, seed: int, off_graph: bool 
         ep.meta["off_graph"] = (execution[at], int(sum(ep.meta["action_frames"][:at])))
         out.append(ep)
     return out
+
+
+def _dataset_episodes(graph, path, *, count: int, seed: int, off_graph: bool) -> list[Episode]:
+    """The episodes to stream from the dataset folder ``path`` (see :func:`task_episodes`)."""
+    from pathlib import Path
+
+    from .dataset import load_dataset
+
+    data = load_dataset(path, graph)
+    if not data.episodes:
+        raise StreamError(f"{path}: error: no episodes in the dataset (record some with 'aog record')")
+    labels = set(graph.labels.values())
+    for entry, episode in zip(data.entries, data.episodes):
+        unknown = sorted(set(np.unique(episode.labels).tolist()) - labels)
+        if unknown:
+            raise StreamError(f"{Path(path) / entry['file']}: error: label(s) {unknown} are not actions of task "
+                              f"{graph.name!r}")
+    return with_clips_chained(data.episodes, graph, count=count, seed=seed, off_graph=off_graph, where=str(path))

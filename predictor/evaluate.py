@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import json
+import math
+
 import numpy as np
 
 from taskgraph.atomic import save_figure
 
 from .errors import DataError, ShapeError
 
-__all__ = ["evaluate_model", "format_report", "plot_confusion", "plot_paths", "plot_running_errors", "public_result"]
+__all__ = ["evaluate_model", "finite_or_none", "format_report", "plot_confusion", "plot_paths", "plot_running_errors",
+           "public_result", "to_json"]
 
 
 def evaluate_model(model, episodes, graph, *, min_history: int | None = None, keep_predictions: bool = False,
@@ -85,6 +89,26 @@ def evaluate_model(model, episodes, graph, *, min_history: int | None = None, ke
 def public_result(result: dict) -> dict:
     """``result`` without the non-JSON entries (keys starting with ``_``)."""
     return {k: v for k, v in result.items() if not k.startswith("_")}
+
+
+def finite_or_none(value):
+    """``value`` with every non-finite float (an undefined figure: a mean of nothing) made None, through
+    dicts, lists and tuples; NumPy arrays and numbers become lists and Python numbers."""
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_or_none(v) for v in value]
+    if isinstance(value, (np.ndarray, np.generic)):
+        return finite_or_none(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def to_json(value) -> str:
+    """Indented JSON text of ``value``, ending in a newline; NaN and infinities are written as null
+    (bare NaN is not JSON), and an object JSON does not know (a path) as its ``str``."""
+    return json.dumps(finite_or_none(value), indent=2, allow_nan=False, default=str) + "\n"
 
 
 def format_report(result: dict) -> str:
@@ -187,8 +211,8 @@ def plot_running_errors(series: dict, path, *, title: str = "", window: int = 10
     for label, errors in series.items():
         errors = np.asarray(errors, dtype=np.float64)
         errors = errors[np.isfinite(errors)]
-        ax.plot(running_mean(errors, window), label=f"{label} (mean {errors.mean():.2f} cm$^2$)",
-                color=(colours or {}).get(label))
+        mean = f" (mean {errors.mean():.2f} cm$^2$)" if errors.size else " (no scored prediction)"
+        ax.plot(running_mean(errors, window), label=f"{label}{mean}", color=(colours or {}).get(label))
     ax.set_xlabel("scored prediction (the stream in order)")
     ax.set_ylabel(f"running MSE (cm$^2$, {window} predictions)")
     ax.set_yscale("log")

@@ -11,11 +11,11 @@ DESCRIPTION = (
     "model's task (same graph hash)."
 )
 EXAMPLES = [
-    "aog evaluate card.pt --demos demos/card_test",
-    "aog evaluate card.pt --demos demos/card_test --json card_test.json",
-    "aog evaluate card.pt --demos demos/card_test --plots eval/ --quiet",
-    "aog evaluate card.pt --demos demos/lefty --adapt nrls --steps 1,2,5 --block neuron --json adapt.json",
-    "aog evaluate card.pt --demos demos/lefty --adapt rls,sgd,adam,nrls --steps 5",
+    "aog evaluate card.pt --demos data/card_test",
+    "aog evaluate card.pt --demos data/card_test --json card_test.json",
+    "aog evaluate card.pt --demos data/card_test --plots eval/ --quiet",
+    "aog evaluate card.pt --demos data/lefty --adapt nrls --steps 1,2,5 --block neuron --json adapt.json",
+    "aog evaluate card.pt --demos data/lefty --adapt rls,sgd,adam,nrls --steps 5",
 ]
 
 
@@ -26,20 +26,22 @@ def add_arguments(parser) -> None:
     parser.add_argument("--plots", metavar="DIR", help="folder for the confusion matrix and path plots "
                         "(default: the model's folder)")
     parser.add_argument("--min-history", dest="min_history", type=int,
-                        help="real frames a window needs (default: the model's)")
+                        help="real frames a window needs, 1 to the model's history length (default: the model's)")
     parser.add_argument("--quiet", action="store_true", help="print nothing but the results")
     group = parser.add_argument_group("online adaptation (streams the episodes in order: predict, score, update)")
     group.add_argument("--adapt", metavar="METHODS", help="comma list of nrls, rls, sgd, adam, none: one row per "
-                       "method and k, each beside no adaptation on the same stream")
+                       "method and k, each beside no adaptation on the same stream (the options below apply only "
+                       "with it)")
     group.add_argument("--steps", type=_steps, default="5", metavar="K,K",
-                       help="k-step adaptation, e.g. 1,2,5 (default 5)")
-    group.add_argument("--params", metavar="PATTERN", help="weights adapted by nrls/sgd/adam (default encoder.weight_hh)")
-    group.add_argument("--block", default="neuron", choices=("dense", "tensor", "neuron", "unit", "gate"),
+                       help="k-step adaptation, e.g. 1,2,5, each at most the model's horizon (default 5)")
+    group.add_argument("--params", metavar="PATTERN", help="weights adapted by nrls, sgd and adam (default "
+                       "encoder.weight_hh; rls adapts the last linear layer)")
+    group.add_argument("--block", choices=("dense", "tensor", "neuron", "unit", "gate"),
                        help="NRLS-PAA covariance blocks (default neuron, real time; dense is exact)")
     group.add_argument("--variance-bound", type=_variance_bound, default=1.0, metavar="B",
                        help="NRLS-PAA: bound on P's mean variance as a multiple of p0 (default 1; 'none' is the "
                        "paper's algorithm, whose P winds up on long streams)")
-    group.add_argument("--intention", default="adapted", choices=("adapted", "trained"),
+    group.add_argument("--intention", choices=("adapted", "trained"),
                        help="intention accuracy from the adapted weights (default, as in the paper's Table 2) or "
                        "from the trained ones (what aog progress uses)")
 
@@ -80,24 +82,67 @@ def plot_names(args, model_path, demos_path):
     return folder / f"{stem}.confusion.png", folder / f"{stem}.paths.png"
 
 
-def run(args) -> int:
-    import json
-    import sys
+def _load(args):
+    """The model's graph and the model, and the dataset, checked: episodes there, labels of the graph."""
+    from pathlib import Path
+
+    import numpy as np
 
     import taskgraph as tg
     from envs.dataset import load_dataset
-    from predictor.evaluate import evaluate_model, format_report, plot_confusion, plot_paths, public_result
+    from predictor.errors import ConfigError, DataError, ModelFileError
     from predictor.io import load_model, read_header
-    from taskgraph.atomic import write_text
 
-    if args.adapt:
-        return run_adaptation(args)
+    if Path(args.model).is_dir():
+        raise ModelFileError(f"{args.model}: error: is a folder, not a model file (give the file 'aog train' wrote)")
     header = read_header(args.model)
     graph = tg.parse(header["graph_text"], f"{args.model}#graph")
     model, header = load_model(args.model, graph)
+    n = int(model.config.n_history)
+    if args.min_history is not None and not 1 <= args.min_history <= n:
+        raise ConfigError(f"aog evaluate: error: --min-history must be in 1..{n} (the model's history length); "
+                          f"got {args.min_history}")
     dataset = load_dataset(args.demos, graph)
-    result = evaluate_model(model, dataset.episodes, graph, min_history=args.min_history, keep_predictions=True)
+    if not dataset.episodes:
+        raise DataError(f"{args.demos}: error: no episodes to evaluate on (record some with 'aog record')")
+    labels = set(graph.labels.values())
+    for entry, episode in zip(dataset.entries, dataset.episodes):
+        unknown = sorted(set(np.unique(episode.labels).tolist()) - labels)
+        if unknown:
+            raise DataError(f"{Path(args.demos) / entry['file']}: error: label(s) {unknown} are not actions of task "
+                            f"{graph.name!r} (labels {sorted(labels)}); was the data recorded for another task?")
+    return graph, model, dataset
+
+
+def _check_outputs(args, *plots) -> None:
+    """Refuse a bad output path before any work (else it fails after the whole evaluation)."""
+    from taskgraph.atomic import check_output
+
+    for path in (*plots, None if args.json == "-" else args.json):
+        if path:
+            check_output(path)
+
+
+def run(args) -> int:
+    import sys
+
+    from predictor.errors import DataError
+    from predictor.evaluate import evaluate_model, format_report, plot_confusion, plot_paths, public_result, to_json
+    from taskgraph.atomic import write_text
+
+    if args.adapt is not None:
+        return run_adaptation(args)
+    ignored = [f"--{name}" for name in ("params", "block", "intention") if getattr(args, name) is not None]
+    if ignored:
+        print(f"aog evaluate: warning: {', '.join(ignored)} appl{'ies' if len(ignored) == 1 else 'y'} only with "
+              "--adapt; ignored", file=sys.stderr)
     confusion_png, paths_png = plot_names(args, args.model, args.demos)
+    _check_outputs(args, confusion_png, paths_png)
+    graph, model, dataset = _load(args)
+    try:
+        result = evaluate_model(model, dataset.episodes, graph, min_history=args.min_history, keep_predictions=True)
+    except DataError as exc:  # e.g. episodes too short for a window
+        raise DataError(f"{args.demos}: error: {exc}") from exc
     written = []
     if result["accuracy"] is not None:
         plot_confusion(result, confusion_png, title=f"{graph.name} on {args.demos}: accuracy {result['accuracy']:.3f}")
@@ -107,23 +152,34 @@ def run(args) -> int:
     public = public_result(result)
     public.update(model=str(args.model), demos=str(args.demos), task=graph.name, plots=written)
     if args.json == "-":
-        print(json.dumps(public, indent=2))
-        return 0
-    print(format_report(result))
-    if args.json:
-        write_text(args.json, json.dumps(public, indent=2) + "\n")
+        print(to_json(public), end="")
+    else:
+        print(format_report(result))
+        if args.json:
+            write_text(args.json, to_json(public))
+            written.append(args.json)
     if not args.quiet:
-        print(f"wrote {', '.join(written + ([args.json] if args.json else []))}", file=sys.stderr)
+        print(f"wrote {', '.join(written)}", file=sys.stderr)
     return 0
 
 
 def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", params=None, progress=False,
-                    intention="adapted", variance_bound=1.0):
-    """One row per (method, k) on the same stream, each with its change against no adaptation."""
-    from predictor.adapt.stream import run_stream
+                    intention="adapted", variance_bound=1.0, min_history=None):
+    """One row per (method, k) on the same stream, each with its change against no adaptation.
 
-    baseline = run_stream(model, episodes, graph, "none", k=1)
-    rows = [dict(baseline.summary(), method="none", k=None, block=None)]
+    A figure that is undefined (a mean over no samples) is None. Raises :class:`DataError` when the
+    episodes give no window to score.
+    """
+    from predictor.adapt.stream import run_stream
+    from predictor.errors import DataError
+    from predictor.evaluate import finite_or_none
+
+    baseline = run_stream(model, episodes, graph, "none", k=1, min_history=min_history)
+    if not baseline.samples:
+        cfg = model.config
+        raise DataError(f"the episodes give no windows: each needs at least "
+                        f"{(cfg.min_history if min_history is None else min_history) + cfg.horizon} frames")
+    rows = [finite_or_none(dict(baseline.summary(), method="none", k=None, block=None))]
     streams = {"none": baseline}
     for method in methods:
         if method == "none":
@@ -135,55 +191,77 @@ def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", p
                 options["variance_bound"] = variance_bound
             if params and method in ("nrls", "sgd", "adam"):
                 options["params"] = params
-            result = run_stream(model, episodes, graph, method, k=k, progress=progress, **options)
-            rows.append(dict(result.summary(baseline), method=method, k=k, block=options.get("block")))
+            result = run_stream(model, episodes, graph, method, k=k, progress=progress, min_history=min_history,
+                                **options)
+            rows.append(finite_or_none(dict(result.summary(baseline), method=method, k=k, block=options.get("block"))))
             streams[f"{method} k={k}"] = result
     return rows, streams
 
 
 def run_adaptation(args) -> int:
-    import json
+    import sys
     from pathlib import Path
 
-    import taskgraph as tg
-    from envs.dataset import load_dataset
+    from predictor.adapt import AdaptorError, select_parameters
     from predictor.adapt.base import ADAPTORS
-    from predictor.evaluate import plot_running_errors
-    from predictor.io import load_model, read_header
+    from predictor.errors import ConfigError, DataError
+    from predictor.evaluate import plot_running_errors, to_json
     from taskgraph.atomic import write_text
 
     methods = [m.strip() for m in args.adapt.split(",") if m.strip()]
     bad = [m for m in methods if m not in ADAPTORS]
     if bad or not methods:
-        raise tg.TaskGraphError(f"aog evaluate: error: --adapt takes a comma list of {', '.join(ADAPTORS)}; "
-                                f"got {args.adapt!r}")
-    header = read_header(args.model)
-    graph = tg.parse(header["graph_text"], f"{args.model}#graph")
-    model, header = load_model(args.model, graph)
-    dataset = load_dataset(args.demos, graph)
-    rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, args.steps, block=args.block,
-                                    params=args.params, progress=not args.quiet, intention=args.intention,
-                                    variance_bound=args.variance_bound)
-    print(format_rows(rows))
+        raise ConfigError(f"aog evaluate: error: --adapt takes a comma list of {', '.join(ADAPTORS)}; "
+                          f"got {args.adapt!r}")
+    if args.params is not None and not {"nrls", "sgd", "adam"} & set(methods):
+        raise ConfigError(f"aog evaluate: error: --params applies to nrls, sgd and adam (rls adapts the last "
+                          f"linear layer); got --adapt {args.adapt}")
     folder = Path(args.plots) if args.plots else Path(args.model).parent
     plot = folder / f"{Path(args.model).stem}-{Path(args.demos).resolve().name}.adapt.png"
+    _check_outputs(args, plot)
+    graph, model, dataset = _load(args)
+    horizon = int(model.config.horizon)
+    if set(methods) - {"none"} and max(args.steps) > horizon:
+        raise ConfigError(f"aog evaluate: error: --steps takes integers in 1..{horizon} (the model's horizon); "
+                          f"got {','.join(map(str, args.steps))}")
+    if args.params is not None:
+        try:
+            select_parameters(model, args.params)
+        except AdaptorError as exc:
+            raise ConfigError(f"aog evaluate: error: --params: {exc}") from exc
+    try:
+        rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, args.steps,
+                                        block=args.block or "neuron", params=args.params, progress=not args.quiet,
+                                        intention=args.intention or "adapted", variance_bound=args.variance_bound,
+                                        min_history=args.min_history)
+    except DataError as exc:
+        raise DataError(f"{args.demos}: error: {exc}") from exc
     plot_running_errors({name: result.sq_error_cm2 for name, result in streams.items()}, plot,
                         title=f"{graph.name} on {args.demos}", colours={"none": "black"})
-    if args.json:
-        write_text(args.json, json.dumps({"model": str(args.model), "demos": str(args.demos), "rows": rows,
-                                          "plot": str(plot)}, indent=2, default=float) + "\n")
+    public = {"model": str(args.model), "demos": str(args.demos), "rows": rows, "plot": str(plot)}
+    written = [str(plot)]
+    if args.json == "-":
+        print(to_json(public), end="")
+    else:
+        print(format_rows(rows))
+        if args.json:
+            write_text(args.json, to_json(public))
+            written.append(args.json)
     if not args.quiet:
-        print(f"wrote {plot}" + (f", {args.json}" if args.json else ""))
+        print(f"wrote {', '.join(written)}", file=sys.stderr)
     return 0
 
 
 def format_rows(rows) -> str:
+    def number(value, spec):
+        return "-" if value is None else format(value, spec)
+
     head = (f"{'method':<8}{'k':>3} {'block':<7}{'accuracy':>9}{'MSE cm^2':>10}{'vs none':>9}{'skipped':>8}"
             f"{'ms/sample':>10}")
     out = [head, "-" * len(head)]
     for r in rows:
         change = "-" if r.get("mse_change") is None else f"{100 * r['mse_change']:+.1f}%"
-        accuracy = "-" if r.get("accuracy") is None else f"{r['accuracy']:.3f}"
-        out.append(f"{r['method']:<8}{'-' if r['k'] is None else r['k']:>3} {r['block'] or '-':<7}{accuracy:>9}"
-                   f"{r['mse_cm2']:>10.3f}{change:>9}{r.get('skipped', 0):>8}{r.get('ms_per_sample', 0.0):>10.2f}")
+        out.append(f"{r['method']:<8}{'-' if r['k'] is None else r['k']:>3} {r['block'] or '-':<7}"
+                   f"{number(r.get('accuracy'), '.3f'):>9}{number(r.get('mse_cm2'), '.3f'):>10}{change:>9}"
+                   f"{r.get('skipped', 0):>8}{number(r.get('ms_per_sample'), '.2f'):>10}")
     return "\n".join(out)

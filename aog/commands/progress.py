@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -19,10 +18,10 @@ DESCRIPTION = (
     "timeline plot (true vs decoded action, progress vs truth, trajectory error with and without adaptation)."
 )
 EXAMPLES = [
-    "aog progress tasks/card_making.aog --model model.pt --synthetic lefty --live",
-    "aog progress tasks/card_making.aog --model model.pt --episodes demos/ --chain 20 --json progress.json",
-    "aog progress tasks/card_making.aog --model model.pt --synthetic brisk --off-graph --adapt none",
-    "aog progress tasks/card_making.aog --model model.pt --synthetic careful --decoder weight=0.1 --decoder floor=1e-3",
+    "aog progress tasks/card_making.aog --model card.pt --synthetic lefty --live",
+    "aog progress tasks/card_making.aog --model card.pt --episodes data/lefty --chain 20 --json progress.json",
+    "aog progress tasks/card_making.aog --model card.pt --synthetic brisk --off-graph --adapt none",
+    "aog progress tasks/card_making.aog --model card.pt --synthetic careful --decoder weight=0.1 --decoder floor=1e-3",
 ]
 
 #: GraphDecoder options that ``--decoder KEY=VALUE`` may set (phases is a whole number, the rest numbers).
@@ -42,15 +41,26 @@ def decoder_option(text: str) -> tuple[str, float | int]:
         raise argparse.ArgumentTypeError(f"{key} must be {kind}; got {value!r}") from None
 
 
+def playback_speed(text: str) -> float:
+    """--speed: a number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value >= 0:  # NaN too
+        raise argparse.ArgumentTypeError(f"expected a number >= 0 (0 = as fast as possible); got {text!r}")
+    return value
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("task", metavar="TASK.aog", help="the task file")
     parser.add_argument("--model", required=True, help="a model trained for this task (aog train)")
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--episodes", metavar="DIR",
-                        help="a dataset folder: task episodes as they are, action clips chained (each moved to "
+                        help="a dataset folder (never a subject): task episodes as they are, action clips chained (each moved to "
                         "start where the previous ended; a model of single clips that all start at rest, like "
                         "the public data, reads them poorly: train it with 'aog train --chain N')")
-    source.add_argument("--synthetic", metavar="SUBJECT", help="a synthetic subject (see aog record --help)")
+    source.add_argument("--synthetic", metavar="SUBJECT", help="a synthetic subject (see aog record --help; never a folder)")
     parser.add_argument("--chain", type=positive_int, default=10, metavar="N",
                         help="episodes to chain from action clips, or to synthesise (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the executions and clips (default 0)")
@@ -58,10 +68,12 @@ def add_arguments(parser) -> None:
                         help="insert one action the graph does not allow into each episode (measures recovery)")
     parser.add_argument("--adapt", default="nrls", choices=["nrls", "rls", "sgd", "adam", "none"],
                         help="online adaptation (default nrls)")
-    parser.add_argument("--steps", type=int, default=5, metavar="K", help="k-step adaptation (default 5)")
+    parser.add_argument("--steps", type=positive_int, default=5, metavar="K",
+                        help="k-step adaptation, at most the model's horizon (default 5; unused with --adapt none)")
     parser.add_argument("--block", default="neuron", choices=["dense", "tensor", "neuron", "unit", "gate"],
                         help="NRLS-PAA covariance blocks (default neuron: real time)")
-    parser.add_argument("--params", default=None, metavar="PATTERN", help="weights to adapt (default encoder W_hh)")
+    parser.add_argument("--params", default=None, metavar="PATTERN",
+                        help="weights adapted by nrls, sgd and adam (default encoder.weight_hh)")
     parser.add_argument("--intention", default="trained", choices=["trained", "adapted"],
                         help="intention from the trained weights (default; adaptation fits the trajectory only) "
                         "or from the adapted ones, as in the paper")
@@ -74,8 +86,10 @@ def add_arguments(parser) -> None:
                         "of them (0.37 -> 0.11 actions at best) but raised it for the fastest (0.13 -> 0.31); without "
                         "durations, or with actions much shorter than recorded, it loses actions from the done set")
     parser.add_argument("--live", action="store_true", help="a terminal view that updates as the stream plays")
-    parser.add_argument("--speed", type=float, default=1.0,
-                        help="with --live: playback speed, 1 = the recording's frame rate, 0 = as fast as possible")
+    parser.add_argument("--speed", type=playback_speed, default=None,
+                        help="with --live: playback speed, 1 = the recording's frame rate (the default on a terminal), "
+                        "0 = as fast as possible (the default when stdout is not a terminal: then only each "
+                        "episode's last frame is printed)")
     parser.add_argument("--json", metavar="OUT", help="write the figures as JSON")
     parser.add_argument("--plot", metavar="OUT.png", help="timeline plot (default: progress_timeline.png beside --json, "
                         "else in the current folder)")
@@ -84,53 +98,80 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    import numpy as np
     import torch
 
     import taskgraph as tg
     from envs.chain import task_episodes
+    from envs.synthetic import SUBJECTS
+    from predictor.adapt import AdaptorError, select_parameters
+    from predictor.errors import ConfigError, ModelFileError
+    from predictor.evaluate import to_json
     from predictor.io import load_model
     from predictor.online import OnlinePipeline
     from predictor.whole_task import whole_task_metrics
-    from taskgraph.atomic import write_text
+    from taskgraph.atomic import check_output, write_text
 
+    adapting = args.adapt != "none"
+    if args.params is not None and args.adapt not in ("nrls", "sgd", "adam"):
+        raise ConfigError(f"aog progress: error: --params applies to nrls, sgd and adam (rls adapts the last "
+                          f"linear layer); got --adapt {args.adapt}")
+    if args.synthetic is not None and args.synthetic not in SUBJECTS:
+        raise ConfigError(f"aog progress: error: --synthetic: unknown subject {args.synthetic!r}; choose one of "
+                          f"{', '.join(SUBJECTS)} (a dataset folder goes with --episodes)")
+    plot = args.plot or str(Path(args.json).with_name("progress_timeline.png") if args.json else "progress_timeline.png")
+    for out in (plot, args.json):  # before any work: a bad output path would fail only after the stream
+        if out:
+            check_output(out)
     torch.set_num_threads(1)  # a per-frame update is a chain of tiny ops: one thread is fastest
     graph = tg.load(args.task)
+    if Path(args.model).is_dir():
+        raise ModelFileError(f"{args.model}: error: is a folder, not a model file (give the file 'aog train' wrote)")
     model, header = load_model(args.model, graph)
-    episodes = task_episodes(graph, args.episodes or args.synthetic, count=args.chain, seed=args.seed,
-                             off_graph=args.off_graph)
+    horizon = int(model.config.horizon)
+    if adapting and args.steps > horizon:
+        raise ConfigError(f"aog progress: error: --steps must be at most {horizon} (the model's horizon); "
+                          f"got {args.steps}")
+    if args.params is not None:
+        try:
+            select_parameters(model, args.params)
+        except AdaptorError as exc:
+            raise ConfigError(f"aog progress: error: --params: {exc}") from exc
+    source = args.episodes if args.episodes is not None else args.synthetic
+    episodes = task_episodes(graph, source, count=args.chain, seed=args.seed, off_graph=args.off_graph,
+                             dataset=args.episodes is not None)
     decoder_options = {"duration": header["action_frames"]} if header.get("action_frames") else {}
     decoder_options.update(dict(args.decoder))
     adapt_options = {}
     if args.adapt == "nrls":
         adapt_options["block"] = args.block
-    if args.params and args.adapt != "none":
+    if args.params is not None:
         adapt_options["params"] = args.params
+    speed = args.speed if args.speed is not None else (1.0 if sys.stdout.isatty() else 0.0)
 
     def stream(adapt, live):
-        pipe = OnlinePipeline(model, graph, adapt=adapt, k=args.steps, adapt_options=adapt_options if adapt != "none"
-                              else {}, decoder_options=decoder_options, intention=args.intention)
+        pipe = OnlinePipeline(model, graph, adapt=adapt, k=args.steps if adapt != "none" else 1,
+                              adapt_options=adapt_options if adapt != "none" else {},
+                              decoder_options=decoder_options, intention=args.intention)
         if live:
-            return _live(pipe, episodes, graph, args.speed)
+            return _live(pipe, episodes, graph, speed)
         return [pipe.run_episode(ep) for ep in _bar(episodes, f"adapt={adapt}")]
 
     traces = stream(args.adapt, args.live)
     result = whole_task_metrics(traces, graph)
-    result.update({"task": graph.name, "model": str(args.model), "source": args.episodes or args.synthetic,
-                   "adapt": args.adapt, "steps": args.steps, "block": args.block if args.adapt == "nrls" else None,
+    result.update({"task": graph.name, "model": str(args.model), "source": source,
+                   "adapt": args.adapt, "steps": args.steps if adapting else None,
+                   "block": args.block if args.adapt == "nrls" else None,
                    "intention_from": args.intention, "decoder": dict(args.decoder)})
     baseline = None
-    if args.adapt != "none" and not args.no_baseline:
+    if adapting and not args.no_baseline:
         baseline = stream("none", False)
         base = whole_task_metrics(baseline, graph)
         result["without_adaptation"] = {k: base[k] for k in ("intention_accuracy", "mse_cm2", "progress_mae_actions")}
     print(_report(result))
-    plot = args.plot or str(Path(args.json).with_name("progress_timeline.png") if args.json else "progress_timeline.png")
     plot_timeline(traces[0], baseline[0] if baseline else None, graph, plot, title=f"{graph.name}: {result['source']}")
     print(f"wrote {plot}")
     if args.json:
-        write_text(args.json, json.dumps(result, indent=2, default=lambda x: x.tolist() if isinstance(x, np.ndarray)
-                                         else str(x)) + "\n")
+        write_text(args.json, to_json(result))
         print(f"wrote {args.json}")
     return 0
 
@@ -171,9 +212,14 @@ def _report(r: dict) -> str:
 
 
 def _live(pipe, episodes, graph, speed):
-    """Stream with a rich terminal view: actions raw/decoded/true, progress, subtasks, recent error."""
+    """Stream with a rich terminal view: actions raw/decoded/true, progress, subtasks, recent error.
+
+    When stdout is not a terminal nothing is redrawn: each episode's last frame is printed once.
+    """
+    import contextlib
+
     import numpy as np
-    from rich.console import Group
+    from rich.console import Console, Group
     from rich.live import Live
     from rich.progress_bar import ProgressBar
     from rich.table import Table
@@ -201,17 +247,26 @@ def _live(pipe, episodes, graph, speed):
         return Group(table, Text(f"progress {100 * out.progress:5.1f}%"),
                      ProgressBar(total=1.0, completed=out.progress, width=50))
 
-    with Live(refresh_per_second=10, transient=False) as live:
+    console = Console()
+    # a pipe or a file gets no redraws (Live would glue its last frame to the next line)
+    live = Live(console=console, refresh_per_second=10, transient=False) if console.is_terminal else None
+    with live if live is not None else contextlib.nullcontext():
         for ep_i, ep in enumerate(episodes):
-            def on_frame(out, t, ep_i=ep_i, ep=ep):
+            last = []
+
+            def on_frame(out, t, ep_i=ep_i, ep=ep, last=last):
                 if out.error_cm2 is not None:
                     errors.append(out.error_cm2)
-                if t % 2 == 0 or t == ep.frames - 1:
+                if live is not None and (t % 2 == 0 or t == ep.frames - 1):
                     live.update(view(ep_i, t, out, ep))
+                last[:] = [out]
                 if frame_time:
                     time.sleep(frame_time)
 
             traces.append(pipe.run_episode(ep, on_frame=on_frame))
+            if live is None and last:
+                console.print(view(ep_i, ep.frames - 1, last[0], ep))
+                console.line()  # the bar ends without a newline (on a terminal, Live adds it)
     return traces
 
 

@@ -65,7 +65,7 @@ def test_progress_json_keys_and_bad_input(tmp_path, capsys):
     assert (tmp_path / "progress_timeline.png").stat().st_size > 1000
     code = main(["progress", str(CARD_TASK), "--model", str(tmp_path / "m.pt"), "--synthetic", "nobody"])
     err = capsys.readouterr().err
-    assert code == 2 and "'nobody' is neither a dataset folder nor a synthetic subject" in err
+    assert code == 2 and "aog progress: error: --synthetic: unknown subject 'nobody'; choose one of" in err
 
 
 @pytest.mark.parametrize("option, message", [

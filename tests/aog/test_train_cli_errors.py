@@ -216,7 +216,7 @@ def _examples(command: str) -> list[list[str]]:
     return [shlex.split(line.split(" > ")[0])[1:] for line in module.EXAMPLES]
 
 
-@pytest.mark.parametrize("command", ["train", "demo", "bench", "reproduce"])
+@pytest.mark.parametrize("command", ["record", "train", "evaluate", "progress", "demo", "bench", "reproduce"])
 def test_help_examples_parse(command):
     from aog.cli import _parser
 
@@ -228,14 +228,22 @@ def _option(argv: list[str], name: str) -> str:
     return argv[argv.index(name) + 1]
 
 
-def test_help_examples_chain_record_train_evaluate():
-    record, train, evaluate = _examples("record")[0], _examples("train")[0], _examples("evaluate")[0]
-    assert _option(train, "--demos") == _option(record, "--out")
-    assert train[1] == record[1] == "tasks/card_making.aog"
-    assert evaluate[1] == _option(train, "--out")
-    kinect = _option(_examples("record")[1], "--from-kinect")
-    assert _option(_examples("demo")[2], "--data") == kinect
-    assert all(_option(argv, "--data") == kinect for argv in _examples("reproduce"))
+def _options(command: str, name: str) -> set[str]:
+    return {_option(argv, name) for argv in _examples(command) if name in argv}
+
+
+def test_help_examples_chain_record_train_evaluate_progress():
+    """Every dataset an example reads, a record example writes; every model, a train example."""
+    recorded = _options("record", "--out")
+    read = _options("train", "--demos") | _options("train", "--valid") | _options("evaluate", "--demos")
+    read |= _options("progress", "--episodes")
+    assert read and read <= recorded, read - recorded
+    trained = _options("train", "--out")
+    models = {argv[1] for argv in _examples("evaluate")} | _options("progress", "--model")
+    assert models and models <= trained, models - trained
+    assert {argv[1] for argv in _examples("train")} == {"tasks/card_making.aog"}
+    kinect = _options("record", "--from-kinect")
+    assert len(kinect) == 1 and _options("demo", "--data") | _options("reproduce", "--data") == kinect
 
 
 def test_train_chain_help_and_behaviour_agree(tmp_path, demos, capsys):
