@@ -90,6 +90,8 @@ def save_model(path, model, header: dict) -> None:
 def _read(path: Path) -> tuple[dict, dict]:
     import torch
 
+    if path.is_dir():
+        raise ModelFileError(f"{path}: error: is a folder, not a model file (give the file 'aog train' wrote)")
     if not path.is_file():
         raise ModelFileError(f"{path}: error: no such model file (train one with 'aog train')")
     with open(path, "rb") as fh:

@@ -90,11 +90,9 @@ def _load(args):
 
     import taskgraph as tg
     from envs.dataset import load_dataset
-    from predictor.errors import ConfigError, DataError, ModelFileError
+    from predictor.errors import ConfigError, DataError
     from predictor.io import load_model, read_header
 
-    if Path(args.model).is_dir():
-        raise ModelFileError(f"{args.model}: error: is a folder, not a model file (give the file 'aog train' wrote)")
     header = read_header(args.model)
     graph = tg.parse(header["graph_text"], f"{args.model}#graph")
     model, header = load_model(args.model, graph)

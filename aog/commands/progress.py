@@ -90,7 +90,8 @@ def add_arguments(parser) -> None:
                         help="with --live: playback speed, 1 = the recording's frame rate (the default on a terminal), "
                         "0 = as fast as possible (the default when stdout is not a terminal: then only each "
                         "episode's last frame is printed)")
-    parser.add_argument("--json", metavar="OUT", help="write the figures as JSON")
+    parser.add_argument("--json", metavar="OUT", help="write the figures as JSON ('-': stdout, the report then "
+                        "going to stderr)")
     parser.add_argument("--plot", metavar="OUT.png", help="timeline plot (default: progress_timeline.png beside --json, "
                         "else in the current folder)")
     parser.add_argument("--no-baseline", action="store_true",
@@ -104,7 +105,7 @@ def run(args) -> int:
     from envs.chain import task_episodes
     from envs.synthetic import SUBJECTS
     from predictor.adapt import AdaptorError, select_parameters
-    from predictor.errors import ConfigError, ModelFileError
+    from predictor.errors import ConfigError
     from predictor.evaluate import to_json
     from predictor.io import load_model
     from predictor.online import OnlinePipeline
@@ -119,13 +120,11 @@ def run(args) -> int:
         raise ConfigError(f"aog progress: error: --synthetic: unknown subject {args.synthetic!r}; choose one of "
                           f"{', '.join(SUBJECTS)} (a dataset folder goes with --episodes)")
     plot = args.plot or str(Path(args.json).with_name("progress_timeline.png") if args.json else "progress_timeline.png")
-    for out in (plot, args.json):  # before any work: a bad output path would fail only after the stream
+    for out in (plot, None if args.json == "-" else args.json):  # before any work, not after the stream
         if out:
             check_output(out)
     torch.set_num_threads(1)  # a per-frame update is a chain of tiny ops: one thread is fastest
     graph = tg.load(args.task)
-    if Path(args.model).is_dir():
-        raise ModelFileError(f"{args.model}: error: is a folder, not a model file (give the file 'aog train' wrote)")
     model, header = load_model(args.model, graph)
     horizon = int(model.config.horizon)
     if adapting and args.steps > horizon:
@@ -167,10 +166,13 @@ def run(args) -> int:
         baseline = stream("none", False)
         base = whole_task_metrics(baseline, graph)
         result["without_adaptation"] = {k: base[k] for k in ("intention_accuracy", "mse_cm2", "progress_mae_actions")}
-    print(_report(result))
+    report = sys.stderr if args.json == "-" else sys.stdout  # stdout then holds the JSON alone
+    print(_report(result), file=report)
     plot_timeline(traces[0], baseline[0] if baseline else None, graph, plot, title=f"{graph.name}: {result['source']}")
-    print(f"wrote {plot}")
-    if args.json:
+    print(f"wrote {plot}", file=report)
+    if args.json == "-":
+        sys.stdout.write(to_json(result))
+    elif args.json:
         write_text(args.json, to_json(result))
         print(f"wrote {args.json}")
     return 0

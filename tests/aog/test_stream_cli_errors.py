@@ -141,6 +141,15 @@ def test_evaluate_adapt_json_dash_is_stdout(files, tmp_path, monkeypatch, capsys
     assert not (tmp_path / "-").exists() and "wrote" in err
 
 
+def test_progress_json_dash_is_stdout(files, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run(capsys, *progress(files, "--episodes", files["demos"], "--adapt", "none", "--json", "-"))
+    assert code == 0, err
+    result = strict_json(out)  # stdout holds the JSON and nothing else
+    assert set(result["intention_accuracy"]) == {"raw", "masked", "filtered"}
+    assert not (tmp_path / "-").exists() and "1 episodes, 80 frames" in err and "wrote progress_timeline.png" in err
+
+
 def test_json_writes_undefined_figures_as_null():
     from predictor.evaluate import to_json
 

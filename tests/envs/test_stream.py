@@ -245,7 +245,7 @@ def test_replay_refuses_a_dataset_lacking_an_action(tmp_path, card_graph):
     clip = Episode(positions=np.zeros((5, 3)), labels=np.zeros(5), valid=np.ones(5, bool),
                    timestamps=np.arange(5) / 20.0, kind="action")
     path = _dataset(tmp_path, card_graph, [clip])
-    with pytest.raises(StreamError, match=r"demos: the dataset has no usable clip .* of action\(s\) take_red_sharpie, "):
+    with pytest.raises(StreamError, match=r"demos: error: the dataset has no usable clip .* of action\(s\) take_red_sharpie, "):
         TaskStreamEnv(card_graph, source=path)
 
 
