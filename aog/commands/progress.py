@@ -190,7 +190,7 @@ def _report(r: dict) -> str:
     acc, q = r["intention_accuracy"], r["intention_accuracy_first_quarter"]
     lat = r["switch_latency_by_output"]
     lines = [
-        f"{r['episodes']} episodes, {r['frames']} frames, adaptation {r['adapt']}"
+        f"{r['episodes']} episode{'' if r['episodes'] == 1 else 's'}, {r['frames']} frames, adaptation {r['adapt']}"
         + (f" (k={r['steps']}, {r['block']} blocks)" if r["adapt"] == "nrls" else ""),
         f"{'intention':<12}{'accuracy':>10}{'1st quarter':>13}{'switch latency':>16}",
     ]

@@ -147,7 +147,7 @@ def test_progress_json_dash_is_stdout(files, tmp_path, monkeypatch, capsys):
     assert code == 0, err
     result = strict_json(out)  # stdout holds the JSON and nothing else
     assert set(result["intention_accuracy"]) == {"raw", "masked", "filtered"}
-    assert not (tmp_path / "-").exists() and "1 episodes, 80 frames" in err and "wrote progress_timeline.png" in err
+    assert not (tmp_path / "-").exists() and "1 episode, 80 frames" in err and "wrote progress_timeline.png" in err
 
 
 def test_json_writes_undefined_figures_as_null():
@@ -256,7 +256,7 @@ def test_progress_live_into_a_pipe_prints_clean_lines_without_waiting(files, tmp
     lines = out.splitlines()
     assert lines[0].startswith("episode       1/1  frame 80/80")  # only the last frame, once
     assert out.count("frame ") == 1
-    assert "1 episodes, 80 frames, adaptation none" in lines  # the report starts on its own line
+    assert "1 episode, 80 frames, adaptation none" in lines  # the report starts on its own line
     assert sleeps == []  # stdout is not a terminal: no frame rate unless --speed is given
     code, _, err = run(capsys, *args, "--speed", "2")
     assert code == 0, err
