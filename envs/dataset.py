@@ -12,6 +12,7 @@ full specification.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import math
@@ -329,7 +330,8 @@ class DatasetWriter:
             self._write_manifest()
             self._exists = True
         name = f"{EPISODES_DIR}/{self._next:06d}.npz"
-        write_bytes(self.path / name, _episode_bytes(episode))
+        data = _episode_bytes(episode)
+        write_bytes(self.path / name, data)
         entry = {
             "file": name,
             "subject": str(episode.subject),
@@ -337,6 +339,7 @@ class DatasetWriter:
             "kind": episode.kind,
             "frames": episode.frames,
             "source": str(episode.source),
+            "sha256": hashlib.sha256(data).hexdigest(),
         }
         if episode.meta:
             entry["meta"] = json.loads(json.dumps(episode.meta, default=_jsonable))
@@ -346,6 +349,11 @@ class DatasetWriter:
         self._write_manifest()  # the manifest last: the episode exists once it is listed
         self.appended += 1
         return entry
+
+    def holds(self, episode: Episode) -> bool:
+        """Whether the dataset already lists an episode file with exactly these bytes (by ``sha256``)."""
+        digest = hashlib.sha256(_episode_bytes(episode)).hexdigest()
+        return any(e.get("sha256") == digest for e in self.entries)
 
     def close(self) -> None:
         """Make sure the dataset exists (an empty one if nothing was appended)."""

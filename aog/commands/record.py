@@ -178,6 +178,11 @@ def run(args) -> int:
     if refused and args.strict:
         print(f"refused {refused} of {len(episodes)} episodes; --strict: nothing recorded into {args.out}")
         return 1
+    repeats = sum(writer.holds(e) for e in accepted)
+    if repeats:
+        print(f"aog record: warning: {repeats} of the {len(accepted)} episodes are byte for byte ones that {args.out} "
+              "already holds (recorded twice? a synthetic recording with the same --seed repeats itself); "
+              "recording them anyway", file=sys.stderr)
     if accepted:
         bar = tqdm(total=len(accepted), unit="episode", desc="recording", file=sys.stderr,
                    disable=args.quiet or not sys.stderr.isatty())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import random
 import re
 from pathlib import Path
@@ -108,7 +109,8 @@ def test_manifest_holds_every_key(tmp_path, card_graph):
         "frame": "table",
         "joints": ["right_wrist"],
         "episodes": [{"file": "episodes/000000.npz", "subject": "tester", "session": "0", "kind": "action",
-                      "frames": 6, "source": "here"}],
+                      "frames": 6, "source": "here", "sha256": hashlib.sha256(
+                          (tmp_path / "ds" / "episodes" / "000000.npz").read_bytes()).hexdigest()}],
     }
     with np.load(tmp_path / "ds" / "episodes" / "000000.npz", allow_pickle=False) as archive:
         assert sorted(archive.files) == sorted(ARRAYS)

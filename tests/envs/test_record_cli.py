@@ -370,3 +370,15 @@ def test_record_kinect_notes_the_frames_it_marks_invalid(tmp_path, capsys):
                            "action": [0, 0, 0], "id": ["a", "b", "c"]}}, path)
     assert main(["record", TASK, "--from-kinect", str(path), "--out", str(tmp_path / "ds"), "-q"]) == 0
     assert "note: 4 of 23 frames, in 2 episodes, hold no finite position and are marked invalid" in capsys.readouterr().err
+
+
+def test_recording_the_same_episodes_twice_warns(tmp_path, capsys):
+    out_dir = str(tmp_path / "ds")
+    argv = ["record", TASK, "--synthetic", "--subject", "steady", "--episodes", "2", "--seed", "3", "--out", out_dir]
+    assert main(argv) == 0
+    assert "byte for byte" not in capsys.readouterr().err
+    assert main(argv) == 0
+    assert "warning: 2 of the 2 episodes are byte for byte ones that" in capsys.readouterr().err
+    assert main([*argv[:-3], "4", "--out", out_dir]) == 0  # another seed: new episodes
+    assert "byte for byte" not in capsys.readouterr().err
+    assert len(load_dataset(out_dir)) == 6
