@@ -31,8 +31,11 @@ CM2_PER_M2 = 1e4
 class FrameOutput:
     """What the pipeline knows after one frame. Class indices are in ``graph.actions`` order.
 
-    ``trajectory`` is None until the history holds ``min_history`` valid frames; then ``raw``
-    is the classifier's distribution, otherwise uniform. ``error_cm2`` scores the prediction made
+    ``trajectory`` is None until the history holds ``min_history`` valid frames, and after a
+    frame without a position (``valid=False`` or a non-finite one) until the ``n_history`` frames
+    of the window and the one before them are all valid again (the windows the model was trained
+    on, and those :func:`~predictor.adapt.stream.run_stream` scores); when it is set, ``raw`` is
+    the classifier's distribution, otherwise uniform. ``error_cm2`` scores the prediction made
     ``horizon`` frames ago (None when there was none).
     """
 
@@ -119,6 +122,10 @@ class OnlinePipeline:
         from .adapt import Adaptor, make_adaptor
 
         cfg = model.config
+        if getattr(model, "num_actions", len(graph.actions)) != len(graph.actions):
+            raise DataError(f"the model predicts {model.num_actions} actions but task {graph.name!r} has "
+                            f"{len(graph.actions)}: load the model with the graph it was trained for "
+                            "(predictor.io.load_model checks it)")
         self.graph = graph
         self.n, self.horizon, self.min_history = int(cfg.n_history), int(cfg.horizon), int(cfg.min_history)
         if not isinstance(k, int) or not 1 <= k <= self.horizon:
@@ -163,6 +170,8 @@ class OnlinePipeline:
 
         first = max(0, j - self.n + 1)  # the buffer starts at the stream's start until it is full
         if not ok[first : j + 1].all() or j + 1 - first < self.min_history:
+            return None
+        if first > 0 and not ok[first - 1]:  # the first frame's velocity reads the one before (as run_stream)
             return None
         return history_window(local, j, self.n)
 

@@ -141,6 +141,7 @@ def run(args) -> int:
     from predictor.config import config_to_dict
     from predictor.errors import DataError
     from predictor.io import model_header, save_model
+    from predictor.online import action_frames
     from predictor.train import plot_training_curve, train_model
     from taskgraph.atomic import check_output, write_text
 
@@ -179,7 +180,9 @@ def run(args) -> int:
     plot_training_curve(result.history, curve, title=f"{graph.name}: {config.mode} model")
     write_text(config_file, "# resolved configuration of " + str(args.out) + "\n"
                + yaml.safe_dump(config_to_dict(config, train), sort_keys=False))
-    save_model(args.out, result.model, model_header(graph, result.model, train, training=training))
+    durations = action_frames(episodes, graph).tolist()  # the graph decoder's dwell times (aog progress)
+    save_model(args.out, result.model, model_header(graph, result.model, train, training=training,
+                                                    action_frames=durations))
     why = {"early": "stopped early", "time": "stopped at the time limit", "epochs": "all epochs"}[result.stopped]
     lines = [(f"wrote {args.out} ({len(result.history)} epochs, {why}; best epoch {result.best_epoch}; "
               f"{result.seconds:.1f} s{', compiled' if result.compiled else ''})")]

@@ -45,7 +45,7 @@ def trained(card_demos, tmp_path_factory):
     return out
 
 
-def test_train_writes_the_model_the_curve_and_the_config(trained):
+def test_train_writes_the_model_the_curve_and_the_config(trained, card_demos):
     import yaml
 
     from predictor.io import read_header
@@ -57,6 +57,15 @@ def test_train_writes_the_model_the_curve_and_the_config(trained):
     header = read_header(trained)
     assert header["task"] == "card_making" and header["training"]["epochs"] == 2
     assert len(header["training"]["history"]) == 2
+    # the decoder's dwell times, as aog demo stores them: mean frames per action segment of the demos
+    import taskgraph as tg
+    from envs.dataset import load_dataset
+    from predictor.online import action_frames
+
+    graph = tg.load(CARD_TASK)
+    expected = action_frames(load_dataset(card_demos / "train").episodes, graph)
+    np.testing.assert_allclose(header["action_frames"], expected, rtol=1e-12)
+    assert len(header["action_frames"]) == len(graph.actions)
 
 
 def test_train_flags_override_the_config_file(tmp_path, card_demos, capsys):

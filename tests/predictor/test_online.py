@@ -52,6 +52,29 @@ def test_pipeline_errors_equal_the_offline_stream(card_graph, tiny_model, episod
     np.testing.assert_allclose(online, offline.sq_error_cm2, rtol=1e-4)
 
 
+@pytest.mark.parametrize("method,options", [("none", {}), ("nrls", {"block": "neuron"})])
+def test_pipeline_errors_equal_the_offline_stream_across_lost_frames(card_graph, tiny_model, episode, method,
+                                                                      options):
+    """A lost frame blinds both for the same windows: the first real frame's velocity needs the one before."""
+    from predictor.adapt.stream import run_stream
+
+    ep = short(episode)
+    ep.valid[[40, 41, 77]] = False
+    offline = run_stream(tiny_model, [ep], card_graph, method, k=2, **options)
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt=method, k=2, adapt_options=options)
+    trace = pipe.run_episode(ep)
+    online = trace.error_cm2[np.isfinite(trace.error_cm2)]
+    assert len(online) == offline.samples < 120 - 3 * tiny_model.config.horizon
+    np.testing.assert_allclose(online, offline.sq_error_cm2, rtol=1e-4)
+    if method != "none":
+        assert pipe.adaptor.updates == offline.updates
+
+
+def test_a_model_of_another_task_is_refused(card_graph, small_graph, tiny_model):
+    with pytest.raises(DataError, match=r"the model predicts 12 actions but task '.*' has \d+"):
+        OnlinePipeline(tiny_model, small_graph, adapt="none")
+
+
 @pytest.mark.parametrize("method,options", [("nrls", {"block": "neuron"}), ("sgd", {"lr": 0.1})])
 def test_intention_from_the_trained_or_the_adapted_weights(card_graph, tiny_model, episode, method, options):
     ep = short(episode, 80)
