@@ -161,8 +161,15 @@ def _analysis(graph: AndOrGraph) -> _Analysis:
     return cached
 
 
+def _done_names(graph: AndOrGraph, done: Iterable[str]) -> set[str]:
+    """The done actions as names (names or integer labels accepted); a bare string is refused, not spelt out."""
+    if isinstance(done, (str, bytes)):
+        raise TaskGraphError(f"done must be a collection of actions, not the string {done!r}: write [{done!r}]")
+    return {graph.resolve(a) for a in done}
+
+
 def _done_mask(graph: AndOrGraph, done: Iterable[str]) -> int:
-    return _analysis(graph).mask(graph.resolve(a) for a in done)
+    return _analysis(graph).mask(_done_names(graph, done))
 
 
 def plans(graph: AndOrGraph) -> list[frozenset[str]]:
@@ -172,15 +179,21 @@ def plans(graph: AndOrGraph) -> list[frozenset[str]]:
 
 
 def is_satisfied(graph: AndOrGraph, node: str, done: Iterable[str]) -> bool:
-    """Whether an action, a subtask or the goal (``GOAL``) is satisfied once ``done`` are performed."""
+    """Whether an action (name or label), a subtask or the goal (``GOAL``) is satisfied once ``done`` are performed.
+
+    Raises :class:`UnknownActionError` for a name that is none of these.
+    """
     an = _analysis(graph)
     mask = _done_mask(graph, done)
-    if node in an.bit:
-        return bool(mask & an.bit[node])
+    if node != GOAL and node not in graph.subtasks:
+        node = graph.resolve(node)  # an action, or UnknownActionError
+        if node in an.bit:
+            return bool(mask & an.bit[node])
     return an.holds(graph.expression(node), mask)
 
 
 def is_complete(graph: AndOrGraph, done: Iterable[str]) -> bool:
+    """Whether the goal's expression holds once ``done`` (names or labels) are performed."""
     return _analysis(graph).complete(_done_mask(graph, done))
 
 
@@ -190,6 +203,7 @@ def progress(graph: AndOrGraph, done: Iterable[str]) -> float:
 
 
 def satisfied_subtasks(graph: AndOrGraph, done: Iterable[str]) -> list[str]:
+    """The subtasks whose expression holds once ``done`` (names or labels) are performed, in declaration order."""
     mask = _done_mask(graph, done)
     an = _analysis(graph)
     return [s for s in graph.subtasks if an.holds(graph.expression(s), mask)]
@@ -209,7 +223,8 @@ def explain_not_allowed(graph: AndOrGraph, action: str, done: Iterable[str], las
     """Why ``action`` may not come next (``None`` when it may): the missing precondition, and so on."""
     an = _analysis(graph)
     action = graph.resolve(action)
-    done = set(done)
+    done = _done_names(graph, done)
+    last = None if last is None else graph.resolve(last)
     mask = _done_mask(graph, done)
     if action in allowed_next(graph, done, last):
         return None
@@ -246,14 +261,22 @@ def _with_recurring(graph: AndOrGraph, steps: Iterable[str]) -> list[str]:
     return out
 
 
-def sample_execution(graph: AndOrGraph, rng: random.Random | int | None = None, recurring: bool = True) -> list[str]:
+def sample_execution(graph: AndOrGraph, rng=None, recurring: bool = True) -> list[str]:
     """One complete execution drawn uniformly at random among all of them.
 
     Each step is chosen with probability count(after it) / count(now), so every complete
     execution has probability 1 / count_executions(graph). Recurring actions are inserted
-    after their triggers unless ``recurring=False``.
+    after their triggers unless ``recurring=False``. ``rng`` is a :class:`random.Random`, a
+    :class:`numpy.random.Generator` (one draw seeds a ``random.Random``), an integer seed or None.
     """
-    rng = rng if isinstance(rng, random.Random) else random.Random(rng)
+    import numpy as np
+
+    if isinstance(rng, np.random.Generator):
+        rng = random.Random(int(rng.integers(2**63)))
+    elif rng is not None and not isinstance(rng, random.Random) and (
+            isinstance(rng, bool) or not isinstance(rng, (int, np.integer))):
+        raise TaskGraphError(f"rng must be a random.Random, a numpy Generator, an integer seed or None; got {rng!r}")
+    rng = rng if isinstance(rng, random.Random) else random.Random(None if rng is None else int(rng))
     an = _analysis(graph)
     done, steps = 0, []
     while not an.complete(done):

@@ -444,6 +444,9 @@ def parse(text: str, filename: str = "<string>") -> AndOrGraph:
     Raises :class:`AogSyntaxError` or :class:`AogValidationError` with every problem found;
     warnings are kept in ``graph.graph["warnings"]`` as :class:`Diagnostic` objects.
     """
+    if not isinstance(text, str):
+        raise TaskGraphError(f"parse takes the text of a .aog file (str); got {type(text).__name__} "
+                             "(taskgraph.load reads a file)")
     text = text.replace("\r\n", "\n").replace("\r", "\n")  # lark counts lines by "\n" only: old Mac files too
     rep = _Reporter(filename, text)
     if "\0" in text:

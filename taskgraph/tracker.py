@@ -35,11 +35,14 @@ class ProgressTracker:
     """
 
     def __init__(self, graph: AndOrGraph, strict: bool = True):
+        if not isinstance(graph, AndOrGraph):
+            raise TaskGraphError(f"ProgressTracker needs a task graph (taskgraph.load(path)); got {type(graph).__name__}")
         self.graph = graph
         self.strict = strict
         self.reset()
 
     def reset(self) -> None:
+        """Forget everything observed: back to the start of the task."""
         self.history: list[str] = []
         self.done: set[str] = set()
         self.violations: list[Violation] = []
@@ -52,17 +55,21 @@ class ProgressTracker:
         return self.graph.recur_after.get(self._last) if self._last else None
 
     def allowed_next(self) -> list[str]:
+        """The actions allowed next, in label order (the owed recurring action alone, when one is owed)."""
         return alg.allowed_next(self.graph, self.done, self._last)
 
     @property
     def progress(self) -> float:
+        """The largest fraction of any plan done so far, in [0, 1]."""
         return alg.progress(self.graph, self.done)
 
     @property
     def complete(self) -> bool:
+        """Whether the goal holds."""
         return alg.is_complete(self.graph, self.done)
 
     def subtasks_satisfied(self) -> list[str]:
+        """The subtasks satisfied so far, in declaration order."""
         return alg.satisfied_subtasks(self.graph, self.done)
 
     def allowed_mask(self) -> np.ndarray:
@@ -108,6 +115,7 @@ class ProgressTracker:
         return violation
 
     def observe_all(self, actions) -> list[Violation]:
+        """:meth:`observe` each action in turn; the violations recorded (strict mode raises at the first)."""
         return [v for v in (self.observe(a) for a in actions) if v is not None]
 
 
@@ -123,14 +131,22 @@ def restrict_distribution(
     performed). If no allowed action has any probability mass, the allowed actions share it
     uniformly.
     """
-    p = np.asarray(probs, dtype=np.float64)
+    if not isinstance(tracker, ProgressTracker):
+        raise TaskGraphError(f"restrict_distribution needs a ProgressTracker (its state says what is allowed); "
+                             f"got {type(tracker).__name__}")
+    if isinstance(keep, (str, bytes)):
+        keep = (keep,)
+    try:
+        p = np.asarray(probs, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TaskGraphError(f"probabilities must be numbers; got {probs!r:.60}") from exc
     k = len(tracker.graph.actions)
     if p.shape != (k,):
         raise TaskGraphError(f"probabilities must have shape ({k},) for task {tracker.graph.name!r}; got {p.shape}")
     if not np.all(np.isfinite(p)) or np.any(p < 0):
         raise TaskGraphError("probabilities must be finite and non-negative")
-    if not 0.0 <= soft < 1.0:
-        raise TaskGraphError(f"soft must be in [0, 1); got {soft}")
+    if isinstance(soft, bool) or not isinstance(soft, (int, float, np.floating)) or not 0.0 <= soft < 1.0:
+        raise TaskGraphError(f"soft must be a number in [0, 1); got {soft!r}")
     mask = tracker.allowed_mask()
     for name in keep:
         mask[tracker.graph.index[tracker.graph.resolve(name)]] = True

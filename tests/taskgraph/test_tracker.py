@@ -74,8 +74,43 @@ def test_restrict_distribution_hard_and_soft(small_graph):
     ([0.5, 0.5], 0.0, r"shape \(4,\) for task 'small'; got \(2,\)"),
     ([np.nan, 0, 0, 1], 0.0, "finite and non-negative"),
     ([-0.1, 0, 0, 1.1], 0.0, "finite and non-negative"),
-    ([0.25] * 4, 1.0, r"soft must be in \[0, 1\)"),
+    ([0.25] * 4, 1.0, r"soft must be a number in \[0, 1\)"),
+    ([0.25] * 4, "a", r"soft must be a number in \[0, 1\); got 'a'"),
+    (["x", 0, 0, 1], 0.0, "probabilities must be numbers"),
 ])
 def test_restrict_distribution_refuses_bad_input(small_graph, probs, soft, match):
     with pytest.raises(tg.TaskGraphError, match=match):
         tg.restrict_distribution(probs, tg.ProgressTracker(small_graph), soft=soft)
+
+
+def test_public_functions_refuse_what_is_not_theirs_by_name(small_graph):
+    with pytest.raises(tg.TaskGraphError, match="ProgressTracker needs a task graph"):
+        tg.ProgressTracker("small.aog")
+    with pytest.raises(tg.TaskGraphError, match="needs a ProgressTracker"):
+        tg.restrict_distribution([0.25] * 4, small_graph)
+    with pytest.raises(tg.TaskGraphError, match="parse takes the text of a .aog file"):
+        tg.parse(123)
+    action = small_graph.actions[0]
+    with pytest.raises(tg.TaskGraphError, match=f"done must be a collection of actions, not the string '{action}'"):
+        tg.progress(small_graph, action)
+    with pytest.raises(tg.UnknownActionError, match="'zzz' is not an action"):
+        tg.is_satisfied(small_graph, "zzz", [])
+    assert tg.is_satisfied(small_graph, small_graph.labels[action], [action])  # a label works as the name does
+    kept = tg.restrict_distribution([0.25] * 4, tg.ProgressTracker(small_graph), keep=small_graph.actions[-1])
+    assert kept[-1] > 0  # one name as keep is that name, not its letters
+
+
+def test_explain_not_allowed_reads_labels_as_names(card_graph):
+    by_name = tg.explain_not_allowed(card_graph, "take_card", ["take_card"], last="take_card")
+    assert by_name == tg.explain_not_allowed(card_graph, "take_card", [0], last=0)
+    assert "must come right after" in by_name
+
+
+def test_sample_execution_takes_a_numpy_generator_and_refuses_junk(card_graph):
+    import random
+
+    a = tg.sample_execution(card_graph, np.random.default_rng(5))
+    assert a == tg.sample_execution(card_graph, np.random.default_rng(5))
+    assert tg.sample_execution(card_graph, 7) == tg.sample_execution(card_graph, random.Random(7))
+    with pytest.raises(tg.TaskGraphError, match="rng must be"):
+        tg.sample_execution(card_graph, "a")
