@@ -159,17 +159,9 @@ def task_episodes(graph, source: str, *, count: int, seed: int, off_graph: bool 
 
 def _dataset_episodes(graph, path, *, count: int, seed: int, off_graph: bool) -> list[Episode]:
     """The episodes to stream from the dataset folder ``path`` (see :func:`task_episodes`)."""
-    from pathlib import Path
-
     from .dataset import load_dataset
 
     data = load_dataset(path, graph)
     if not data.episodes:
         raise StreamError(f"{path}: error: no episodes in the dataset (record some with 'aog record')")
-    labels = set(graph.labels.values())
-    for entry, episode in zip(data.entries, data.episodes):
-        unknown = sorted(set(np.unique(episode.labels).tolist()) - labels)
-        if unknown:
-            raise StreamError(f"{Path(path) / entry['file']}: error: label(s) {unknown} are not actions of task "
-                              f"{graph.name!r}")
     return with_clips_chained(data.episodes, graph, count=count, seed=seed, off_graph=off_graph, where=str(path))

@@ -132,8 +132,13 @@ def read_manifest(path: str | os.PathLike) -> dict:
     episodes = data.get("episodes") or []
     if not isinstance(episodes, list):
         raise _fail(manifest_path, "episodes must be a list")
+    files: dict[str, int] = {}
     for number, entry in enumerate(episodes):
         _check_entry(manifest_path, number, entry)
+        if entry["file"] in files:
+            raise _fail(manifest_path, f"episode entry {number} lists {entry['file']!r} again (entry "
+                        f"{files[entry['file']]} lists it first); each episode file is listed once")
+        files[entry["file"]] = number
     data["episodes"] = episodes
     return data
 
@@ -156,7 +161,12 @@ def _check_entry(manifest_path: Path, number: int, entry) -> None:
 
 
 def _check_graph(root: Path, manifest: dict, graph) -> None:
-    if graph is None or manifest["graph_hash"] == graph.canonical_hash:
+    if graph is None:
+        return
+    if manifest["graph_hash"] == graph.canonical_hash:
+        if manifest["labels"] != dict(graph.labels):  # the hash matches: the manifest was edited by hand
+            raise _fail(root / MANIFEST_NAME, f"labels {manifest['labels']} contradict task {graph.name!r}'s "
+                        f"{dict(graph.labels)} although the graph hash matches; restore the manifest's labels")
         return
     given = f"task {graph.name!r}" + (f" from {graph.source}" if graph.source else "")
     raise GraphMismatchError(
@@ -264,14 +274,23 @@ def load_dataset(path: str | os.PathLike, graph=None) -> Dataset:
     """Load the dataset folder ``path``; with ``graph``, refuse one recorded for another graph.
 
     Raises :class:`DatasetError` for a missing or malformed manifest, an unknown format
-    version, a missing or corrupt episode file (named), and (:class:`GraphMismatchError`)
-    a graph hash other than ``graph.canonical_hash``.
+    version, a missing or corrupt episode file (named), an episode breaking a recording rule
+    (non-finite valid positions, unordered timestamps), and, with ``graph``, labels the graph
+    lacks or a manifest whose labels contradict it; :class:`GraphMismatchError` for a graph
+    hash other than ``graph.canonical_hash``.
     """
     root = Path(path)
     manifest = read_manifest(root)
     _check_graph(root, manifest, graph)
     joints = len(manifest["joints"])
     episodes = [_read_episode(root, entry, joints) for entry in manifest["episodes"]]
+    if graph is not None:
+        known = set(graph.labels.values())
+        for entry, episode in zip(manifest["episodes"], episodes):
+            unknown = sorted(set(np.unique(episode.labels).tolist()) - known)
+            if unknown:
+                raise _fail(root / entry["file"], f"label(s) {unknown} are not actions of task {graph.name!r} "
+                            f"(its labels are {sorted(known)})")
     return Dataset(root, manifest, episodes)
 
 

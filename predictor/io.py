@@ -155,6 +155,11 @@ def load_model(path, graph=None):
     from .errors import PredictorError
     from .model import MultiTaskPredictor
 
+    import taskgraph as tg
+
+    if graph is not None and not isinstance(graph, tg.AndOrGraph):
+        raise ModelFileError(f"load_model's graph must be a task graph (taskgraph.load(path)); got "
+                             f"{type(graph).__name__} {graph!r:.60}")
     path = Path(path)
     header, tensors = _read(path)
     if any(not hasattr(t, "shape") for t in tensors.values()):

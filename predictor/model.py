@@ -128,8 +128,10 @@ class MultiTaskPredictor(nn.Module):
         if history.ndim != 3 or history.shape[-1] != self.config.n_features or history.shape[1] < 1:
             raise ShapeError(f"history must be (B, T, F={self.config.n_features}): positions (m) and velocities "
                              f"(m per frame); got {tuple(history.shape)}. Build windows with predictor.data.make_windows.")
-        if not history.is_floating_point():
-            raise ShapeError(f"history must be a floating-point tensor; got {history.dtype}")
+        dtype = self.input_mean.dtype
+        if history.dtype != dtype:
+            raise ShapeError(f"history must be {dtype} like the model's weights; got {history.dtype} "
+                             f"(convert it with history.to({dtype}), or the model with model.to({history.dtype}))")
         B, T, F_ = history.shape
         if mask is not None and (not isinstance(mask, Tensor) or mask.shape != (B, T) or mask.dtype != torch.bool):
             found = tuple(mask.shape) if isinstance(mask, Tensor) else type(mask).__name__

@@ -135,6 +135,13 @@ class OnlinePipeline:
             self.adaptor = adapt
         else:
             self.adaptor = make_adaptor(adapt or "none", model, **{"intention": intention, **(adapt_options or {})})
+        import inspect
+
+        known = set(inspect.signature(tg.GraphDecoder).parameters) - {"graph"}
+        unknown = sorted(set(decoder_options or {}) - known)
+        if unknown:
+            raise DataError(f"unknown decoder option(s) {', '.join(map(repr, unknown))}; GraphDecoder takes "
+                            f"{', '.join(sorted(known))}")
         self.decoder = tg.GraphDecoder(graph, **(decoder_options or {}))
         self.tracker = tg.ProgressTracker(graph, strict=False)
         self._uniform = np.full(len(graph.actions), 1.0 / len(graph.actions))
@@ -180,7 +187,11 @@ class OnlinePipeline:
         import torch
 
         start = time.perf_counter()
-        position = np.asarray(position, dtype=np.float64)
+        position = np.asarray(position)
+        if position.dtype.kind not in "iuf":
+            raise DataError(f"a frame is one wrist position (3,) in metres, real numbers; got {position.dtype} "
+                            f"{position.tolist()!r:.60}")
+        position = position.astype(np.float64)
         if position.shape != (3,):
             raise DataError(f"a frame is one wrist position (3,) in metres; got shape {position.shape}")
         valid = bool(valid) and bool(np.isfinite(position).all())

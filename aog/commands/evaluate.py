@@ -84,9 +84,7 @@ def plot_names(args, model_path, demos_path):
 
 def _load(args):
     """The model's graph and the model, and the dataset, checked: episodes there, labels of the graph."""
-    from pathlib import Path
 
-    import numpy as np
 
     import taskgraph as tg
     from envs.dataset import load_dataset
@@ -103,13 +101,7 @@ def _load(args):
     dataset = load_dataset(args.demos, graph)
     if not dataset.episodes:
         raise DataError(f"{args.demos}: error: no episodes to evaluate on (record some with 'aog record')")
-    labels = set(graph.labels.values())
-    for entry, episode in zip(dataset.entries, dataset.episodes):
-        unknown = sorted(set(np.unique(episode.labels).tolist()) - labels)
-        if unknown:
-            raise DataError(f"{Path(args.demos) / entry['file']}: error: label(s) {unknown} are not actions of task "
-                            f"{graph.name!r} (labels {sorted(labels)}); was the data recorded for another task?")
-    return graph, model, dataset
+    return graph, model, dataset  # load_dataset has checked every label against the graph
 
 
 def _check_outputs(args, *plots) -> None:

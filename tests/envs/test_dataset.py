@@ -326,6 +326,20 @@ def test_an_episode_file_breaking_a_recording_rule_is_refused_by_name(recorded, 
         load_dataset(recorded)
 
 
+def test_with_the_graph_labels_it_lacks_and_contradicted_labels_are_refused(recorded, card_graph):
+    path = recorded / "episodes" / "000001.npz"
+    with np.load(path) as archive:
+        arrays = {k: archive[k].copy() for k in archive.files}
+    arrays["labels"][:] = 42
+    np.savez(path, **arrays)
+    assert len(load_dataset(recorded)) == 3  # without the task nothing says 42 is wrong
+    with pytest.raises(DatasetError, match=re.escape(str(path)) + r": error: label\(s\) \[42\] are not actions"):
+        load_dataset(recorded, card_graph)
+    _edit_manifest(recorded, lambda m: m["labels"].update(take_card=99))
+    with pytest.raises(DatasetError, match=r"labels .* contradict task 'card_making'"):
+        load_dataset(recorded, card_graph)
+
+
 def test_missing_episode_file(recorded):
     (recorded / "episodes" / "000001.npz").unlink()
     with pytest.raises(DatasetError, match=r"000001\.npz: error: episode file listed in dataset\.yaml is missing"):
@@ -386,6 +400,8 @@ def _edit_manifest(path, change):
          r"episode entry 0: file must be a relative path inside the dataset"),
         (lambda m: m["episodes"][0].update(kind="movie"), r"episode entry 0: kind must be one of"),
         (lambda m: m["episodes"][2].update(frames=-1), r"episode entry 2: frames must be a non-negative integer"),
+        (lambda m: m["episodes"][2].update(file=m["episodes"][0]["file"]),
+         r"episode entry 2 lists 'episodes/000000.npz' again \(entry 0 lists it first\)"),
     ],
 )
 def test_bad_manifest(recorded, change, message):

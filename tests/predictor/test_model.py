@@ -72,7 +72,8 @@ def test_a_full_mask_equals_no_mask(tiny_model):
     (torch.zeros(2, 5, 7), r"history must be \(B, T, F=6\).*got \(2, 5, 7\)"),
     (torch.zeros(5, 6), r"history must be \(B, T, F=6\).*got \(5, 6\)"),
     (torch.zeros(2, 0, 6), r"got \(2, 0, 6\)"),
-    (torch.zeros(2, 5, 6, dtype=torch.int64), "history must be a floating-point tensor; got torch.int64"),
+    (torch.zeros(2, 5, 6, dtype=torch.int64), "history must be torch.float32 like the model's weights; got torch.int64"),
+    (torch.zeros(2, 5, 6, dtype=torch.float64), r"history must be torch.float32 .* got torch.float64 \(convert it"),
     ([[0.0] * 6], "history must be a torch.Tensor"),
 ])
 def test_bad_history_is_a_shape_error(tiny_model, bad, message):
