@@ -37,7 +37,7 @@ class ClipLibrary:
             from . import synthetic
 
             raise StreamError(
-                f"{where}: error: the dataset has no usable clip (>= 2 valid frames) of action(s) {', '.join(missing)}; "
+                f"{where}: error: the dataset has no usable clip (>= 2 frames, all valid) of action(s) {', '.join(missing)}; "
                 f"record some (aog record) or use a synthetic subject ({', '.join(synthetic.SUBJECTS)})"
             )
         self.subjects = sorted({e.subject for e in episodes})

@@ -95,6 +95,7 @@ class TaskStreamEnv(gym.Env):
         self._class = {self.graph.labels[a]: i for i, a in enumerate(self.graph.actions)}
         self._renderer = None
         self._obs = None
+        self._ended = False
 
     def _optional_layout(self, layout):
         if layout is not None:
@@ -147,6 +148,7 @@ class TaskStreamEnv(gym.Env):
         self._pred_int = np.zeros(self.horizon, dtype=np.int64)
         self._last_prediction = None
         self._last_score = (False, 0.0, False, -1)
+        self._ended = False
         if self._renderer is not None:
             self._renderer.reset(self)
         return self._obs[self._t].copy(), self._info()
@@ -154,6 +156,8 @@ class TaskStreamEnv(gym.Env):
     def step(self, action):
         if self._obs is None:
             raise StreamError("call reset() before step()")
+        if self._ended:
+            raise StreamError(f"the episode has ended (terminated at frame {self._t}); call reset() before step()")
         intention, trajectory = self._check_action(action)
         t = self._t
         self._pred_int[t % self.horizon] = intention
@@ -170,7 +174,7 @@ class TaskStreamEnv(gym.Env):
             reward = -error + (self.intention_bonus if correct else 0.0)
             score = (True, error, correct, made)
         self._last_score = score
-        terminated = t >= self._frames - 1
+        terminated = self._ended = t >= self._frames - 1
         return self._obs[t].copy(), float(reward), bool(terminated), False, self._info()
 
     def _check_action(self, action) -> tuple[int, np.ndarray]:
@@ -180,14 +184,40 @@ class TaskStreamEnv(gym.Env):
                 f"(({self.horizon}, 3) metres); got {type(action).__name__}"
                 + (f" with keys {sorted(action)}" if isinstance(action, dict) else "")
             )
+        classes = len(self.graph.actions)
         intention = action["intention"]
-        if np.ndim(intention) != 0 or not float(intention).is_integer() or not 0 <= int(intention) < len(self.graph.actions):
-            raise StreamError(f"intention must be a class index in [0, {len(self.graph.actions)}); got {intention!r}")
-        trajectory = np.asarray(action["trajectory"], dtype=np.float64)
+        # What Discrete(K) holds: a Python or numpy integer, or a 0-d integer array; never a bool,
+        # a float or a string that would merely convert to one.
+        if isinstance(intention, (bool, np.bool_)) or not (
+            isinstance(intention, (int, np.integer))
+            or (isinstance(intention, np.ndarray) and intention.shape == () and np.issubdtype(intention.dtype, np.integer))
+        ):
+            raise StreamError(
+                f"intention must be an integer class index in [0, {classes}); got {intention!r} "
+                f"({type(intention).__name__})"
+            )
+        if not 0 <= int(intention) < classes:
+            raise StreamError(f"intention must be an integer class index in [0, {classes}); got {intention!r}")
+        try:
+            trajectory = np.asarray(action["trajectory"])
+        except (TypeError, ValueError) as exc:  # e.g. ragged nested lists
+            raise StreamError(f"trajectory must be a ({self.horizon}, 3) array of positions in metres; {exc}") from exc
+        if trajectory.dtype.kind not in "iuf":
+            raise StreamError(
+                f"trajectory must be a ({self.horizon}, 3) array of real numbers (metres); got dtype {trajectory.dtype}"
+                + (f" from {action['trajectory']!r}" if trajectory.ndim == 0 else "")
+            )
         if trajectory.shape != (self.horizon, 3):
             raise StreamError(f"trajectory must be ({self.horizon}, 3) positions in metres; got shape {trajectory.shape}")
+        trajectory = trajectory.astype(np.float64)
         if not np.all(np.isfinite(trajectory)):
             raise StreamError("trajectory must be finite; it holds NaN or inf")
+        box = self.action_space["trajectory"]
+        if np.any(trajectory < box.low) or np.any(trajectory > box.high):
+            raise StreamError(
+                f"trajectory must lie within the action space's bounds [{float(box.low.min()):g}, {float(box.high.max()):g}] m; "
+                f"got values in [{trajectory.min():g}, {trajectory.max():g}]. Predict metres, not centimetres"
+            )
         return int(intention), trajectory
 
     def _info(self) -> dict:

@@ -1,6 +1,8 @@
 """Author a task: write a small .aog file, check it, and follow an execution.
 
 Run: .venv/bin/python examples/01_author_a_task.py
+Like every example, it writes into examples-output/ in the current folder (here make_tea.aog and
+make_tea.png, replaced on each run).
 """
 
 from pathlib import Path
@@ -26,7 +28,7 @@ goal <- stir
 recur take_back after take_cup, take_teabag
 """
 
-out = Path("examples-output")
+out = Path("examples-output")  # in the current folder, as in every example
 out.mkdir(exist_ok=True)
 (out / "make_tea.aog").write_text(TEA)
 graph = tg.load(out / "make_tea.aog")

@@ -1,6 +1,9 @@
 """Train a predictor: the multi-task GRU encoder-decoder on one synthetic subject, evaluated on another.
 
+The model is the default one (``PredictorConfig()``), trained for 8 epochs on 20 episodes.
 Run: .venv/bin/python examples/03_train_predictor.py   (about 20 s on 2 cores)
+Like every example, it writes into examples-output/ in the current folder (here card.pt, replaced
+atomically on each run) and reads the task from the repository.
 """
 
 from pathlib import Path
@@ -20,7 +23,7 @@ train = synthesize_episodes(graph, subject="steady", episodes=20, seed=0)
 from predictor.train import train_model  # noqa: E402
 
 result = train_model(train, graph, PredictorConfig(), TrainConfig(epochs=8, max_seconds=45, threads=2))
-out = Path("examples-output")
+out = Path("examples-output")  # in the current folder, as in every example
 out.mkdir(exist_ok=True)
 save_model(out / "card.pt", result.model,
            model_header(graph, result.model, action_frames=action_frames(train, graph).tolist()))

@@ -1,8 +1,10 @@
 """Query progress from predicted intentions: stream a new person through the online pipeline.
 
 Prediction, NRLS-PAA adaptation, graph decoding and progress tracking, frame by frame.
-Run: .venv/bin/python examples/04_progress_from_intentions.py   (trains a small model first if
-examples/03 has not written examples-output/card.pt)
+Run: .venv/bin/python examples/04_progress_from_intentions.py
+Like every example, it works in examples-output/ in the current folder: it reads the model
+examples/03 wrote there (examples-output/card.pt) and, when that file is missing, runs examples/03
+first, which trains the default model (about 20 s) and writes it there. It writes nothing else.
 """
 
 import runpy
@@ -13,7 +15,7 @@ from envs.synthetic import synthesize_episodes
 from predictor.io import load_model
 from predictor.online import OnlinePipeline
 
-model_file = Path("examples-output") / "card.pt"
+model_file = Path("examples-output") / "card.pt"  # in the current folder, where examples/03 writes it
 if not model_file.exists():
     runpy.run_path(str(Path(__file__).with_name("03_train_predictor.py")))
 graph = tg.load(Path(__file__).resolve().parents[1] / "tasks" / "card_making.aog")

@@ -39,6 +39,7 @@ def mse_cm2(pred_m, true_m) -> float:
 
 
 def accuracy(pred_labels, true_labels) -> float:
+    """Fraction of equal entries of two (N,) label arrays; NaN for N = 0."""
     pred, true = np.asarray(pred_labels), np.asarray(true_labels)
     if pred.shape != true.shape or pred.ndim != 1:
         raise ShapeError(f"predicted and true labels must both be (N,); got {pred.shape} and {true.shape}")

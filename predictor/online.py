@@ -128,9 +128,9 @@ class OnlinePipeline:
                             "(predictor.io.load_model checks it)")
         self.graph = graph
         self.n, self.horizon, self.min_history = int(cfg.n_history), int(cfg.horizon), int(cfg.min_history)
-        if not isinstance(k, int) or not 1 <= k <= self.horizon:
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= self.horizon:
             raise DataError(f"k must be an integer in 1..{self.horizon} (the horizon); got {k!r}")
-        self.k = k
+        self.k = k = int(k)
         if isinstance(adapt, Adaptor):
             self.adaptor = adapt
         else:

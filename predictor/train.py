@@ -42,6 +42,7 @@ class TrainResult:
 
 
 def seed_everything(seed: int) -> None:
+    """Seed Python's, NumPy's and torch's global generators (what a training run draws from)."""
     import random
 
     import torch

@@ -31,6 +31,8 @@ GOAL = "<goal>"
 
 
 class NodeKind(enum.Enum):
+    """What a node of the graph is: a named action, subtask or the goal, or an AND / OR junction."""
+
     ACTION = "action"
     SUBTASK = "subtask"
     GOAL = "goal"

@@ -185,8 +185,8 @@ def test_bad_arguments(card_graph, kwargs, message):
     [
         ({"intention": 0}, r"must be a dict with keys 'intention' \(class index\) and 'trajectory'"),
         ([0, 1], r"must be a dict with keys .* got list"),
-        ({"intention": 12, "trajectory": np.zeros((10, 3))}, r"intention must be a class index in \[0, 12\); got 12"),
-        ({"intention": 1.5, "trajectory": np.zeros((10, 3))}, r"intention must be a class index"),
+        ({"intention": 12, "trajectory": np.zeros((10, 3))}, r"intention must be an integer class index in \[0, 12\); got 12"),
+        ({"intention": 1.5, "trajectory": np.zeros((10, 3))}, r"intention must be an integer class index in \[0, 12\); got 1.5 \(float\)"),
         ({"intention": 0, "trajectory": np.zeros((9, 3))}, r"trajectory must be \(10, 3\) positions in metres; got shape \(9, 3\)"),
         ({"intention": 0, "trajectory": np.full((10, 3), np.nan)}, r"trajectory must be finite"),
     ],
