@@ -135,14 +135,13 @@ class OnlinePipeline:
             self.adaptor = adapt
         else:
             self.adaptor = make_adaptor(adapt or "none", model, **{"intention": intention, **(adapt_options or {})})
-        import inspect
-
-        known = set(inspect.signature(tg.GraphDecoder).parameters) - {"graph"}
-        unknown = sorted(set(decoder_options or {}) - known)
-        if unknown:
-            raise DataError(f"unknown decoder option(s) {', '.join(map(repr, unknown))}; GraphDecoder takes "
-                            f"{', '.join(sorted(known))}")
-        self.decoder = tg.GraphDecoder(graph, **(decoder_options or {}))
+        try:
+            self.decoder = tg.GraphDecoder(graph, **(decoder_options or {}))
+        except TypeError as exc:  # an option GraphDecoder does not take
+            if "unexpected keyword argument" not in str(exc):
+                raise
+            raise DataError(f"unknown decoder option: {str(exc).split('argument ', 1)[-1]} (see taskgraph.GraphDecoder "
+                            "for the options)") from None
         self.tracker = tg.ProgressTracker(graph, strict=False)
         self._uniform = np.full(len(graph.actions), 1.0 / len(graph.actions))
         self.reset()

@@ -113,7 +113,7 @@ def test_bad_frames_are_refused(card_graph, tiny_model):
     for junk in ("abc", [1j, 0, 0], np.array([True, False, True])):
         with pytest.raises(DataError, match=r"one wrist position \(3,\) in metres, real numbers"):
             pipe.step(junk)
-    with pytest.raises(DataError, match=r"unknown decoder option\(s\) 'bogus'; GraphDecoder takes .*escape"):
+    with pytest.raises(DataError, match=r"unknown decoder option: 'bogus' \(see taskgraph.GraphDecoder"):
         OnlinePipeline(tiny_model, card_graph, adapt="none", decoder_options={"bogus": 1})
     with pytest.raises(DataError, match="k must be an integer in 1..10"):
         OnlinePipeline(tiny_model, card_graph, k=11)
