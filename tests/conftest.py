@@ -66,3 +66,22 @@ def kinect_path() -> Path:
             pytest.fail(f"AOG_REQUIRE_DATA=1 but the Kinect data file is missing: {path}")
         pytest.skip(f"Kinect data file not found at {path}; set AOG_KINECT_DATA to run this test")
     return path
+
+
+def run_cli(capsys, *argv):
+    """Run ``aog ARGV...`` in-process; return (exit code, stdout, stderr)."""
+    from aog.cli import main
+
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def refused(capsys, *argv) -> str:
+    """An argparse refusal of ``aog ARGV...``: exit 2; return stderr."""
+    from aog.cli import main
+
+    with pytest.raises(SystemExit) as stop:
+        main([str(a) for a in argv])
+    assert stop.value.code == 2
+    return capsys.readouterr().err

@@ -18,3 +18,20 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer; got {value}")
     return value
+
+
+def check_adaptation(command: str, model, steps, params) -> None:
+    """Refuse, before any work, a k past the model's horizon (``steps``: the k values, empty when not
+    adapting) and a ``--params`` pattern that selects no weight. Errors are ConfigErrors (exit 2)."""
+    from predictor.adapt import AdaptorError, select_parameters
+    from predictor.errors import ConfigError
+
+    horizon = int(model.config.horizon)
+    if steps and max(steps) > horizon:
+        raise ConfigError(f"aog {command}: error: --steps takes integers in 1..{horizon} (the model's horizon); "
+                          f"got {','.join(map(str, steps))}")
+    if params is not None:
+        try:
+            select_parameters(model, params)
+        except AdaptorError as exc:
+            raise ConfigError(f"aog {command}: error: --params: {exc}") from exc

@@ -192,11 +192,12 @@ def run_adaptation(args) -> int:
     import sys
     from pathlib import Path
 
-    from predictor.adapt import AdaptorError, select_parameters
     from predictor.adapt.base import ADAPTORS
     from predictor.errors import ConfigError, DataError
     from predictor.evaluate import plot_running_errors, to_json
     from taskgraph.atomic import write_text
+
+    from . import check_adaptation
 
     methods = [m.strip() for m in args.adapt.split(",") if m.strip()]
     bad = [m for m in methods if m not in ADAPTORS]
@@ -210,15 +211,7 @@ def run_adaptation(args) -> int:
     plot = folder / f"{Path(args.model).stem}-{Path(args.demos).resolve().name}.adapt.png"
     _check_outputs(args, plot)
     graph, model, dataset = _load(args)
-    horizon = int(model.config.horizon)
-    if set(methods) - {"none"} and max(args.steps) > horizon:
-        raise ConfigError(f"aog evaluate: error: --steps takes integers in 1..{horizon} (the model's horizon); "
-                          f"got {','.join(map(str, args.steps))}")
-    if args.params is not None:
-        try:
-            select_parameters(model, args.params)
-        except AdaptorError as exc:
-            raise ConfigError(f"aog evaluate: error: --params: {exc}") from exc
+    check_adaptation("evaluate", model, args.steps if set(methods) - {"none"} else [], args.params)
     try:
         rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, args.steps,
                                         block=args.block or "neuron", params=args.params, progress=not args.quiet,

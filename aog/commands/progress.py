@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import positive_int
+from . import check_adaptation, positive_int
 
 HELP = "stream whole-task episodes through predictor, adaptor and graph decoder; report progress"
 DESCRIPTION = (
@@ -104,7 +104,6 @@ def run(args) -> int:
     import taskgraph as tg
     from envs.chain import task_episodes
     from envs.synthetic import SUBJECTS
-    from predictor.adapt import AdaptorError, select_parameters
     from predictor.errors import ConfigError
     from predictor.evaluate import to_json
     from predictor.io import load_model
@@ -126,15 +125,7 @@ def run(args) -> int:
     torch.set_num_threads(1)  # a per-frame update is a chain of tiny ops: one thread is fastest
     graph = tg.load(args.task)
     model, header = load_model(args.model, graph)
-    horizon = int(model.config.horizon)
-    if adapting and args.steps > horizon:
-        raise ConfigError(f"aog progress: error: --steps must be at most {horizon} (the model's horizon); "
-                          f"got {args.steps}")
-    if args.params is not None:
-        try:
-            select_parameters(model, args.params)
-        except AdaptorError as exc:
-            raise ConfigError(f"aog progress: error: --params: {exc}") from exc
+    check_adaptation("progress", model, [args.steps] if adapting else [], args.params)
     source = args.episodes if args.episodes is not None else args.synthetic
     episodes = task_episodes(graph, source, count=args.chain, seed=args.seed, off_graph=args.off_graph,
                              dataset=args.episodes is not None)

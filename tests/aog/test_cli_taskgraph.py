@@ -10,13 +10,8 @@ import pytest
 
 from aog.cli import main
 
-from ..conftest import CARD_TASK  # noqa: TID252
-
-
-def run(capsys, *argv):
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
+from ..conftest import CARD_TASK
+from ..conftest import run_cli as run
 
 
 def test_check_json_on_the_card_task(capsys):

@@ -7,23 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from aog.cli import main
-
-from ..conftest import CARD_TASK
-
-
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def refused(capsys, *argv) -> str:
-    """argparse's refusal: exit 2; returns stderr."""
-    with pytest.raises(SystemExit) as stop:
-        main([str(a) for a in argv])
-    assert stop.value.code == 2
-    return capsys.readouterr().err
+from ..conftest import CARD_TASK, refused
+from ..conftest import run_cli as run
 
 
 def strict_json(text: str):
@@ -282,7 +267,7 @@ def test_progress_checks_steps_only_when_adapting(files, tmp_path, capsys, monke
     assert code == 0, err  # k is unused without adaptation, as in aog evaluate without --adapt
     no_stream(monkeypatch)
     code, _, err = run(capsys, *progress(files, "--episodes", files["demos"], "--adapt", "nrls", "--steps", "11"))
-    assert code == 2 and err.strip() == "aog progress: error: --steps must be at most 10 (the model's horizon); got 11"
+    assert code == 2 and err.strip() == "aog progress: error: --steps takes integers in 1..10 (the model's horizon); got 11"
     assert "expected a positive integer; got 0" in refused(capsys, *progress(files, "--synthetic", "lefty",
                                                                              "--steps", "0"))
 

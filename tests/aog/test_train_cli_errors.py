@@ -7,27 +7,14 @@ import shlex
 
 import pytest
 
-from aog.cli import main
-
-from ..conftest import CARD_TASK
+from ..conftest import CARD_TASK, refused
+from ..conftest import run_cli as run
 from ..predictor.conftest import make_episode
 
 TINY = ["--hidden", "8", "--epochs", "1", "--seed", "1", "--min-history", "5", "--compile", "off"]
 OLD_MODEL = b"the old model, which a failed run must keep"
 
 
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def refused(capsys, *argv) -> str:
-    """argparse's refusal: exit 2; returns stderr."""
-    with pytest.raises(SystemExit) as stop:
-        main([str(a) for a in argv])
-    assert stop.value.code == 2
-    return capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")

@@ -11,14 +11,10 @@ from aog.cli import main
 from predictor.io import read_header
 
 from ..conftest import CARD_TASK, SMALL_AOG
+from ..conftest import run_cli as run
 
 TINY_FLAGS = ["--hidden", "8", "--epochs", "2", "--seed", "1", "--quiet", "--min-history", "5"]
 
-
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")
