@@ -132,8 +132,8 @@ def task_episodes(graph, source: str, *, count: int, seed: int, off_graph: bool 
     clips). A folder named like a subject is never read as one, nor a subject's name as a folder.
 
     With ``off_graph=True`` one off-graph action is inserted into each synthesised or chained episode.
-    Raises :class:`StreamError` for an unknown subject, and for a dataset without episodes or with a
-    label that is not an action of ``graph`` (naming the folder or the episode file).
+    Raises :class:`StreamError` for an unknown subject or a dataset without episodes (naming the
+    folder); reading the dataset raises :class:`~envs.dataset.DatasetError` for a label ``graph`` lacks.
     """
     from . import synthetic
 
