@@ -113,12 +113,30 @@ def _check_outputs(args, *plots) -> None:
             check_output(path)
 
 
+def _emit(args, public: dict, table: str, written: list[str]) -> None:
+    """``--json -``: the JSON alone on stdout; else the table, and the JSON file if asked. Then, on stderr,
+    what was written."""
+    import sys
+
+    from predictor.evaluate import to_json
+    from taskgraph.atomic import write_text
+
+    if args.json == "-":
+        print(to_json(public), end="")
+    else:
+        print(table)
+        if args.json:
+            write_text(args.json, to_json(public))
+            written.append(args.json)
+    if not args.quiet:
+        print(f"wrote {', '.join(written)}", file=sys.stderr)
+
+
 def run(args) -> int:
     import sys
 
     from predictor.errors import DataError
-    from predictor.evaluate import evaluate_model, format_report, plot_confusion, plot_paths, public_result, to_json
-    from taskgraph.atomic import write_text
+    from predictor.evaluate import evaluate_model, format_report, plot_confusion, plot_paths, public_result
 
     if args.adapt is not None:
         return run_adaptation(args)
@@ -141,15 +159,7 @@ def run(args) -> int:
     written.append(str(paths_png))
     public = public_result(result)
     public.update(model=str(args.model), demos=str(args.demos), task=graph.name, plots=written)
-    if args.json == "-":
-        print(to_json(public), end="")
-    else:
-        print(format_report(result))
-        if args.json:
-            write_text(args.json, to_json(public))
-            written.append(args.json)
-    if not args.quiet:
-        print(f"wrote {', '.join(written)}", file=sys.stderr)
+    _emit(args, public, format_report(result), written)
     return 0
 
 
@@ -189,13 +199,11 @@ def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", p
 
 
 def run_adaptation(args) -> int:
-    import sys
     from pathlib import Path
 
     from predictor.adapt.base import ADAPTORS
     from predictor.errors import ConfigError, DataError
-    from predictor.evaluate import plot_running_errors, to_json
-    from taskgraph.atomic import write_text
+    from predictor.evaluate import plot_running_errors
 
     from . import check_adaptation
 
@@ -223,15 +231,7 @@ def run_adaptation(args) -> int:
                         title=f"{graph.name} on {args.demos}", colours={"none": "black"})
     public = {"model": str(args.model), "demos": str(args.demos), "rows": rows, "plot": str(plot)}
     written = [str(plot)]
-    if args.json == "-":
-        print(to_json(public), end="")
-    else:
-        print(format_rows(rows))
-        if args.json:
-            write_text(args.json, to_json(public))
-            written.append(args.json)
-    if not args.quiet:
-        print(f"wrote {', '.join(written)}", file=sys.stderr)
+    _emit(args, public, format_rows(rows), written)
     return 0
 
 
