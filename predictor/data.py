@@ -11,6 +11,10 @@ altogether. A window therefore needs ``min_history`` real frames (default 10) an
 future frames (so that every MSE is the paper's average over m steps); the missing start of
 its history is filled with the first frame (the hand at rest, velocity 0) and marked False in
 ``mask``, which the model uses to hold its encoder state and to exclude those steps from attention.
+A frame without a position (``valid`` false, or not finite) ends a run of frames: the next run starts
+like a new stream, its first frame with velocity 0 and the frames before it padded, so that after a
+lost frame a window is back as soon as it holds ``min_history`` real frames again. A window's
+future must be entirely valid.
 Measured on actor A (train -> valid, default model, one seed): trained with padding, 0.9925 accuracy
 and 2.44 cm^2 on all 1875 windows with >= 10 real frames; trained on full windows only, 0.9867 and
 3.53 cm^2 there, and the same on the 1344 full-history windows (0.9948 / 1.50 vs 0.9933 / 1.44).
@@ -32,6 +36,7 @@ __all__ = [
     "episode_windows",
     "history_window",
     "make_windows",
+    "run_starts",
     "split_episodes",
 ]
 
@@ -72,11 +77,27 @@ class Windows:
                 torch.from_numpy(self.mask))
 
 
-def episode_velocities(positions: np.ndarray) -> np.ndarray:
-    """``p[t] - p[t-1]`` with 0 for the first frame: (T, 3) -> (T, 3), metres per frame."""
+def episode_velocities(positions: np.ndarray, starts: np.ndarray | None = None) -> np.ndarray:
+    """``p[t] - p[t-1]`` with 0 for the first frame of each run: (T, 3) -> (T, 3), metres per frame.
+
+    ``starts`` (T,) is :func:`run_starts` of the frames' validity; None means one run, all valid.
+    """
     vel = np.zeros_like(positions)
     vel[1:] = positions[1:] - positions[:-1]
+    if starts is not None:
+        vel[starts >= np.arange(len(starts))] = 0.0  # a run's first frame, and the lost frames themselves
     return vel
+
+
+def run_starts(good: np.ndarray) -> np.ndarray:
+    """For each frame, the first frame of the run of valid frames it belongs to: (T,) bool -> (T,) int.
+
+    A lost frame gets its own index + 1 (a run that has not started), so ``t - starts[t] + 1`` is the
+    number of real frames up to ``t`` in every case (0 for a lost frame).
+    """
+    frames = np.arange(len(good))
+    last_lost = np.maximum.accumulate(np.where(good, -1, frames)) if len(good) else frames  # -1: none yet
+    return last_lost + 1
 
 
 def _class_indices(episode, graph, where: str) -> np.ndarray:
@@ -103,19 +124,17 @@ def episode_windows(positions: np.ndarray, valid: np.ndarray, n: int, m: int, mi
         return (np.zeros((0, n, 6), np.float32), np.zeros((0, m, 3), np.float32),
                 np.zeros((0, n), bool), last.astype(np.int64))
     good = valid & np.isfinite(positions).all(-1)  # (T,)
-    vel = episode_velocities(positions)  # (T, 3)
-    offsets = np.arange(-n + 1, 1)  # (n,)
-    idx = last[:, None] + offsets  # (W, n) may be negative: padding
-    mask = idx >= 0  # (W, n)
-    idx_c = np.clip(idx, 0, None)  # (W, n) padding repeats frame 0
+    starts = run_starts(good)  # (T,)
+    vel = episode_velocities(positions, starts)  # (T, 3)
+    first = np.maximum(last - n + 1, starts[last])  # (W,) first real frame: the window's, or its run's
+    idx = last[:, None] + np.arange(-n + 1, 1)  # (W, n)
+    mask = idx >= first[:, None]  # (W, n)
+    idx_c = np.maximum(idx, first[:, None])  # (W, n) padding repeats the first real frame
     pos_h = positions[idx_c]  # (W, n, 3)
     vel_h = np.where(mask[..., None], vel[idx_c], 0.0)  # (W, n, 3) the resting hand does not move
     fut_idx = last[:, None] + np.arange(1, m + 1)  # (W, m)
     future = positions[fut_idx]  # (W, m, 3)
-    # a window needs every real frame of its span valid (the velocity at a frame also reads the one before)
-    span_ok = np.where(mask, good[idx_c], True).all(1) & good[fut_idx].all(1)
-    first_real = np.clip(last - n + 1, 0, None)  # the velocity of the first real frame reads frame-1
-    span_ok &= np.where(first_real > 0, good[np.clip(first_real - 1, 0, None)], True)
+    span_ok = (last - first + 1 >= min_history) & good[fut_idx].all(1)  # every real frame is valid by construction
     history = np.concatenate([pos_h, vel_h], axis=-1).astype(np.float32)  # (W, n, 6)
     return history[span_ok], future[span_ok].astype(np.float32), mask[span_ok], last[span_ok].astype(np.int64)
 
@@ -159,18 +178,25 @@ def make_windows(episodes, graph, n: int = 20, m: int = 10, *, min_history: int 
     return Windows(cat[0], cat[1], cat[2].astype(np.int64), cat[3], cat[4], cat[5])
 
 
-def history_window(positions: np.ndarray, t: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+def history_window(positions: np.ndarray, t: int, n: int, valid: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """The model input for a stream at frame ``t``: positions (T, 3) m -> history (n, 6), mask (n,).
 
-    Frames before the stream's start are padded like a short clip (first frame, velocity 0, mask False).
+    Frames before the stream's start, or before the run of ``valid`` frames that holds ``t``, are
+    padded like a short clip (the run's first frame, velocity 0, mask False), as in
+    :func:`episode_windows`. ``mask.sum()`` is the number of real frames; 0 when frame ``t`` is lost.
     """
     positions = np.asarray(positions, dtype=np.float64)
     if positions.ndim != 2 or positions.shape[1] != 3 or not 0 <= t < positions.shape[0]:
         raise DataError(f"positions must be (T, 3) and 0 <= t < T; got {positions.shape} and t={t}")
-    vel = episode_velocities(positions[: t + 1])  # (t+1, 3)
+    good = np.ones(t + 1, bool) if valid is None else np.asarray(valid[: t + 1], bool)
+    good = good & np.isfinite(positions[: t + 1]).all(-1)
+    starts = run_starts(good)  # (t+1,)
+    vel = episode_velocities(positions[: t + 1], starts)  # (t+1, 3)
     idx = t + np.arange(-n + 1, 1)  # (n,)
-    mask = idx >= 0
-    idx = np.clip(idx, 0, None)
+    first = max(t - n + 1, int(starts[t]))
+    mask = idx >= first
+    idx = np.clip(idx, min(first, t), None)
     vel_h = np.where(mask[:, None], vel[idx], 0.0)  # (n, 3)
     return np.concatenate([positions[idx], vel_h], axis=-1).astype(np.float32), mask
 

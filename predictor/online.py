@@ -31,11 +31,11 @@ CM2_PER_M2 = 1e4
 class FrameOutput:
     """What the pipeline knows after one frame. Class indices are in ``graph.actions`` order.
 
-    ``trajectory`` is None until the history holds ``min_history`` valid frames, and after a
-    frame without a position (``valid=False`` or a non-finite one) until the ``n_history`` frames
-    of the window and the one before them are all valid again (the windows the model was trained
-    on, and those :func:`~predictor.adapt.stream.run_stream` scores); when it is set, ``raw`` is
-    the classifier's distribution, otherwise uniform. ``error_cm2`` scores the prediction made
+    ``trajectory`` is None until the history holds ``min_history`` valid frames: at the start, and
+    after a frame without a position (``valid=False`` or a non-finite one), where the next frames
+    start again like a new stream (:mod:`predictor.data`; the windows
+    :func:`~predictor.adapt.stream.run_stream` scores). When it is set, ``raw`` is the classifier's
+    distribution, otherwise uniform. ``error_cm2`` scores the prediction made
     ``horizon`` frames ago (None when there was none).
     """
 
@@ -171,15 +171,17 @@ class OnlinePipeline:
         return self._pos[frames], self._ok[frames]
 
     def _window(self, local: np.ndarray, ok: np.ndarray, j: int):
-        """History (n, 6) and mask (n,) ending at row ``j`` of the buffer, or None without enough valid frames."""
+        """History (n, 6) and mask (n,) ending at row ``j`` of the buffer, or None without enough valid frames.
+
+        The buffer holds at least n + 1 frames before row ``j`` once it is full, so a run that started
+        before the buffer's first row reaches back past the window and the frame its velocity reads.
+        """
         from .data import history_window
 
-        first = max(0, j - self.n + 1)  # the buffer starts at the stream's start until it is full
-        if not ok[first : j + 1].all() or j + 1 - first < self.min_history:
+        if not ok[j]:
             return None
-        if first > 0 and not ok[first - 1]:  # the first frame's velocity reads the one before (as run_stream)
-            return None
-        return history_window(local, j, self.n)
+        hist, mask = history_window(local, j, self.n, valid=ok)
+        return (hist, mask) if mask.sum() >= self.min_history else None
 
     def step(self, position, valid: bool = True) -> FrameOutput:
         """Consume the wrist position (3,) in metres of the next frame."""

@@ -130,18 +130,11 @@ def _class_lookup(graph):
 
 
 def _history_ok(good: np.ndarray, n: int, min_history: int) -> np.ndarray:
-    """ok[s]: the window ending at frame s has >= min_history real frames, all valid (as make_windows)."""
-    T = good.shape[0]
-    ok = np.zeros(T, dtype=bool)
-    bad = np.concatenate([[0], np.cumsum(~good)])  # bad[i] = invalid frames before i
-    for s in range(min_history - 1, T):
-        first = max(0, s - n + 1)
-        if bad[s + 1] - bad[first] > 0:
-            continue
-        if first > 0 and not good[first - 1]:  # the first real frame's velocity reads the frame before
-            continue
-        ok[s] = True
-    return ok
+    """ok[s]: the window ending at frame s has >= min_history real frames (its run's, as make_windows)."""
+    from ..data import run_starts
+
+    frames = np.arange(good.shape[0])
+    return np.minimum(n, frames - run_starts(good) + 1) >= min_history
 
 
 def run_stream(model, episodes, graph, adaptor, k: int = 1, *, reset: str = "never", joint: int = 0,
@@ -282,7 +275,7 @@ def _stream(adaptor, episodes, n, H, min_history, k, reset, joint, lookup, graph
             s = t - k  # 3. update with the window that ended k frames ago and its k observed frames
             if (s >= 0 and hist_ok[s] and good[s + 1:t + 1].all()
                     and (max_updates is None or done_updates < max_updates)):
-                window, wmask = history_window(pos, s, n)
+                window, wmask = history_window(pos, s, n, valid=good)
                 observed = pos[s + 1:t + 1].astype(np.float32)  # (k, 3)
                 t0 = time.perf_counter()
                 ok = adaptor.update(torch.from_numpy(window), torch.from_numpy(observed), torch.from_numpy(wmask))

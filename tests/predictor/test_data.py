@@ -60,13 +60,22 @@ def test_episodes_shorter_than_min_history_plus_horizon_give_no_windows(small_gr
     assert len(w) == 7 - 3 - 3 + 1 and set(w.episode.tolist()) == {1}
 
 
-def test_windows_touching_an_invalid_frame_are_left_out(small_graph):
+def test_after_an_invalid_frame_windows_start_again_like_a_new_stream(small_graph):
     valid = np.ones(14, bool)
     valid[5] = False
     ep = make_episode([0] * 14, valid=valid)
     w = make_windows([ep], small_graph, n=3, m=2)
-    # last observed frame t in 2..11 needs frames t-3 (for the velocity) .. t+2 valid: not 5 in [t-3, t+2]
-    assert w.frame.tolist() == [2, 9, 10, 11]
+    # the last observed frame t needs 3 real frames of its run (0-4 or 6-13) and its future t+1, t+2 valid
+    assert w.frame.tolist() == [2, 8, 9, 10, 11]
+    pos = ep.positions[:, 0, :]
+    after = w.history[w.frame.tolist().index(8)]  # frames 6, 7, 8: frame 6's velocity may not read frame 5
+    np.testing.assert_allclose(after[:, :3], pos[6:9], atol=1e-7)
+    np.testing.assert_allclose(after[0, 3:], 0.0)
+    np.testing.assert_allclose(after[1:, 3:], pos[7:9] - pos[6:8], atol=1e-7)
+    w = make_windows([ep], small_graph, n=3, m=2, min_history=2)  # padded: the run's first frame repeated
+    i = w.frame.tolist().index(7)
+    assert w.mask[i].tolist() == [False, True, True]
+    np.testing.assert_allclose(w.history[i][0], w.history[i][1] * [1, 1, 1, 0, 0, 0], atol=1e-7)
 
 
 def test_unknown_labels_name_the_episode_and_the_task(small_graph):
@@ -85,11 +94,15 @@ def test_no_episodes_is_an_error(small_graph):
         make_windows([], small_graph)
 
 
-def test_history_window_matches_make_windows(small_graph):
-    ep = make_episode([0] * 12)
+@pytest.mark.parametrize("lost", [(), (4,), (3, 7, 8)])
+def test_history_window_matches_make_windows(small_graph, lost):
+    valid = np.ones(12, bool)
+    valid[list(lost)] = False
+    ep = make_episode([0] * 12, valid=valid)
     w = make_windows([ep], small_graph, n=5, m=1, min_history=1)
+    assert w.frame.tolist() == [t for t in range(11) if valid[t] and valid[t + 1]]  # a real frame, a valid future
     for i, t in enumerate(w.frame):
-        hist, mask = history_window(ep.positions[:, 0, :], int(t), 5)
+        hist, mask = history_window(ep.positions[:, 0, :], int(t), 5, valid=valid)
         np.testing.assert_allclose(hist, w.history[i], atol=1e-7)
         assert mask.tolist() == w.mask[i].tolist()
     with pytest.raises(DataError, match=r"positions must be \(T, 3\) and 0 <= t < T"):

@@ -34,9 +34,17 @@ class Recorder(Adaptor):
     def __init__(self, model):
         super().__init__(model, copy_model=False)
         self.log = []
+        self.windows = []  # (kind, the window's real frames, the first real frame's velocity)
         self.resets = 0
 
+    def _window(self, kind, history, mask):
+        h = torch.as_tensor(history)
+        real = torch.ones(h.shape[0], dtype=torch.bool) if mask is None else torch.as_tensor(mask)
+        frames = [_frame(x) for x in h[real, 0]]
+        self.windows.append((kind, frames, h[real][0, 3:].tolist()))
+
     def predict(self, history, mask=None):
+        self._window("predict", history, mask)
         h = torch.as_tensor(history)
         self.log.append(("predict", _frame(h[-1, 0])))
         H = 4
@@ -45,6 +53,7 @@ class Recorder(Adaptor):
         return PredictorOutput(traj, probs.log(), probs, torch.zeros(1, H, 8))
 
     def update(self, history_window, observed_future_k, mask=None) -> bool:
+        self._window("update", history_window, mask)
         h = torch.as_tensor(history_window)
         self.log.append(("update", _frame(h[-1, 0]), [_frame(v) for v in observed_future_k[:, 0]]))
         return True
@@ -84,15 +93,24 @@ def test_stacking_indices_and_no_prediction_sees_its_future(tiny_predictor, smal
 
 
 def test_invalid_frames_are_neither_scored_nor_used(tiny_predictor, small_graph):
+    """A lost frame is never read: the frames after it start again like a new stream."""
     rec = Recorder(tiny_predictor)
+    H, min_history = tiny_predictor.config.horizon, tiny_predictor.config.min_history
     run_stream(tiny_predictor, [_episode(T=30, invalid=[12])], small_graph, rec, 2)
-    for entry in rec.log:
-        if entry[0] == "predict":
-            t = entry[1]
-            assert not (t - 5 <= 12 <= t + 4)  # history (with the velocity's extra frame) and future
+    assert len(rec.log) == len(rec.windows)
+    for entry, (kind, real, first_velocity) in zip(rec.log, rec.windows):
+        assert real == list(range(real[0], entry[1] + 1)) and len(real) >= min_history and 12 not in real
+        if real[0] == 13:  # the run after the lost frame: its first velocity cannot read frame 12
+            assert first_velocity == [0.0, 0.0, 0.0]
+        elif real[0] > 0:
+            assert first_velocity[0] == pytest.approx(STEP)
+        if kind == "predict":
+            assert not entry[1] < 12 <= entry[1] + H  # the scored future
         else:
-            s, observed = entry[1], entry[2]
-            assert 12 not in observed and not (s - 6 <= 12 <= s)
+            assert 12 not in entry[2]
+    predicted = [e[1] for e in rec.log if e[0] == "predict"]
+    assert 13 + min_history - 1 in predicted  # back min_history frames after the lost one, not n
+    assert all(t not in predicted for t in range(12 - H, 13 + min_history - 1))
 
 
 def test_static_stream_equals_offline_evaluation(tiny_predictor, small_graph):
