@@ -129,7 +129,9 @@ def read_manifest(path: str | os.PathLike) -> dict:
     fps = data["fps"]
     if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (math.isfinite(fps) and fps > 0):
         raise _fail(manifest_path, f"fps must be a positive number; got {data['fps']!r}")
-    episodes = data.get("episodes") or []
+    if "episodes" not in data:
+        raise _fail(manifest_path, "missing key(s): episodes (an empty dataset has 'episodes: []')")
+    episodes = data["episodes"] or []  # an empty value, as YAML reads 'episodes:', is an empty list
     if not isinstance(episodes, list):
         raise _fail(manifest_path, "episodes must be a list")
     files: dict[str, int] = {}

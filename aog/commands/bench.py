@@ -78,7 +78,7 @@ def _add_adapt(parser) -> None:
                         help="timed reference updates per setting (default: by size; 0 skips the reference)")
     parser.add_argument("--compile", action="store_true",
                         help="also build the Jacobian with torch.compile (about 25 s more per setting)")
-    parser.add_argument("--quick", action="store_true", help="a few samples per setting (a smoke run, ~30 s)")
+    parser.add_argument("--quick", action="store_true", help="a few samples per setting (a smoke run, ~35 s on an idle 2-core machine)")
 
 
 def _adapt_options(args) -> dict:

@@ -387,6 +387,7 @@ def _edit_manifest(path, change):
          r"format version 2 is not supported \(this aog-hrc reads version 1\)"),
         (lambda m: m.pop("format_version"), r"missing key format_version"),
         (lambda m: m.pop("fps"), r"missing key\(s\): fps"),
+        (lambda m: m.pop("episodes"), r"missing key\(s\): episodes \(an empty dataset has 'episodes: \[\]'\)"),
         (lambda m: m.update(units="cm"), r"units must be 'm'; got 'cm'"),
         (lambda m: m.update(fps=0), r"fps must be a positive number; got 0"),
         (lambda m: m.update(fps=float("inf")), r"fps must be a positive number; got inf"),
