@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -149,6 +150,11 @@ def run(args) -> int:
     plot_training_curve(result.history, curve, title=f"{graph.name}: training on {args.data or args.train_subject}")
     _say(f"== 3. trained in {result.seconds:.0f} s ({len(result.history)} epochs, best {result.best_epoch}): "
          f"validation accuracy {best['val_acc']:.3f}, MSE {best['val_mse_cm2']:.2f} cm^2; wrote {model_path}, {curve}")
+    if result.stopped == "time":
+        print(f"aog demo: warning: training stopped at the --train-seconds limit ({args.train_seconds:g} s) after "
+              f"{len(result.history)} of {args.epochs} epochs, so the table below comes from an under-trained model. "
+              "A first run on a machine spends about a minute compiling the training step; torch caches it, so "
+              "running aog demo again trains all the epochs (or raise --train-seconds).", file=sys.stderr)
 
     # 4. streaming the new person
     torch.set_num_threads(1)  # per-frame updates are chains of tiny ops: one thread is fastest

@@ -112,6 +112,9 @@ def run(args) -> int:
     from taskgraph.atomic import check_output, write_text
 
     adapting = args.adapt != "none"
+    if args.live and args.json == "-":
+        raise ConfigError("aog progress: error: --live draws on stdout, where --json - would write the JSON; "
+                          "give --json a file")
     if args.params is not None and args.adapt not in ("nrls", "sgd", "adam"):
         raise ConfigError(f"aog progress: error: --params applies to nrls, sgd and adam (rls adapts the last "
                           f"linear layer); got --adapt {args.adapt}")

@@ -14,10 +14,11 @@ from ..conftest import CARD_TASK  # noqa: TID252
 @pytest.mark.slow
 def test_demo_runs_end_to_end_small(tmp_path, capsys):
     out = tmp_path / "demo"
-    code = main(["demo", "--out", str(out), "--train-episodes", "4", "--test-episodes", "1", "--train-seconds", "4",
-                 "--epochs", "1"])
-    text = capsys.readouterr().out
+    code = main(["demo", "--out", str(out), "--train-episodes", "4", "--test-episodes", "1", "--train-seconds", "0.01",
+                 "--epochs", "2"])
+    text, err = capsys.readouterr()
     assert code == 0
+    assert "warning: training stopped at the --train-seconds limit (0.01 s) after 1 of 2 epochs" in err
     for name in ("card_making_graph.png", "training_curve.png", "timeline.png", "adaptation_error.png", "model.pt"):
         assert (out / name).stat().st_size > 1000, name
     summary = json.loads((out / "summary.json").read_text())

@@ -135,6 +135,12 @@ def test_progress_json_dash_is_stdout(files, tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "-").exists() and "1 episode, 80 frames" in err and "wrote progress_timeline.png" in err
 
 
+def test_progress_refuses_live_with_json_on_stdout(files, capsys, monkeypatch):
+    no_stream(monkeypatch)
+    code, _, err = run(capsys, *progress(files, "--synthetic", "steady", "--live", "--json", "-"))
+    assert code == 2 and "--live draws on stdout, where --json - would write the JSON" in err
+
+
 def test_json_writes_undefined_figures_as_null():
     from predictor.evaluate import to_json
 
