@@ -7,6 +7,7 @@ several commands share are defined here.
 """
 
 import argparse
+import math
 
 
 def positive_int(text: str) -> int:
@@ -19,6 +20,27 @@ def positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer; got {value}")
     return value
 
+
+def non_negative_int(text: str) -> int:
+    """argparse type: a whole number >= 0 (a seed)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {text!r}")
+    return value
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0; got {text!r}")
+    return value
 
 def check_adaptation(command: str, model, steps, params) -> None:
     """Refuse, before any work, a k past the model's horizon (``steps``: the k values, empty when not

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
 
-from . import positive_int
-from .train import non_negative_int, positive_seconds
+from . import non_negative_int, positive_int, positive_seconds
 
 HELP = "the main job: record demos, train a predictor, stream a new person with and without NRLS-PAA"
 DESCRIPTION = (
@@ -67,7 +65,7 @@ def run(args) -> int:
     from envs.chain import chain_episodes
     from envs.dataset import open_writer
     from predictor.config import PredictorConfig, TrainConfig
-    from predictor.evaluate import plot_running_errors
+    from predictor.evaluate import plot_running_errors, to_json
     from predictor.io import model_header, save_model
     from predictor.online import OnlinePipeline, action_frames
     from predictor.train import plot_training_curve, train_model
@@ -175,8 +173,8 @@ def run(args) -> int:
                         errors, title="trajectory error on the new person",
                         colours={"without adaptation": "tab:red", "NRLS-PAA k=5": "tab:blue"})
     summary_file = outputs["summary.json"]
-    write_text(summary_file, json.dumps({"source": source, "metrics": metrics,
-                                         "seconds": round(time.perf_counter() - started, 1)}, indent=2) + "\n")
+    write_text(summary_file, to_json({"source": source, "metrics": metrics,
+                                      "seconds": round(time.perf_counter() - started, 1)}))
     _say(f"\nwrote {timeline}, {errors}, {summary_file}")
     _say(f"done in {time.perf_counter() - started:.0f} s")
     return 0

@@ -37,11 +37,11 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     import dataclasses
-    import json
     import sys
 
     import taskgraph as tg
     from predictor.config import PredictorConfig, TrainConfig, load_config
+    from predictor.evaluate import to_json
     from predictor.reproduce import default_task_path, format_table1, format_table2, reproduce_table1
     from taskgraph.atomic import check_output, write_text
 
@@ -56,7 +56,7 @@ def run(args) -> int:
     log = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     result = reproduce_table1(args.data, graph=graph, seeds=args.seeds, config=config, train=train,
                               quiet=args.quiet, log=log, table2=not args.no_table2, exact=args.exact)
-    text = json.dumps(result, indent=2)
+    text = to_json(result).rstrip("\n")
     if args.json == "-":
         print(text)
         return 0

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
-from . import positive_int
+from . import non_negative_int, positive_int, positive_seconds
 
 HELP = "train the multi-task intention and trajectory predictor for a task on recorded demonstrations"
 DESCRIPTION = (
@@ -32,28 +31,6 @@ _OVERRIDES = {
     "seed": ("train", "seed"), "patience": ("train", "patience"), "threads": ("train", "threads"),
     "max_seconds": ("train", "max_seconds"), "compile": ("train", "compile"),
 }
-
-
-def non_negative_int(text: str) -> int:
-    """argparse type: a whole number >= 0 (a seed)."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {text!r}")
-    return value
-
-
-def positive_seconds(text: str) -> float:
-    """argparse type: a finite number of seconds > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0; got {text!r}")
-    return value
 
 
 def add_arguments(parser) -> None:
