@@ -373,8 +373,8 @@ class DatasetWriter:
 
     def holds(self, episode: Episode) -> bool:
         """Whether the dataset already lists an episode file with exactly these bytes (by ``sha256``)."""
-        digest = hashlib.sha256(_episode_bytes(episode)).hexdigest()
-        return any(e.get("sha256") == digest for e in self.entries)
+        known = {e["sha256"] for e in self.entries if "sha256" in e}
+        return bool(known) and hashlib.sha256(_episode_bytes(episode)).hexdigest() in known
 
     def close(self) -> None:
         """Make sure the dataset exists (an empty one if nothing was appended)."""
