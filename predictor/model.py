@@ -204,8 +204,9 @@ class MultiTaskPredictor(nn.Module):
                 y = (x[:, -1, :3])  # (B, 3) last position, normalised
             h_dec = h  # h^D_0 = h^E_T
             steps, dec_states = [], []
+            prepared = self.attention.prepare(enc, mask)  # shared by the H steps
             for _ in range(H):
-                context, _ = self.attention(h_dec, enc, mask)  # (B, D)
+                context, _ = self.attention.attend(h_dec, enc, prepared)  # (B, D)
                 h_dec = self.decoder(torch.cat([y, context], dim=-1), h_dec)  # (B, D)
                 y = self.decoder.out(h_dec)  # (B, 3) = W^O h^D_t
                 steps.append(y)
