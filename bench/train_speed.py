@@ -8,13 +8,13 @@ epochs, the time per epoch, the torch thread count, the machine's load average b
     .venv/bin/python bench/train_speed.py                       # 2 threads, the shared data file
     .venv/bin/python bench/train_speed.py --threads 1 --json    # machine-readable
 
-``aog train`` compiles the training step of a run this long with ``torch.compile`` (``compile: auto``):
-the first run of a model shape on a machine spends about a minute compiling, later runs load the
-compiled code from torch's cache. Time both, and the eager step:
+``aog train`` trains a run this long eagerly (``compile: auto`` compiles only runs of 5000+ batches;
+actor A's are 2500). With ``--compile on`` the first run of a model shape on a machine spends about
+50 s compiling, and later runs load the compiled code from torch's cache. Time all three:
 
-    TORCHINDUCTOR_CACHE_DIR=$(mktemp -d) .venv/bin/python bench/train_speed.py   # first run on a machine
-    .venv/bin/python bench/train_speed.py                                       # cached
-    .venv/bin/python bench/train_speed.py --compile off                         # eager
+    .venv/bin/python bench/train_speed.py                                                   # eager (auto)
+    TORCHINDUCTOR_CACHE_DIR=$(mktemp -d) .venv/bin/python bench/train_speed.py --compile on   # first compile
+    .venv/bin/python bench/train_speed.py --compile on                                      # cached
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2: the target's 2 cores)")
     parser.add_argument("--epochs", type=int, help="override TrainConfig.epochs")
     parser.add_argument("--compile", choices=COMPILE_MODES, default="auto",
-                        help="TrainConfig.compile (default auto, as aog train: on for this run). The first "
-                             "compile on a machine takes about a minute; torch caches it (TORCHINDUCTOR_CACHE_DIR)")
+                        help="TrainConfig.compile (default auto, as aog train: eager for this run). The first "
+                             "compile on a machine takes about 50 s; torch caches it (TORCHINDUCTOR_CACHE_DIR)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
 

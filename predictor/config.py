@@ -127,7 +127,7 @@ class TrainConfig:
     seed: int = 0
     threads: int = 0  # torch threads; 0 leaves torch's default
     max_seconds: float = 0.0  # stop after this many seconds of training; 0 means no limit
-    compile: str = "auto"  # torch.compile the training step: auto (long runs, a C++ compiler on PATH) | on | off
+    compile: str = "auto"  # torch.compile the training step: auto (5000+ batches, a C++ compiler on PATH) | on | off
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
     def __post_init__(self) -> None:

@@ -2,8 +2,9 @@
 
 ``train_model`` windows the episodes, fits the normalisation on the training split only, and
 runs Adam (lr 0.01, batch 128, the paper's) with gradient clipping, a plateau learning-rate
-schedule and early stopping on held-out episodes, keeping the best validation epoch. Long runs
-compile the training step with ``torch.compile`` (``TrainConfig.compile``).
+schedule and early stopping on held-out episodes, keeping the best validation epoch. Runs long
+enough to repay a first compile (:data:`COMPILE_MIN_BATCHES`) compile the training step with
+``torch.compile`` (``TrainConfig.compile``).
 """
 
 from __future__ import annotations
@@ -102,10 +103,12 @@ def score_windows(model, windows: Windows, batch_size: int = 2048) -> dict:
     return result
 
 
-#: ``compile: auto`` compiles runs of at least this many batches. The first compile of a model shape on a
-#: machine takes about a minute on 2 cores (torch caches it on disk); a compiled step of the default model
-#: is about 2.4x faster (9 ms against 22 ms at batch 128), so a run this long gains from the second time on.
-COMPILE_MIN_BATCHES = 1000
+#: ``compile: auto`` compiles runs of at least this many batches: the runs for which even the first compile
+#: of a model shape on a machine pays for itself. On 2 cores that compile adds about 50 s (torch then caches
+#: it on disk, and a later run loads it in 3 s); a compiled step of the default model saves about 9 ms
+#: (9 ms against 18 ms at batch 128). Actor A's 20 epochs (2500 batches) train in 56 s eager, against
+#: 82 s compiled the first time and 31 s once cached; ``compile: on`` is for training the same shape again.
+COMPILE_MIN_BATCHES = 5000
 
 
 def _compile_wanted(train: TrainConfig, windows: int) -> bool:

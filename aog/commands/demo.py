@@ -44,8 +44,7 @@ def add_arguments(parser) -> None:
                         help="synthetic demos recorded, or with --data whole-task episodes chained (default 40)")
     parser.add_argument("--test-episodes", type=positive_int, default=3, help="whole-task episodes streamed (default 3)")
     parser.add_argument("--epochs", type=positive_int, default=15,
-                        help="training epochs (default 15: about 30 s on 2 cores with the compiled training step, "
-                        "after about 55 s of compiling the first time on a machine; a fixed count gives the same "
+                        help="training epochs (default 15: about 50 s on 2 cores; a fixed count gives the same "
                         "model and table on every run)")
     parser.add_argument("--train-seconds", type=positive_seconds, default=100.0,
                         help="stop training early past this many seconds, compiling included, so that a slower "
@@ -151,8 +150,9 @@ def run(args) -> int:
     if result.stopped == "time":
         print(f"aog demo: warning: training stopped at the --train-seconds limit ({args.train_seconds:g} s) after "
               f"{len(result.history)} of {args.epochs} epochs, so the table below comes from an under-trained model. "
-              "A first run on a machine spends about a minute compiling the training step; torch caches it, so "
-              "running aog demo again trains all the epochs (or raise --train-seconds).", file=sys.stderr)
+              + ("A first run on a machine spends about a minute compiling the training step; torch caches it, so "
+                 "running aog demo again trains all the epochs (or raise --train-seconds)." if result.compiled else
+                 "The machine ran slower than 2 free cores (another job?); raise --train-seconds."), file=sys.stderr)
 
     # 4. streaming the new person
     torch.set_num_threads(1)  # per-frame updates are chains of tiny ops: one thread is fastest

@@ -72,8 +72,9 @@ def add_arguments(parser) -> None:
                        help="stop training after this many seconds (default: no limit)")
     group.add_argument("--compile", choices=COMPILE_MODES,
                        help="torch.compile the training step, about 2x faster per step; the first run of a model "
-                            "shape on a machine spends about a minute compiling (torch caches it). auto (default): "
-                            "for runs of 1000+ batches when a C++ compiler is on PATH")
+                            "shape on a machine spends about 50 s compiling (torch caches it). auto (default): for "
+                            "runs of 5000+ batches, which repay even that, when a C++ compiler is on PATH; actor A's "
+                            "2500 train in 56 s eager. on: to train the same shape again (31 s once cached)")
     group.add_argument("--augment", action=argparse.BooleanOptionalAction, default=None,
                        help="perturb training episodes each epoch: shift, rotation, scaling, time warping, bent "
                        "arcs, moved items (default: on)")

@@ -19,6 +19,7 @@ def test_demo_runs_end_to_end_small(tmp_path, capsys):
     text, err = capsys.readouterr()
     assert code == 0
     assert "warning: training stopped at the --train-seconds limit (0.01 s) after 1 of 2 epochs" in err
+    assert "raise --train-seconds" in err and "compiling" not in err  # so small a run trains eagerly
     for name in ("card_making_graph.png", "training_curve.png", "timeline.png", "adaptation_error.png", "model.pt"):
         assert (out / name).stat().st_size > 1000, name
     summary = json.loads((out / "summary.json").read_text())

@@ -128,6 +128,7 @@ def test_compile_auto_is_for_long_runs_with_a_compiler(monkeypatch):
     enough = T.COMPILE_MIN_BATCHES * 10  # windows: 10 epochs of COMPILE_MIN_BATCHES / 10 batches
     assert T._compile_wanted(auto, enough)
     assert not T._compile_wanted(auto, enough - 100)
+    assert not T._compile_wanted(TrainConfig(), 16050)  # actor A's 2500 batches: a first compile would not pay
     assert not T._compile_wanted(TrainConfig(compile="off"), 10**7)
     assert T._compile_wanted(TrainConfig(compile="on", batch_size=100), 100)
     with pytest.raises(DataError, match="full batch of 100 training windows; these episodes give 99"):
