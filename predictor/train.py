@@ -223,7 +223,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
         model = MultiTaskPredictor(config, len(graph.actions))
         history_t, future_t, _, mask_t = base.tensors()
         model.fit_normalisation(history_t, future_t, mask_t)  # training split only
-        # fused: one kernel for all the parameters (the default runs one tensor at a time on the CPU): 0.3 ms a step against 0.8
+        # fused: one kernel for all parameters; on the CPU the default runs one tensor at a time (0.8 ms a step, not 0.3)
         opt = torch.optim.Adam(model.parameters(), lr=train.lr, weight_decay=train.weight_decay, fused=True)
         if train.schedule == "plateau":
             sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=2)
