@@ -17,6 +17,11 @@ NEG_INF = -1e9
 COSINE_EPS = 1e-6
 
 
+def _unit(x: Tensor) -> Tensor:
+    """``x`` divided by its norm along the last axis (plus :data:`COSINE_EPS`)."""
+    return x / (x.norm(dim=-1, keepdim=True) + COSINE_EPS)
+
+
 class LuongAttention(nn.Module):
     r"""Context vector from a query state and the encoder states, with a selectable score.
 
@@ -60,7 +65,7 @@ class LuongAttention(nn.Module):
         if self.score_kind == "general":
             score_keys = keys @ self.weight.T  # (B, T, D)
         elif self.score_kind == "cosine":
-            score_keys = keys / (keys.norm(dim=-1, keepdim=True) + COSINE_EPS)  # (B, T, D)
+            score_keys = _unit(keys)  # (B, T, D)
         else:
             score_keys = keys
         bias = None if mask is None else keys.new_zeros(mask.shape).masked_fill(~mask, NEG_INF)
@@ -70,7 +75,7 @@ class LuongAttention(nn.Module):
         """:meth:`forward` with the keys' share already computed by :meth:`prepare` (the decoder's loop)."""
         score_keys, bias = prepared
         if self.score_kind == "cosine":
-            query = query / (query.norm(dim=-1, keepdim=True) + COSINE_EPS)
+            query = _unit(query)
         s = torch.bmm(query.unsqueeze(1), score_keys.transpose(1, 2)).squeeze(1)  # (B, T); 2x faster than K q
         if self.score_kind == "cosine":
             s = torch.exp(self.log_scale) * s
