@@ -85,6 +85,7 @@ def add_arguments(parser) -> None:
 def resolve_config(args):
     """PredictorConfig and TrainConfig from defaults, then --config, then the flags."""
     from predictor.config import config_from_dict, config_to_dict, load_config
+    from predictor.errors import ConfigError
 
     if args.config:
         model, train = load_config(args.config)
@@ -99,7 +100,10 @@ def resolve_config(args):
         augment = dict(values["train"].get("augment") or {})
         augment["enabled"] = bool(args.augment)
         values["train"]["augment"] = augment
-    return config_from_dict(values)
+    try:
+        return config_from_dict(values)
+    except ConfigError as exc:  # a file's own values were checked by load_config: this is a flag's
+        raise ConfigError(f"aog train: error: {exc}") from exc
 
 
 def sidecar(model_path, suffix: str):

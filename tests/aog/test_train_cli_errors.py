@@ -100,6 +100,16 @@ def test_train_refuses_bad_option_values(tmp_path, demos, capsys, argv, message)
     assert f"aog train: error: {message}" in err and not (tmp_path / "m.pt").exists()
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["--lr", "0"], "lr must be a number > 0 (the paper uses 0.01); got 0.0"),
+    (["--hidden", "0"], "hidden must be an integer >= 1"),
+])
+def test_train_refuses_bad_config_values_from_flags(tmp_path, demos, capsys, argv, message):
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "m.pt", *TINY, *argv)
+    assert code == 2 and err.startswith(f"aog train: error: {message}") and "Traceback" not in err
+    assert not (tmp_path / "m.pt").exists()
+
+
 @pytest.fixture
 def no_benchmark(monkeypatch):
     """Fail the test if a benchmark starts: a bad option must be refused before."""
