@@ -114,7 +114,24 @@ class AugmentConfig:
 
 @dataclass
 class TrainConfig:
-    """Offline training. Adam, lr 0.01 and batch 128 are the paper's; the rest are additions that helped."""
+    """Offline training. Adam, lr 0.01 and batch 128 are the paper's; the rest are additions that helped.
+
+    ``ema_decay``: the model validated each epoch, kept at the best epoch and returned is a moving
+    average of the weights, ``e <- d e + (1 - d) w`` after every step (d = 0.995: about the last 200
+    batches; a shorter memory over the first few hundred steps, see ``predictor.train``), not the
+    last step's weights. Chosen over 0.998 on ``bench/new_person.py`` seed 0 (mean clip accuracy
+    over the four new people 0.926 -> 0.94; 0.998 gave 0.937). On seeds 1-4 the clip accuracy went
+    from 0.982 / 0.896 / 0.940 / 0.908 to 0.986 / 0.904 / 0.945 / 0.913 for brisk / careful / lefty
+    / shaky and the MSE from 3.17 / 1.23 / 2.63 / 2.79 to 2.99 / 1.20 / 2.47 / 2.71 cm^2; on actor
+    A's valid split from 0.980 / 2.61 to 0.983 / 2.35 cm^2. On whole-task streams of the four new
+    people (demo-sized models, training seeds 1-3) the raw per-frame accuracy rose from 0.819 to
+    0.833 and the graph-decoded one from 0.870 to 0.874. NRLS-PAA then cuts less of the error, since
+    there is less to cut: on lefty, 8 episodes, with neuron blocks, the adapted error was the same
+    (5.84 against 5.86 cm^2, three models each) from a lower unadapted one (7.46 against 7.71). No
+    measurable cost in time. Label smoothing (0.1), dropout in the classifier (0.2) and sensor-noise
+    augmentation (``augment.noise_m`` 1.5 mm) were within the seed-to-seed spread, or worse for
+    careful.
+    """
 
     lr: float = 0.01  # Adam learning rate (paper)
     batch_size: int = 128  # (paper)
@@ -123,6 +140,7 @@ class TrainConfig:
     schedule: str = "plateau"  # learning-rate schedule: none | plateau (halve after 3 flat epochs) | cosine
     grad_clip: float = 1.0  # global gradient-norm clip; 0 disables (GRUs trained at lr 0.01 spike without it)
     weight_decay: float = 0.0
+    ema_decay: float = 0.995  # validate and keep a moving average of the weights (see above); 0: the last ones
     valid_fraction: float = 0.2  # held-out share of episodes when no validation set is given
     seed: int = 0
     threads: int = 0  # torch threads; 0 leaves torch's default
@@ -149,6 +167,8 @@ class TrainConfig:
             value = getattr(self, name)
             if not _is_number(value) or value < 0:
                 raise ConfigError(f"{name} must be a number >= 0; got {value!r}")
+        if not (_is_number(self.ema_decay) and 0.0 <= self.ema_decay < 1.0):
+            raise ConfigError(f"ema_decay must be in [0, 1) (0 turns the weight average off); got {self.ema_decay!r}")
         for name in ("threads", "seed"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:

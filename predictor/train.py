@@ -140,6 +140,20 @@ def _batch_loss(model):
     return batch_loss
 
 
+def _update_average(average, model, decay: float, steps: int) -> None:
+    """``average <- d average + (1 - d) model`` for each weight, after ``steps`` earlier updates.
+
+    ``d = min(decay, (1 + steps) / (10 + steps))``: the first steps average over a shorter memory
+    (0.1 at the first, 0.9 by the 80th), so that the start of training weighs little even in a short run.
+    """
+    import torch
+
+    d = min(decay, (1.0 + steps) / (10.0 + steps))
+    with torch.no_grad():
+        for a, w in zip(average.parameters(), model.parameters()):
+            a.lerp_(w, 1.0 - d)
+
+
 def _backward(batch_loss, batch, opt):
     """Zero the gradients, then the loss of one batch and its backward pass; returns the loss."""
     opt.zero_grad(set_to_none=True)
@@ -249,6 +263,10 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
         elif result.compiled and not quiet:
             print("compiling the training step (torch.compile): about a minute the first time on a machine",
                   file=sys.stderr)
+        # validated, kept and returned: the moving average of the weights (train.ema_decay), else the weights
+        average = copy.deepcopy(model) if train.ema_decay else None
+        scored = model if average is None else average
+        steps = 0
         start = time.perf_counter()
         for epoch in bar:
             if train.augment.enabled:
@@ -281,9 +299,12 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
                 if train.grad_clip > 0:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), train.grad_clip)
                 opt.step()
+                if average is not None:
+                    _update_average(average, model, train.ema_decay, steps)
+                steps += 1
                 running += float(loss.detach()) * len(idx)
                 seen += len(idx)
-            scores = score_windows(model, valid)
+            scores = score_windows(scored, valid)
             record = {"epoch": epoch, "loss": running / max(seen, 1), "val_loss": scores["loss"],
                       "val_acc": scores["accuracy"], "val_mse_cm2": scores["mse_cm2"],
                       "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - start}
@@ -302,7 +323,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
                                 "lower lr or keep grad_clip on")
             if scores["loss"] < best_loss - 1e-6:
                 best_loss, bad_epochs, result.best_epoch = scores["loss"], 0, epoch
-                best_state = copy.deepcopy(model.state_dict())
+                best_state = copy.deepcopy(scored.state_dict())
             else:
                 bad_epochs += 1
             if train.schedule == "plateau":

@@ -11,8 +11,9 @@ HELP = "train the multi-task intention and trajectory predictor for a task on re
 DESCRIPTION = (
     "Train the paper's encoder-decoder-classifier on a dataset folder of demonstrations of the task\n"
     "(as written by 'aog record'). Defaults are the paper's (Adam, lr 0.01, batch 128, gamma 0.5),\n"
-    "plus gradient clipping, a plateau learning-rate schedule and early stopping on held-out episodes\n"
-    "(or on --valid DIR). Writes MODEL, and beside it MODEL_STEM.curve.png (training curves) and\n"
+    "plus gradient clipping, a plateau learning-rate schedule, augmentation, a moving average of the\n"
+    "weights (what is validated and saved) and early stopping on held-out episodes (or on --valid DIR).\n"
+    "Writes MODEL, and beside it MODEL_STEM.curve.png (training curves) and\n"
     "MODEL_STEM.config.yaml (the resolved configuration). Config precedence: flags > --config > defaults."
 )
 EXAMPLES = [
@@ -29,7 +30,7 @@ _OVERRIDES = {
     "min_history": ("model", "min_history"),
     "epochs": ("train", "epochs"), "lr": ("train", "lr"), "batch_size": ("train", "batch_size"),
     "seed": ("train", "seed"), "patience": ("train", "patience"), "threads": ("train", "threads"),
-    "max_seconds": ("train", "max_seconds"), "compile": ("train", "compile"),
+    "max_seconds": ("train", "max_seconds"), "compile": ("train", "compile"), "ema_decay": ("train", "ema_decay"),
 }
 
 
@@ -70,6 +71,9 @@ def add_arguments(parser) -> None:
     group.add_argument("--threads", type=positive_int, help="torch threads (default: torch's choice)")
     group.add_argument("--max-seconds", dest="max_seconds", type=positive_seconds,
                        help="stop training after this many seconds (default: no limit)")
+    group.add_argument("--ema-decay", dest="ema_decay", type=float,
+                       help="validate and save a moving average of the weights, e <- d e + (1 - d) w after each "
+                            "step, instead of the last step's weights (default 0.995; 0 turns it off)")
     group.add_argument("--compile", choices=COMPILE_MODES,
                        help="torch.compile the training step, about 2x faster per step; the first run of a model "
                             "shape on a machine spends about 50 s compiling (torch caches it). auto (default): for "

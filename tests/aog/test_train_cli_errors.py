@@ -102,6 +102,7 @@ def test_train_refuses_bad_option_values(tmp_path, demos, capsys, argv, message)
 
 @pytest.mark.parametrize("argv, message", [
     (["--lr", "0"], "lr must be a number > 0 (the paper uses 0.01); got 0.0"),
+    (["--ema-decay", "1"], "ema_decay must be in [0, 1) (0 turns the weight average off); got 1.0"),
     (["--hidden", "0"], "hidden must be an integer >= 1"),
 ])
 def test_train_refuses_bad_config_values_from_flags(tmp_path, demos, capsys, argv, message):

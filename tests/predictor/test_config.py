@@ -39,6 +39,8 @@ def test_bad_predictor_config(kw, message):
     ({"lr": float("nan")}, "lr must be a number > 0"),
     ({"valid_fraction": "half"}, r"valid_fraction must be in \(0, 1\); got 'half'"),
     ({"seed": -1}, "seed must be an integer >= 0; got -1"),
+    ({"ema_decay": 1.0}, r"ema_decay must be in \[0, 1\) \(0 turns the weight average off\); got 1.0"),
+    ({"ema_decay": True}, r"ema_decay must be in \[0, 1\)"),
     ({"augment": {"noise_m": float("nan")}}, "augment.noise_m must be a number >= 0; got nan"),
     ({"compile": "yes please"}, "compile must be one of auto, on, off; got 'yes please'"),
     ({"augment": {"scale": 1.5}}, "augment.scale, augment.time_warp and augment.arc_scale must be < 1"),

@@ -66,6 +66,42 @@ def test_augmented_training_runs(episodes):
     assert result.valid_windows > 0 and np.isfinite(result.history[0]["loss"])
 
 
+@pytest.mark.parametrize("decay", [0.0, 0.9])
+def test_the_returned_weights_are_the_moving_average_of_the_steps(episodes, decay):
+    """ema_decay d: from the initial weights w_0 and each step's w_1..w_T, the model holds
+    e_T, with e_0 = w_0 and e_t = d_t e_(t-1) + (1 - d_t) w_t, d_t = min(d, t / (9 + t))."""
+    from torch.optim.optimizer import register_optimizer_step_post_hook, register_optimizer_step_pre_hook
+
+    graph, eps = episodes
+    weights = []
+
+    def record(optimizer, args, kwargs):
+        weights.append([p.detach().double().clone() for group in optimizer.param_groups for p in group["params"]])
+
+    def record_first(optimizer, args, kwargs):
+        if not weights:
+            record(optimizer, args, kwargs)
+
+    handles = [register_optimizer_step_pre_hook(record_first), register_optimizer_step_post_hook(record)]
+    try:  # one epoch: its weights are the ones returned
+        result = train_model(eps, graph, TINY, TrainConfig(epochs=1, batch_size=16, ema_decay=decay, augment={
+            "enabled": False}), quiet=True)
+    finally:
+        for handle in handles:
+            handle.remove()
+    steps = len(weights) - 1
+    assert steps > 81  # past the warm-up: d_t reaches d = 0.9 at t = 81
+    average = weights[0]
+    for t, w in enumerate(weights[1:], start=1):
+        d = min(decay, t / (9 + t))
+        average = [d * e + (1 - d) * p for e, p in zip(average, w)]
+    got = [p.detach().double() for p in result.model.parameters()]
+    for e, p in zip(average, got):
+        torch.testing.assert_close(p, e, rtol=1e-5, atol=1e-6)
+    if decay:
+        assert not all(torch.allclose(p, last, atol=1e-6) for p, last in zip(got, weights[-1]))
+
+
 def test_training_without_usable_episodes_is_a_data_error(episodes):
     graph, eps = episodes
     with pytest.raises(DataError, match="no training episodes"):
