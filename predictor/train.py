@@ -264,8 +264,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
             print("compiling the training step (torch.compile): about a minute the first time on a machine",
                   file=sys.stderr)
         # validated, kept and returned: the moving average of the weights (train.ema_decay), else the weights
-        average = copy.deepcopy(model) if train.ema_decay else None
-        scored = model if average is None else average
+        scored = copy.deepcopy(model) if train.ema_decay else model
         steps = 0
         start = time.perf_counter()
         for epoch in bar:
@@ -299,8 +298,8 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
                 if train.grad_clip > 0:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), train.grad_clip)
                 opt.step()
-                if average is not None:
-                    _update_average(average, model, train.ema_decay, steps)
+                if scored is not model:
+                    _update_average(scored, model, train.ema_decay, steps)
                 steps += 1
                 running += float(loss.detach()) * len(idx)
                 seen += len(idx)
