@@ -76,6 +76,17 @@ class AugmentConfig:
     0.944; the others within a point); on held-out seeds 1-4 the mean clip accuracy went from
     0.959 / 0.888 / 0.895 / 0.913 to 0.972 / 0.891 / 0.950 / 0.898 for brisk / careful / lefty /
     shaky. Turning by up to 180 degrees instead, which also turns lifts into dips, lowered every subject.
+
+    ``noise_m`` (off by default) adds a tracker's jitter: per episode a level drawn uniformly in
+    ``[0, noise_m]``, AR(1) in time with ``noise_correlation``. It is for a sensor noisier than the
+    demonstrations' (what costs ``shaky`` most: with ``steady``'s 0.8 mm jitter instead of its
+    2 mm, a model of steady reads its clips at 0.968 instead of 0.908). With 2 mm, chosen over
+    1.5 and 3 mm on seeds 0 and 5-7, the clip accuracy on held-out seeds 1-4 went from 0.986 /
+    0.904 / 0.945 / 0.913 to 0.972 / 0.889 / 0.935 / 0.951 for brisk / careful / lefty / shaky
+    (MSE 2.99 / 1.20 / 2.47 / 2.71 -> 3.19 / 1.41 / 2.92 / 2.03 cm^2), and actor A's valid split
+    from 0.983 / 2.35 to 0.986 / 2.23 cm^2. On whole-task streams of the four new people
+    (demo-sized models, seeds 1-3) the graph-decoded accuracy fell from 0.874 to 0.861 (shaky
+    0.888 -> 0.898, the others lower), so it stays off unless the sensor is known to be noisy.
     """
 
     enabled: bool = True
@@ -83,7 +94,8 @@ class AugmentConfig:
     translate_m: float = 0.15  # shift of the whole episode, uniform in a ball of this radius (where one sits)
     scale: float = 0.20  # isotropic scaling about the first position by a factor in [1-s, 1+s] (body size)
     time_warp: float = 0.50  # replay speed factor in [1-w, 1+w] (linear resampling): slow and brisk people
-    noise_m: float = 0.0  # Gaussian jitter per frame (sensor noise), metres
+    noise_m: float = 0.0  # sensor jitter: per episode a level uniform in [0, noise_m] (metres), AR(1) in time
+    noise_correlation: float = 0.7  # frame-to-frame correlation of that jitter (a tracker's smoothing)
     arc_mirror: float = 0.3  # probability that an action's path bends to the other side (handedness), lift kept
     arc_rotate_deg: float = 30.0  # each action's path turns about its start-to-end chord by up to this angle
     arc_scale: float = 0.70  # and its bulge away from the chord scales by a factor in [1-a, 1+a]
@@ -100,6 +112,8 @@ class AugmentConfig:
                 raise ConfigError(f"augment.{name} must be a number >= 0; got {value!r}")
         if self.arc_mirror > 1:
             raise ConfigError(f"augment.arc_mirror is a probability in [0, 1]; got {self.arc_mirror!r}")
+        if not _is_number(self.noise_correlation) or not 0 <= self.noise_correlation < 1:
+            raise ConfigError(f"augment.noise_correlation must be a number in [0, 1); got {self.noise_correlation!r}")
         try:
             up = tuple(float(v) for v in self.up)
         except (TypeError, ValueError):
@@ -128,9 +142,9 @@ class TrainConfig:
     0.833 and the graph-decoded one from 0.870 to 0.874. NRLS-PAA then cuts less of the error, since
     there is less to cut: on lefty, 8 episodes, with neuron blocks, the adapted error was the same
     (5.84 against 5.86 cm^2, three models each) from a lower unadapted one (7.46 against 7.71). No
-    measurable cost in time. Label smoothing (0.1), dropout in the classifier (0.2) and sensor-noise
-    augmentation (``augment.noise_m`` 1.5 mm) were within the seed-to-seed spread, or worse for
-    careful.
+    measurable cost in time. Label smoothing (0.1), dropout in the classifier (0.2) and white
+    sensor noise (a fixed 1.5 mm, before ``augment.noise_m`` drew a level per episode) were within
+    the seed-to-seed spread, or worse for careful.
     """
 
     lr: float = 0.01  # Adam learning rate (paper)

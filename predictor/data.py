@@ -37,6 +37,7 @@ __all__ = [
     "history_window",
     "make_windows",
     "run_starts",
+    "sensor_noise",
     "split_episodes",
 ]
 
@@ -289,6 +290,22 @@ def _move_places(pos: np.ndarray, labels: np.ndarray, rng: np.random.Generator, 
     return pos + field[:, None, :]
 
 
+def sensor_noise(shape, rng: np.random.Generator, sigma: float, rho: float) -> np.ndarray:
+    """AR(1) noise along the first axis: ``n[t] = rho n[t-1] + sqrt(1 - rho^2) w[t]``, scaled by ``sigma``.
+
+    Stationary from the first frame (``n[0] = w[0]``), so every frame's standard deviation is
+    ``sigma``. The recurrence is unrolled by doubling (``n[t] += rho^s n[t-s]`` for s = 1, 2, 4, ...):
+    log2(T) array operations instead of T, stopping once ``rho^s`` is below 1e-12.
+    """
+    n = rng.normal(size=shape)
+    n[1:] *= math.sqrt(1.0 - rho * rho)
+    step, decay = 1, rho
+    while step < len(n) and decay > 1e-12:
+        n[step:] += decay * n[:-step]  # the product is a new array, made before the sum: old values
+        step, decay = 2 * step, decay * decay
+    return sigma * n
+
+
 def augment_episode(episode, rng: np.random.Generator, aug):
     """A randomly perturbed copy of an episode: time warping, bent arcs, rigid motion and scaling.
 
@@ -330,7 +347,7 @@ def augment_episode(episode, rng: np.random.Generator, aug):
     shift *= aug.translate_m * rng.uniform() ** (1 / 3) / (np.linalg.norm(shift) + 1e-12)  # uniform in the ball
     pos = centre + s * (pos - centre) @ R.T + shift
     if aug.noise_m > 0:
-        pos = pos + rng.normal(scale=aug.noise_m, size=pos.shape)
+        pos = pos + sensor_noise(pos.shape, rng, aug.noise_m * rng.uniform(), aug.noise_correlation)
     frames = pos.shape[0]
     dt = float(np.median(np.diff(episode.timestamps))) if episode.frames > 1 else 0.05
     return Episode(positions=pos.astype(np.float32), labels=labels, valid=valid,

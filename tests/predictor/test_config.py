@@ -42,6 +42,7 @@ def test_bad_predictor_config(kw, message):
     ({"ema_decay": 1.0}, r"ema_decay must be in \[0, 1\) \(0 turns the weight average off\); got 1.0"),
     ({"ema_decay": True}, r"ema_decay must be in \[0, 1\)"),
     ({"augment": {"noise_m": float("nan")}}, "augment.noise_m must be a number >= 0; got nan"),
+    ({"augment": {"noise_correlation": 1.0}}, r"augment.noise_correlation must be a number in \[0, 1\); got 1.0"),
     ({"compile": "yes please"}, "compile must be one of auto, on, off; got 'yes please'"),
     ({"augment": {"scale": 1.5}}, "augment.scale, augment.time_warp and augment.arc_scale must be < 1"),
     ({"augment": {"rotate_deg": -1}}, "augment.rotate_deg must be a number >= 0"),

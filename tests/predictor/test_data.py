@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from predictor.config import AugmentConfig
-from predictor.data import augment_episode, history_window, make_windows, split_episodes
+from predictor.data import augment_episode, history_window, make_windows, sensor_noise, split_episodes
 from predictor.errors import DataError
 
 from .conftest import make_episode
 
 NO_AUG = {"rotate_deg": 0, "translate_m": 0, "scale": 0, "time_warp": 0, "arc_mirror": 0, "arc_rotate_deg": 0,
-          "arc_scale": 0, "place_jitter_m": 0}
+          "arc_scale": 0, "place_jitter_m": 0, "noise_m": 0}
 
 
 def _aug(**kw):
@@ -137,6 +137,32 @@ def test_augmentation_is_a_rigid_motion_and_scaling_within_bounds():
     ratio = d_out[1:] / d_in[1:]
     assert np.allclose(ratio, ratio[0], rtol=1e-4) and 0.9 <= ratio[0] <= 1.1  # distances scale uniformly
     assert np.linalg.norm(out.positions[0, 0] - ep.positions[0, 0]) <= 0.05 + 1e-6
+
+
+def test_sensor_noise_is_the_ar1_recurrence_written_out():
+    rng_a, rng_b = np.random.default_rng(4), np.random.default_rng(4)
+    got = sensor_noise((37, 2, 3), rng_a, 0.3, 0.7)
+    w = rng_b.normal(size=(37, 2, 3))  # the same draws, then the recurrence one frame at a time
+    want = np.empty_like(w)
+    want[0] = w[0]
+    for t in range(1, 37):
+        want[t] = 0.7 * want[t - 1] + np.sqrt(1 - 0.7**2) * w[t]
+    np.testing.assert_allclose(got, 0.3 * want, rtol=1e-12, atol=1e-15)
+    long = sensor_noise((100_000, 1, 3), np.random.default_rng(5), 2.0, 0.7)
+    assert abs(long.std() - 2.0) < 0.03  # stationary: the first frames are not quieter
+    assert abs(np.corrcoef(long[1:, 0, 0], long[:-1, 0, 0])[0, 1] - 0.7) < 0.01
+    np.testing.assert_allclose(sensor_noise((5, 3), np.random.default_rng(6), 1.0, 0.0),
+                               np.random.default_rng(6).normal(size=(5, 3)))  # rho 0: white
+
+
+def test_noise_augmentation_adds_at_most_its_level_and_keeps_the_labels():
+    ep = make_episode([0] * 200 + [1] * 200)
+    stds = []
+    for seed in range(20):
+        out = augment_episode(ep, np.random.default_rng(seed), _aug(noise_m=0.004, noise_correlation=0.5))
+        assert (out.labels == ep.labels).all() and out.frames == ep.frames
+        stds.append(float((out.positions - ep.positions).std()))
+    assert max(stds) < 0.004 * 1.15 and min(stds) < 0.001 < max(stds) - 0.002  # a level drawn in [0, noise_m]
 
 
 def test_time_warping_changes_the_length_and_keeps_the_labels_in_order():
