@@ -148,9 +148,10 @@ def test_sensor_noise_is_the_ar1_recurrence_written_out():
     for t in range(1, 37):
         want[t] = 0.7 * want[t - 1] + np.sqrt(1 - 0.7**2) * w[t]
     np.testing.assert_allclose(got, 0.3 * want, rtol=1e-12, atol=1e-15)
-    long = sensor_noise((100_000, 1, 3), np.random.default_rng(5), 2.0, 0.7)
-    assert abs(long.std() - 2.0) < 0.03  # stationary: the first frames are not quieter
-    assert abs(np.corrcoef(long[1:, 0, 0], long[:-1, 0, 0])[0, 1] - 0.7) < 0.01
+    many = sensor_noise((12, 40_000), np.random.default_rng(5), 2.0, 0.7)  # 40 000 draws of 12 frames
+    assert np.all(np.abs(many.std(axis=1) - 2.0) < 0.03)  # stationary: the first frames are not quieter
+    lag1 = [np.corrcoef(many[t], many[t + 1])[0, 1] for t in range(11)]
+    assert np.all(np.abs(np.array(lag1) - 0.7) < 0.015)
     np.testing.assert_allclose(sensor_noise((5, 3), np.random.default_rng(6), 1.0, 0.0),
                                np.random.default_rng(6).normal(size=(5, 3)))  # rho 0: white
 
