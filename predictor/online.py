@@ -16,10 +16,12 @@ the same errors on the same stream.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .adapt.base import MAX_POSITION_M
 from .errors import DataError
 
 __all__ = ["OnlinePipeline", "FrameOutput", "EpisodeTrace", "action_frames"]
@@ -32,7 +34,8 @@ class FrameOutput:
     """What the pipeline knows after one frame. Class indices are in ``graph.actions`` order.
 
     ``trajectory`` is None until the history holds ``min_history`` valid frames: at the start, and
-    after a frame without a position (``valid=False`` or a non-finite one), where the next frames
+    after a frame without a position (``valid=False``, a non-finite one, or one further than
+    :data:`~predictor.adapt.base.MAX_POSITION_M` from the sensor on an axis), where the next frames
     start again like a new stream (:mod:`predictor.data`; the windows
     :func:`~predictor.adapt.stream.run_stream` scores). When it is set, ``raw`` is the classifier's
     distribution, otherwise uniform. ``error_cm2`` scores the prediction made
@@ -113,6 +116,13 @@ class OnlinePipeline:
         (lefty, 8 episodes, neuron-block NRLS-PAA at k=5: 0.783 against 0.795 unadapted; without
         the variance bound 0.700), while the trajectory is the same either way. A built ``adapt``
         keeps its own setting.
+
+    Attributes
+    ----------
+    out_of_reach : int
+        Frames refused so far because a coordinate lay beyond ``MAX_POSITION_M`` (10 m): a
+        tracker's glitch or "no reading" value (say 3.4e38), or a stream in centimetres. They are
+        treated as lost frames, and the first one of a pipeline raises a ``UserWarning``.
     """
 
     def __init__(self, model, graph, *, adapt="nrls", k: int = 5, adapt_options: dict | None = None,
@@ -121,7 +131,12 @@ class OnlinePipeline:
 
         from .adapt import Adaptor, make_adaptor
 
-        cfg = model.config
+        if not isinstance(graph, tg.AndOrGraph):
+            raise DataError(f"graph must be a task graph (taskgraph.load('task.aog')); got {graph!r:.60}")
+        cfg = getattr(model, "config", None)
+        if not hasattr(cfg, "n_history"):
+            raise DataError(f"model must be a trained predictor (predictor.io.load_model(path, graph)); got "
+                            f"{model!r:.60}")
         if getattr(model, "num_actions", len(graph.actions)) != len(graph.actions):
             raise DataError(f"the model predicts {model.num_actions} actions but task {graph.name!r} has "
                             f"{len(graph.actions)}: load the model with the graph it was trained for "
@@ -144,6 +159,7 @@ class OnlinePipeline:
                             "for the options)") from None
         self.tracker = tg.ProgressTracker(graph, strict=False)
         self._uniform = np.full(len(graph.actions), 1.0 / len(graph.actions))
+        self.out_of_reach = 0
         self.reset()
 
     def reset(self, *, adaptor: bool = False) -> None:
@@ -197,6 +213,13 @@ class OnlinePipeline:
             raise DataError(f"a frame is one wrist position (3,) in metres; got shape {position.shape}")
         valid = bool(valid) and bool(np.isfinite(position).all())
         t = self._t = self._t + 1
+        if valid and np.abs(position).max() > MAX_POSITION_M:
+            valid = False
+            self.out_of_reach += 1
+            if self.out_of_reach == 1:
+                warnings.warn(f"frame {t}: wrist position {np.array2string(position, precision=3)} lies more than "
+                              f"{MAX_POSITION_M:g} m from the sensor on an axis; it is treated as a lost frame, as "
+                              "are any later ones (positions are in metres: is the stream in cm?)", stacklevel=2)
         keep = self._pos.shape[0]
         self._pos[t % keep] = position if valid else self._pos[(t - 1) % keep]
         self._ok[t % keep] = valid
@@ -248,6 +271,9 @@ class OnlinePipeline:
         """Stream one episode (the adaptation carries over from earlier ones); ``on_frame(out, t)`` sees each frame."""
         from taskgraph.algorithms import progress
 
+        joints = episode.positions.shape[1]
+        if isinstance(joint, bool) or not isinstance(joint, (int, np.integer)) or not 0 <= joint < joints:
+            raise DataError(f"joint must be an index in 0..{joints - 1} (the episode's joints); got {joint!r}")
         self.reset()
         lookup = {self.graph.labels[a]: i for i, a in enumerate(self.graph.actions)}
         unknown = sorted(set(np.unique(episode.labels).tolist()) - set(lookup))

@@ -54,6 +54,9 @@ class _Analysis:
         self.bit = {a: 1 << i for i, a in enumerate(self.steps)}
         self.full = (1 << len(self.steps)) - 1
         self._dnf_memo: dict[str, tuple[int, ...]] = {}
+        for name in graph.actions_by_dependency:  # each precondition's actions first: _dnf never recurses into them
+            if name in self.bit:
+                self._dnf(("act", name))
         self.plans = _minimal(self._dnf(graph.expression(GOAL)))
         self.plan_sizes = [p.bit_count() for p in self.plans]
         self._counts: dict[int, int] = {}
@@ -120,19 +123,34 @@ class _Analysis:
         ]
 
     def count(self, done: int) -> int:
-        """Number of executions that complete the task from ``done`` (memoised over done sets)."""
-        known = self._counts.get(done)
-        if known is not None:
-            return known
-        if len(self._counts) >= MAX_DONE_SETS:
-            raise TaskGraphError(
-                f"{_where(self.graph)}task {self.graph.name!r} reaches more than {MAX_DONE_SETS} sets of done "
-                "actions (many actions that may happen in any order): too many to count its executions or "
-                "sample them uniformly"
-            )
-        total = 1 if self.complete(done) else sum(self.count(done | self.bit[a]) for a in self.allowed(done))
-        self._counts[done] = total
-        return total
+        """Number of executions that complete the task from ``done`` (memoised over done sets).
+
+        Depth-first with an explicit stack, so a long sequential task does not exhaust Python's.
+        """
+        counts = self._counts
+        nexts: dict[int, list[int] | None] = {}  # of the done sets on the stack: those one step on (None: complete)
+        stack = [done]
+        while stack:
+            top = stack[-1]
+            if top in counts:
+                stack.pop()
+                continue
+            if top not in nexts:
+                nexts[top] = None if self.complete(top) else [top | self.bit[a] for a in self.allowed(top)]
+                todo = [n for n in nexts[top] or () if n not in counts]
+                if todo:
+                    stack.extend(todo)
+                    continue
+            if len(counts) >= MAX_DONE_SETS:
+                raise TaskGraphError(
+                    f"{_where(self.graph)}task {self.graph.name!r} reaches more than {MAX_DONE_SETS} sets of done "
+                    "actions (many actions that may happen in any order): too many to count its executions or "
+                    "sample them uniformly"
+                )
+            after = nexts.pop(top)
+            counts[top] = 1 if after is None else sum(counts[n] for n in after)
+            stack.pop()
+        return counts[done]
 
     def mask(self, names: Iterable[str]) -> int:
         m = 0

@@ -1,6 +1,7 @@
 """Atomic file writes, shared by every package: a temp file in the same folder, then a rename.
 
 A reader never sees a half-written file, and an interrupted write leaves the old file intact.
+Links are followed, and pipes and devices are written as they are (see :func:`atomic_path`).
 """
 
 from __future__ import annotations
@@ -8,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -34,9 +36,21 @@ def check_output(path: str | os.PathLike) -> None:
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success it is fsynced and renamed onto ``path``."""
+    """Yield a temporary path beside ``path``; on success it is fsynced and renamed onto ``path``.
+
+    A symbolic link stays one: the file it points to is replaced. A target that exists and is not a
+    regular file (a pipe, ``/dev/stdout``, a device) cannot be replaced, so it is written directly.
+    """
     target = Path(path)
     check_output(target)  # a folder, or a file where a folder should be: else the errors name the temp file
+    try:
+        special = not stat.S_ISREG(os.stat(target).st_mode)
+    except OSError:  # absent: written the usual way
+        special = False
+    if special:
+        yield target
+        return
+    target = Path(os.path.realpath(target)) if target.is_symlink() else target
     target.parent.mkdir(parents=True, exist_ok=True)
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp" + target.suffix, dir=target.parent)

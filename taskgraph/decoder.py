@@ -104,6 +104,7 @@ import numpy as np
 from . import algorithms as alg
 from .errors import TaskGraphError
 from .model import AndOrGraph
+from .tracker import real_array
 
 __all__ = [
     "MAX_STATES",
@@ -210,11 +211,14 @@ def decoder_tables(graph: AndOrGraph, max_states: int = MAX_STATES) -> DecoderTa
     """The :class:`DecoderTables` of ``graph``, built on first use and cached on the graph object.
 
     Raises :class:`TaskGraphError` when the number of (done set, action) pairs exceeds
-    ``max_states`` (checked when the tables are built, the first time).
+    ``max_states`` (cached tables are checked too).
     """
     cached = graph.__dict__.get("_decoder_tables")
     if cached is None:
         cached = graph.__dict__["_decoder_tables"] = _build_tables(graph, max_states)
+    elif cached.n_states > max_states:
+        raise TaskGraphError(f"task {graph.name!r} has {cached.n_states} (done set, action) pairs, more than "
+                             f"max_states={max_states}")
     return cached
 
 
@@ -306,7 +310,7 @@ class DecodeTrace:
 
 def _vector(value, k: int, what: str, *, low: float, high: float, closed_high: bool = False) -> np.ndarray:
     """A scalar or a (K,) vector of numbers in [low, high) (or [low, high]), as a float64 (K,) array."""
-    arr = np.asarray(value, dtype=np.float64)
+    arr = real_array(value, f"{what} must be a number or a vector of {k} numbers; got {value!r:.80}")
     if arr.ndim == 0:
         arr = np.full(k, float(arr))
     if arr.shape != (k,):
@@ -379,6 +383,8 @@ class GraphDecoder:
     def __init__(self, graph: AndOrGraph, *, escape: float = 1e-5, duration=None, stay=None, phases: int = 8,
                  weight: float = 0.3, decision_weight: float | None = 2.0, prior=None, floor: float = 1e-6,
                  mask: str = "own", confirm: int = 5, max_states: int = MAX_STATES):
+        if not isinstance(graph, AndOrGraph):
+            raise TaskGraphError(f"GraphDecoder needs a task graph (taskgraph.load('task.aog')); got {graph!r:.60}")
         self.graph = graph
         k = self.num_actions = len(graph.actions)
         self.escape = _number(escape, "escape", low=0.0, high=1.0, what="a probability in [0, 1)")
@@ -452,10 +458,7 @@ class GraphDecoder:
 
     def _check(self, probs) -> np.ndarray:
         k = self.num_actions
-        try:
-            p = np.asarray(probs, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise TaskGraphError(f"probabilities must be a numeric vector of shape ({k},); got {probs!r}") from exc
+        p = real_array(probs, f"probabilities must be a numeric vector of shape ({k},); got {probs!r:.80}")
         if p.shape != (k,):
             raise TaskGraphError(
                 f"probabilities must have shape ({k},), one per action of task {self.graph.name!r} in label "
@@ -465,10 +468,10 @@ class GraphDecoder:
             raise TaskGraphError(f"probabilities must be finite; got NaN or inf at frame {self.frames}: {p}")
         if np.any(p < 0.0):
             raise TaskGraphError(f"probabilities must be non-negative; got {p.min():g} at frame {self.frames}")
-        total = p.sum()
-        if not total > 0.0:
+        if not p.max() > 0.0:
             raise TaskGraphError(f"probabilities must not all be zero (frame {self.frames})")
-        return p / total
+        p = p / p.max()  # first: a sum of huge values would overflow
+        return p / p.sum()
 
     def _predict(self, alpha: np.ndarray) -> np.ndarray:
         """One transition :math:`T(\\alpha)`: (n, L, K) -> (n, L, K), summing to 1 when alpha does."""
@@ -572,7 +575,8 @@ class GraphDecoder:
 
     def decode(self, probs_seq, *, reset: bool = True) -> DecodeTrace:
         """Run :meth:`step` over a (T, K) sequence (from a fresh stream unless ``reset=False``)."""
-        seq = np.asarray(probs_seq, dtype=np.float64)
+        seq = real_array(probs_seq, f"a probability sequence must be (T, {self.num_actions}) numbers; got "
+                         f"{probs_seq!r:.60}")
         if seq.ndim != 2 or seq.shape[1] != self.num_actions:
             raise TaskGraphError(f"a probability sequence must have shape (T, {self.num_actions}); got {seq.shape}")
         if reset:
@@ -673,7 +677,7 @@ def simulate_classifier(
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     error_rate = 1.0 - accuracy
     leave_wrong = 1.0 / burst  # P(wrong -> right); P(right -> wrong) keeps the stationary error rate
-    enter_wrong = min(1.0, error_rate * leave_wrong / accuracy)
+    enter_wrong = min(1.0, error_rate * leave_wrong / accuracy) if k > 1 else 0.0  # 1 action: nothing to mistake
     believed = np.empty(len(y), dtype=np.intp)
     wrong, wrong_as, start = False, -1, 0
     for t, label in enumerate(y):

@@ -23,11 +23,26 @@ from functools import cached_property
 
 import networkx as nx
 
-from .errors import UnknownActionError
+from .errors import TaskGraphError, UnknownActionError
 
-__all__ = ["AndOrGraph", "NodeKind", "Node", "GOAL"]
+__all__ = ["AndOrGraph", "NodeKind", "Node", "GOAL", "MAX_DEPTH", "ExpressionTooDeepError"]
 
 GOAL = "<goal>"
+
+#: The most levels of alternating ``&`` and ``|`` a requirement may have once its subtasks are
+#: expanded (the evaluators recurse over them; Python's stack holds about a thousand frames).
+MAX_DEPTH = 200
+
+
+class ExpressionTooDeepError(TaskGraphError):
+    """A requirement nests more than :data:`MAX_DEPTH` levels once its subtasks are expanded."""
+
+    def __init__(self, node: str, graph: AndOrGraph):
+        self.node = node
+        where = f"{graph.source}: error: " if graph.source else ""
+        what = "the goal" if node == GOAL else repr(node)
+        super().__init__(f"{where}the requirement of {what} nests more than {MAX_DEPTH} levels of alternating "
+                         "'&' and '|' once its subtasks are expanded")
 
 
 class NodeKind(enum.Enum):
@@ -136,7 +151,7 @@ class AndOrGraph:
             return action
         by_label = {v: k for k, v in self.labels.items()}
         text = str(action).strip()
-        if text.lstrip("-").isdigit() and int(text) in by_label:
+        if text.isascii() and text.isdigit() and int(text) in by_label:  # labels are written in ASCII digits
             return by_label[int(text)]
         raise UnknownActionError(
             f"{action!r} is not an action of task {self.name!r}; "
@@ -150,37 +165,50 @@ class AndOrGraph:
         return preds[0] if preds else None
 
     @cached_property
+    def actions_by_dependency(self) -> tuple[str, ...]:
+        """The actions, each after every action its precondition names (a topological order)."""
+        return tuple(n for n in nx.topological_sort(self.graph) if self.graph.nodes[n]["kind"] is NodeKind.ACTION)
+
+    @cached_property
     def _compiled(self) -> dict[str, tuple]:
         """Each named node's requirement as a nested tuple over action names.
 
         ``("act", name)``, ``("and", children)``, ``("or", children)`` or ``("true",)``;
-        subtasks are expanded in place. Built once so evaluation never walks the DiGraph.
+        subtasks are expanded in place, and an ``and`` (``or``) directly inside another is merged
+        into it, so a chain of subtasks adds no depth. Built once, in dependency order (no
+        recursion, however long the chains), so evaluation never walks the DiGraph. Raises
+        :class:`ExpressionTooDeepError` past :data:`MAX_DEPTH` levels of alternating ``&``/``|``.
         """
-        memo: dict[str, tuple] = {}
-
-        def compile_node(node_id: str) -> tuple:
-            if node_id in memo:
-                return memo[node_id]
+        memo: dict[str, tuple] = {}  # each node as an operand
+        depth: dict[str, int] = {}
+        for node_id in nx.topological_sort(self.graph):  # edges run from requirements to dependents
             kind = self.graph.nodes[node_id]["kind"]
             if kind is NodeKind.ACTION:
-                out: tuple = ("act", node_id)
+                memo[node_id], depth[node_id] = ("act", node_id), 0
             elif kind in (NodeKind.AND, NodeKind.OR):
                 tag = "and" if kind is NodeKind.AND else "or"
-                preds = sorted(self.graph.predecessors(node_id))
-                out = (tag, tuple(compile_node(p) for p in preds))
+                children: list[tuple] = []
+                level = 0
+                for p in sorted(self.graph.predecessors(node_id)):
+                    child = memo[p]
+                    children.extend(child[1] if child[0] == tag else (child,))
+                    level = max(level, depth[p] - (child[0] == tag))
+                memo[node_id], depth[node_id] = (tag, tuple(children)), level + 1
             else:  # subtask or goal: its requirement
                 req = self.requirement(node_id)
-                out = compile_node(req) if req is not None else ("true",)
-            memo[node_id] = out
-            return out
-
+                memo[node_id] = memo[req] if req is not None else ("true",)
+                depth[node_id] = depth[req] if req is not None else 0
         compiled = {}
         for node_id, data in self.graph.nodes(data=True):
+            root = None
             if data["kind"] is NodeKind.ACTION:
-                req = self.requirement(node_id)
-                compiled[node_id] = compile_node(req) if req is not None else ("true",)
+                root = self.requirement(node_id)
+                compiled[node_id] = memo[root] if root is not None else ("true",)
             elif data["kind"] in (NodeKind.SUBTASK, NodeKind.GOAL):
-                compiled[node_id] = compile_node(node_id)
+                root = node_id
+                compiled[node_id] = memo[node_id]
+            if root is not None and depth[root] > MAX_DEPTH:
+                raise ExpressionTooDeepError(node_id, self)
         return compiled
 
     def precondition(self, action: str) -> tuple:

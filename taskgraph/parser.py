@@ -14,7 +14,7 @@ import networkx as nx
 from lark import Lark, Token, Transformer
 
 from .errors import AogSyntaxError, AogValidationError, Diagnostic, TaskGraphError
-from .model import GOAL, AndOrGraph, NodeKind
+from .model import GOAL, MAX_DEPTH, AndOrGraph, ExpressionTooDeepError, NodeKind
 
 __all__ = ["parse", "load", "KEYWORDS", "MAX_LABEL", "MAX_NESTING"]
 
@@ -426,6 +426,14 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
 
     try:
         needed = set().union(*plans(graph))
+    except ExpressionTooDeepError as exc:
+        node = exc.node
+        tok = (goals[0].keyword if node == GOAL else preconds[node].name if node in preconds
+               else next(s.name for s in stmts if s.kind == "subtask" and s.name.value == node))
+        rep.token(tok, f"this requirement nests more than {MAX_DEPTH} levels of alternating '&' and '|' once its "
+                  "subtasks are expanded", hint="each '(s | b) & c' step of a chain of subtasks adds two levels: "
+                  "write the chain with fewer nested alternatives")
+        raise AogValidationError(rep.errors) from None
     except TooManyPlansError:
         rep.token(goals[0].keyword, f"the task has more than {MAX_PLANS} plans (ways to choose among its '|' "
                   "alternatives)", hint="aog computes progress over the plans: merge alternatives that lead "

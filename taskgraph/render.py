@@ -49,15 +49,20 @@ def to_aog(graph: AndOrGraph) -> str:
         lines.append(f"subtask {s}{desc} <- {expression_text(graph, graph.requirement(s))}")
     lines.append(f"goal <- {expression_text(graph, graph.requirement(GOAL))}")
     for r in graph.recurring:
-        lines.append(f"recur {r} after {', '.join(graph.node(r).triggers)}")
+        triggers = sorted(graph.node(r).triggers, key=graph.labels.__getitem__)  # their order has no meaning
+        lines.append(f"recur {r} after {', '.join(triggers)}")
     return "\n".join(lines) + "\n"
 
 
 def to_dot(graph: AndOrGraph) -> str:
     """Graphviz text: actions as circles, subtasks and the goal as boxes, AND/OR as small nodes."""
 
+    def text(value: str) -> str:
+        """Free text for a quoted DOT string: its backslashes and quotes escaped."""
+        return value.replace("\\", "\\\\").replace('"', '\\"')
+
     def dot_id(node_id: str) -> str:
-        return '"' + node_id.replace('"', '\\"') + '"'
+        return '"' + text(node_id) + '"'
 
     out = [f"digraph {dot_id(graph.name)} {{", "  rankdir=BT;", '  node [fontname="Helvetica"];']
     for node_id, data in graph.graph.nodes(data=True):
@@ -67,9 +72,9 @@ def to_dot(graph: AndOrGraph) -> str:
             style = ', style=dashed' if data.get("recurring") else ""
             out.append(f"  {dot_id(node_id)} [shape=circle, label=\"{label}\"{style}];")
         elif kind is NodeKind.SUBTASK:
-            out.append(f"  {dot_id(node_id)} [shape=box, label=\"{data.get('description') or node_id}\"];")
+            out.append(f"  {dot_id(node_id)} [shape=box, label=\"{text(data.get('description') or node_id)}\"];")
         elif kind is NodeKind.GOAL:
-            out.append(f"  {dot_id(node_id)} [shape=box, style=bold, label=\"goal: {graph.name}\"];")
+            out.append(f"  {dot_id(node_id)} [shape=box, style=bold, label=\"goal: {text(graph.name)}\"];")
         elif kind is NodeKind.AND:
             out.append(f"  {dot_id(node_id)} [shape=point, width=0.12, xlabel=\"AND\"];")
         else:

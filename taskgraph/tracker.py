@@ -119,6 +119,17 @@ class ProgressTracker:
         return [v for v in (self.observe(a) for a in actions) if v is not None]
 
 
+def real_array(values, error: str) -> np.ndarray:
+    """``values`` as a float64 array, or :class:`TaskGraphError` (``error``) for complex numbers, text and the like."""
+    try:
+        p = np.asarray(values)
+        if p.dtype.kind not in "biuf":
+            raise TypeError(p.dtype)
+        return p.astype(np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TaskGraphError(error) from exc
+
+
 def restrict_distribution(
     probs, tracker: ProgressTracker, soft: float = 0.0, keep: tuple[str, ...] = ()
 ) -> np.ndarray:
@@ -136,15 +147,15 @@ def restrict_distribution(
                              f"got {type(tracker).__name__}")
     if isinstance(keep, (str, bytes)):
         keep = (keep,)
-    try:
-        p = np.asarray(probs, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise TaskGraphError(f"probabilities must be numbers; got {probs!r:.60}") from exc
+    if not isinstance(keep, (tuple, list, set, frozenset)):
+        raise TaskGraphError(f"keep must be a collection of actions (names or labels); got {keep!r}")
+    p = real_array(probs, f"probabilities must be numbers; got {probs!r:.60}")
     k = len(tracker.graph.actions)
     if p.shape != (k,):
         raise TaskGraphError(f"probabilities must have shape ({k},) for task {tracker.graph.name!r}; got {p.shape}")
     if not np.all(np.isfinite(p)) or np.any(p < 0):
         raise TaskGraphError("probabilities must be finite and non-negative")
+    p = p / p.max() if p.max() > 1.0 else p  # scale (a ratio) is kept; sums of huge values would overflow
     if isinstance(soft, bool) or not isinstance(soft, (int, float, np.floating)) or not 0.0 <= soft < 1.0:
         raise TaskGraphError(f"soft must be a number in [0, 1); got {soft!r}")
     mask = tracker.allowed_mask()

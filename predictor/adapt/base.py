@@ -5,7 +5,8 @@ An adaptor owns a private copy of a trained predictor and changes some of its we
 * :meth:`Adaptor.predict` ``(history) -> PredictorOutput`` with the current weights;
 * :meth:`Adaptor.update` ``(history_window, observed_future_k) -> bool``: the window whose
   prediction was made k frames ago and the k positions observed since then (metres); returns
-  False when the update was skipped because it would have produced a non-finite value;
+  False when the update was skipped because it would have produced a non-finite value, or because
+  a position lies more than :data:`MAX_POSITION_M` from the origin (a glitch, or a stream in cm);
 * :meth:`Adaptor.reset` restores the trained weights (and the adaptor's state);
 * :attr:`Adaptor.skipped` counts skipped updates, :attr:`Adaptor.updates` accepted ones.
 
@@ -26,11 +27,13 @@ from ..errors import PredictorError, ShapeError
 __all__ = [
     "ADAPTORS",
     "CM_PER_M",
+    "MAX_POSITION_M",
     "Adaptor",
     "AdaptorError",
     "NoAdaptor",
     "TrajectoryJacobian",
     "make_adaptor",
+    "out_of_reach",
     "trajectory_parameters",
 ]
 
@@ -92,6 +95,18 @@ def as_observed(observed, *, dtype=None):
     if y.ndim != 2 or y.shape[1] != 3 or y.shape[0] < 1:
         raise ShapeError(f"observed_future_k must be (k, 3) positions in metres with k >= 1; got {tuple(y.shape)}")
     return y.to(dtype) if dtype is not None else y
+
+
+#: A wrist position (metres) further than this from the sensor on any axis is not a wrist: a
+#: tracker's glitch or "no reading" value, or a stream in centimetres. Fitted, one such frame
+#: throws the adapted weights far off, so an update that sees one is skipped.
+MAX_POSITION_M = 10.0
+
+
+def out_of_reach(x, y) -> bool:
+    """True when the window ``x`` (1, T, F; positions first) or the observed ``y`` (k, 3) holds a
+    position beyond :data:`MAX_POSITION_M` (NaN is left to the non-finite guards)."""
+    return bool((x[..., :3].abs() > MAX_POSITION_M).any() or (y.abs() > MAX_POSITION_M).any())
 
 
 def _window_arrays(x, mask):
@@ -238,7 +253,8 @@ class Adaptor:
         """Adapt on one window and its first k observed future positions (k, 3) metres.
 
         Returns False (and counts it in :attr:`skipped`) when the update was skipped because it
-        would have produced a non-finite value; the weights are then unchanged.
+        would have produced a non-finite value, or because a position in the window or the observed
+        future lies beyond :data:`MAX_POSITION_M` (:func:`out_of_reach`); the weights are then unchanged.
         """
         raise NotImplementedError
 

@@ -24,7 +24,7 @@ trained with mirrored arcs (which leaves less to adapt): SGD 1e-3: -8.2 %, 3e-3:
 
 from __future__ import annotations
 
-from .base import Adaptor, AdaptorError, _check_positive, as_observed, as_window
+from .base import Adaptor, AdaptorError, _check_positive, as_observed, as_window, out_of_reach
 from .select import DEFAULT_PARAMS
 
 __all__ = ["ADAM_LR", "SGD_LR", "AdamAdaptor", "SgdAdaptor"]
@@ -66,6 +66,8 @@ class _GradientAdaptor(Adaptor):
 
         x, m = as_window(history_window, mask, dtype=self.dtype)
         y = as_observed(observed_future_k, dtype=self.dtype)
+        if out_of_reach(x, y):
+            return self._skip()
         g, value = self._loss_grad(x, m, y)
         if not (torch.isfinite(value) and torch.isfinite(g.sum())):  # a sum is non-finite if any entry is
             return self._skip()

@@ -59,7 +59,7 @@ import functools
 import itertools
 import os
 
-from .base import Adaptor, AdaptorError, _check_positive, as_observed, as_window
+from .base import Adaptor, AdaptorError, _check_positive, as_observed, as_window, out_of_reach
 from .select import BLOCKS, DEFAULT_PARAMS, parameter_blocks
 
 __all__ = ["DEFAULTS", "TILED_ABOVE", "NrlsAdaptor"]
@@ -466,6 +466,8 @@ class NrlsAdaptor(Adaptor):
         """One step of Algorithm 1 on the stacked sample (window, its first k observed positions)."""
         x, m = as_window(history_window, mask, dtype=self.dtype)
         y = as_observed(observed_future_k, dtype=self.dtype)
+        if out_of_reach(x, y):
+            return self._skip()
         k = y.shape[0]
         H, y_hat = self.jacobian(x, m, k)  # (3k, n), (3k,)
         err = (y.reshape(-1) * self.output_scale - y_hat).double()  # (3k,) Y - Y_hat

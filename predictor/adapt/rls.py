@@ -14,7 +14,7 @@ per-frame displacement (or position) in cm from the same regressor :math:`h^D_t`
 
 from __future__ import annotations
 
-from .base import Adaptor, AdaptorError, TrajectoryJacobian, _check_positive, as_observed, as_window
+from .base import Adaptor, AdaptorError, TrajectoryJacobian, _check_positive, as_observed, as_window, out_of_reach
 
 __all__ = ["OUTPUT_LAYER", "RLS_P0", "RlsAdaptor", "rls_update"]
 
@@ -159,6 +159,8 @@ class RlsAdaptor(Adaptor):
 
         x, m = as_window(history_window, mask, dtype=self.dtype)
         y = as_observed(observed_future_k, dtype=self.dtype)
+        if out_of_reach(x, y):
+            return self._skip()
         k = y.shape[0]
         view = self.jacobian.view(k)
         with torch.no_grad():

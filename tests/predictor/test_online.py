@@ -119,6 +119,38 @@ def test_bad_frames_are_refused(card_graph, tiny_model):
         OnlinePipeline(tiny_model, card_graph, k=11)
 
 
+@pytest.mark.parametrize("method,options", [("none", {}), ("nrls", {"block": "neuron"})])
+def test_a_frame_beyond_reach_is_a_lost_frame(card_graph, tiny_model, episode, method, options):
+    """A glitch (3.4e38, a tracker's "no reading"; 1 km) streams exactly as a NaN frame does, with one warning."""
+    ep = short(episode, 90)
+
+    def stream(glitches):
+        pipe = OnlinePipeline(tiny_model, card_graph, adapt=method, k=2, adapt_options=options)
+        outs = []
+        for t, p in enumerate(ep.positions[:, 0].astype(np.float64)):
+            outs.append(pipe.step(glitches.get(t, p)))
+        return pipe, outs
+
+    lost, lost_outs = stream({40: np.array([np.nan, 0, 0]), 60: np.array([np.nan, 0, 0])})
+    with pytest.warns(UserWarning, match=r"frame 40: wrist position .* lies more than 10 m from the sensor") as caught:
+        far, far_outs = stream({40: np.array([3.4028235e38, 0, 0]), 60: np.array([0.2, 1e3, 0.5])})
+    assert len(caught) == 1 and far.out_of_reach == 2 and lost.out_of_reach == 0
+    for a, b in zip(lost_outs, far_outs):
+        assert (a.trajectory is None) == (b.trajectory is None) and a.error_cm2 == b.error_cm2
+        assert a.updated == b.updated and a.intention == b.intention
+    assert far.adaptor.skipped == 0
+
+
+def test_the_graph_model_and_joint_are_checked(card_graph, tiny_model, episode):
+    with pytest.raises(DataError, match=r"graph must be a task graph \(taskgraph.load"):
+        OnlinePipeline(tiny_model, "tasks/card_making.aog")
+    with pytest.raises(DataError, match=r"model must be a trained predictor \(predictor.io.load_model"):
+        OnlinePipeline("card.pt", card_graph)
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    with pytest.raises(DataError, match=r"joint must be an index in 0..0 \(the episode's joints\); got 1"):
+        pipe.run_episode(short(episode, 30), joint=1)
+
+
 def test_completed_sets_follow_the_decoder_rule(small_graph):
     from envs.episode import Episode
 

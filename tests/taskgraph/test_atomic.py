@@ -63,3 +63,29 @@ def test_check_output_refuses_what_a_write_would_fail_on_and_creates_nothing(tmp
     assert exc.value.filename == str(tmp_path / "file" / "sub" / "out.json")
     check_output(tmp_path / "new" / "deeper" / "out.json")  # folders a write would create are fine
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_a_link_stays_a_link_and_its_file_is_replaced(tmp_path):
+    real = tmp_path / "real.dot"
+    real.write_text("old")
+    link = tmp_path / "link.dot"
+    link.symlink_to(real.name)
+    write_text(link, "new")
+    assert link.is_symlink() and real.read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.dot", "real.dot"]
+
+
+def test_a_pipe_is_written_into_not_replaced(tmp_path):
+    import os
+    import stat
+    import threading
+
+    fifo = tmp_path / "out.fifo"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_text()))
+    reader.start()
+    write_text(fifo, "through the pipe")
+    reader.join(timeout=10)
+    assert got == ["through the pipe"]
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)

@@ -356,8 +356,9 @@ def test_stay_from_durations():
         (np.r_[-0.1, np.ones(11)], r"must be non-negative; got -0.1 at frame 0"),
         (np.zeros(12), r"must not all be zero"),
         (["x"] * 12, r"must be a numeric vector of shape \(12,\)"),
+        (np.ones(12) * 1j, r"must be a numeric vector of shape \(12,\)"),
     ],
-    ids=["short", "2d", "nan", "inf", "negative", "zeros", "text"],
+    ids=["short", "2d", "nan", "inf", "negative", "zeros", "text", "complex"],
 )
 def test_bad_probability_vectors_raise(card_graph, probs, message):
     decoder = GraphDecoder(card_graph)
@@ -369,6 +370,33 @@ def test_bad_probability_vectors_raise(card_graph, probs, message):
 def test_bad_sequence_shape_raises(card_graph):
     with pytest.raises(tg.TaskGraphError, match=r"sequence must have shape \(T, 12\); got \(5,\)"):
         GraphDecoder(card_graph).decode(np.ones(5))
+    with pytest.raises(tg.TaskGraphError, match=r"sequence must be \(T, 12\) numbers; got 'x'"):
+        GraphDecoder(card_graph).decode("x")
+
+
+def test_huge_probabilities_decode_as_their_ratios(card_graph):
+    p = np.linspace(1.0, 2.0, 12)
+    a, b = GraphDecoder(card_graph), GraphDecoder(card_graph)
+    for scale in (5e307, 1e-300):
+        ra, rb = a.step(p * scale), b.step(p)  # the sum of the first overflows
+        np.testing.assert_allclose(ra.raw, rb.raw, rtol=1e-12)
+        np.testing.assert_allclose(ra.posterior, rb.posterior, rtol=1e-9)
+        assert ra.intention == rb.intention
+
+
+def test_max_states_holds_once_the_tables_are_cached():
+    g = tg.load("tasks/card_making.aog")  # a graph of its own: the tables get cached on it
+    assert GraphDecoder(g).tables.n_states == 124 * 12
+    with pytest.raises(tg.TaskGraphError, match=r"1488 \(done set, action\) pairs, more than max_states=10"):
+        GraphDecoder(g, max_states=10)
+
+
+def test_what_is_not_a_graph_or_a_number_is_refused(card_graph):
+    with pytest.raises(tg.TaskGraphError, match=r"GraphDecoder needs a task graph \(taskgraph.load"):
+        GraphDecoder("tasks/card_making.aog")
+    for duration in ("x", {}, [None] * 12):
+        with pytest.raises(tg.TaskGraphError, match="duration must be a number or a vector of 12 numbers"):
+            GraphDecoder(card_graph, duration=duration)
 
 
 @pytest.mark.parametrize(
@@ -406,6 +434,12 @@ def test_bad_options_raise(card_graph, options, message):
 # ---------------------------------------------------------------------------------------------
 # Simulation helper
 # ---------------------------------------------------------------------------------------------
+def test_simulated_classifier_of_a_one_action_task():
+    g = tg.parse("task t\naction a\ngoal <- a\n")
+    probs = simulate_classifier(g, np.zeros(20, dtype=int), 0, accuracy=0.5)
+    np.testing.assert_allclose(probs, 1.0)
+
+
 def test_frame_labels(small_graph):
     labels = frame_labels(small_graph, ["a", "back", 1], [2, 1, 3])
     np.testing.assert_array_equal(labels, [0, 0, 3, 1, 1, 1])

@@ -190,3 +190,18 @@ def test_a_huge_name_or_description_does_not_make_a_huge_picture():
     normal = extent("a" * 36, "b " * 40)  # both at the caps: 36 characters of name, 4 lines
     left, right, half = extent("a" * 5000, "b " * 2000)
     assert right - left <= normal[1] - normal[0] + 1e-9 and half <= normal[2] + 1e-9
+
+
+def test_dot_escapes_quotes_and_backslashes_in_free_text():
+    import re
+
+    g = tg.parse('task t "A \\"quoted\\" task"\naction a "say \\"hi\\""\n'
+                 'subtask s "Say \\"hi\\" \\\\ there" <- a\ngoal <- s\n')
+    assert g.node("s").description == 'Say "hi" \\ there'
+    dot = tg.to_dot(g)
+    quoted = re.compile(r'"(?:[^"\\]|\\.)*"')  # a DOT string: escaped quotes and backslashes inside
+    for line in dot.splitlines():
+        assert '"' not in quoted.sub("", line), line  # every quote opens or closes a whole string
+    labels = [m[1:-1] for m in quoted.findall(dot)]
+    decoded = [re.sub(r"\\(.)", r"\1", x) for x in labels]
+    assert 'Say "hi" \\ there' in decoded

@@ -63,6 +63,10 @@ def test_explicit_labels_order_the_actions():
     assert g.resolve(5) == "b" and g.resolve("5") == "b" and g.resolve("a") == "a"
     with pytest.raises(tg.UnknownActionError, match=r"'c' is not an action of task 't'; expected one of: a \(=2\)"):
         g.resolve("c")
+    assert g.resolve(" 2 ") == "a"
+    for text in ("--2", "-2", "+2", "\u00b2", "\u0662", "\uff15", "2.0"):  # only ASCII digits are a label
+        with pytest.raises(tg.UnknownActionError, match="is not an action of task 't'"):
+            g.resolve(text)
 
 
 def test_forward_references_precedence_and_comments():
@@ -341,6 +345,48 @@ def test_canonical_text_ignores_comments_layout_and_operand_order():
     assert a.canonical_text == b.canonical_text and a.canonical_hash == b.canonical_hash
     c = tg.parse("task t\naction x\naction y\naction z\nz <- x | y\ngoal <- z\n")
     assert c.canonical_hash != a.canonical_hash
+
+
+def test_canonical_text_ignores_the_order_of_recur_triggers(card_graph):
+    text = (card_graph.source and open(card_graph.source).read()) or ""
+    line = next(x for x in text.splitlines() if x.startswith("recur bring_back after"))
+    triggers = line.split(" after ")[1].split(", ")
+    swapped = text.replace(line, "recur bring_back after " + ", ".join(reversed(triggers)))
+    other = tg.parse(swapped)
+    assert other.node("bring_back").triggers != card_graph.node("bring_back").triggers
+    assert other.canonical_hash == card_graph.canonical_hash
+
+
+def chain(n: int) -> str:
+    """n actions, each requiring the one before."""
+    return ("task t\n" + "".join(f"action a{i}\n" for i in range(n))
+            + "".join(f"a{i} <- a{i - 1}\n" for i in range(1, n)) + f"goal <- a{n - 1}\n")
+
+
+def test_long_chains_of_preconditions_and_subtasks_parse_and_count():
+    g = tg.parse(chain(1500))  # once a RecursionError past about 490
+    assert tg.count_executions(g) == 1 and tg.sample_execution(g, 0) == [f"a{i}" for i in range(1500)]
+    assert tg.progress(g, ["a0", "a1", "a2"]) == pytest.approx(3 / 1500)
+    n = 1500
+    subtasks = ("task t\naction a\n" + "".join(f"action b{i}\n" for i in range(1, n))
+                + "".join(f"b{i} <- b{i - 1}\n" for i in range(2, n)) + "b1 <- a\nsubtask s0 <- a\n"
+                + "".join(f"subtask s{i} <- s{i - 1} & b{i}\n" for i in range(n - 1, 0, -1)) + f"goal <- s{n - 1}\n")
+    g = tg.parse(subtasks)  # declared last to first, so each expands the next: an '&' chain 1500 deep
+    assert g.expression(GOAL)[0] == "and" and len(g.expression(GOAL)[1]) == n  # merged into one '&'
+    assert tg.count_executions(g) == 1 and tg.is_satisfied(g, "s3", ["a", "b1", "b2", "b3"])
+    assert not tg.is_satisfied(g, "s3", ["a", "b1", "b2"])
+
+
+def test_requirements_nesting_too_deep_are_a_located_error():
+    def alternating(n: int) -> str:  # each (s | b) & c step through a subtask adds two levels
+        return ("task t\naction a\n" + "".join(f"action b{i}\naction c{i}\n" for i in range(n)) + "subtask s0 <- a\n"
+                + "".join(f"subtask s{i} <- (s{i - 1} | b{i}) & c{i}\n" for i in range(1, n)) + f"goal <- s{n - 1}\n")
+
+    with pytest.raises(tg.AogValidationError, match=r"deep.aog:\d+:9: error: this requirement nests more than 200 "
+                       r"levels of alternating '&' and '\|'") as info:
+        tg.parse(alternating(150), "deep.aog")
+    assert "subtask s101 <-" in str(info.value)
+    assert len(tg.plans(tg.parse(alternating(91)))) == 91  # 180 levels: fine
 
 
 def test_card_task_round_trips_through_canonical_text(card_graph):

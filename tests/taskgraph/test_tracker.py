@@ -77,10 +77,22 @@ def test_restrict_distribution_hard_and_soft(small_graph):
     ([0.25] * 4, 1.0, r"soft must be a number in \[0, 1\)"),
     ([0.25] * 4, "a", r"soft must be a number in \[0, 1\); got 'a'"),
     (["x", 0, 0, 1], 0.0, "probabilities must be numbers"),
+    ([1j, 0, 0, 1], 0.0, "probabilities must be numbers"),
 ])
 def test_restrict_distribution_refuses_bad_input(small_graph, probs, soft, match):
     with pytest.raises(tg.TaskGraphError, match=match):
         tg.restrict_distribution(probs, tg.ProgressTracker(small_graph), soft=soft)
+
+
+def test_restrict_distribution_of_huge_values_is_still_a_distribution(small_graph):
+    t = tg.ProgressTracker(small_graph)
+    allowed = t.allowed_mask()
+    out = tg.restrict_distribution([1e308] * 4, t)  # their sum overflows
+    np.testing.assert_allclose(out, allowed / allowed.sum())
+    np.testing.assert_allclose(tg.restrict_distribution([1e308, 3e307, 1e308, 0], t, soft=0.1),
+                               tg.restrict_distribution([1.0, 0.3, 1.0, 0], t, soft=0.1))
+    with pytest.raises(tg.TaskGraphError, match="keep must be a collection of actions"):
+        tg.restrict_distribution([0.25] * 4, t, keep=3)
 
 
 def test_public_functions_refuse_what_is_not_theirs_by_name(small_graph):

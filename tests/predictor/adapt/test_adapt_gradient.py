@@ -67,14 +67,15 @@ def test_adam_two_steps_match_the_textbook(tiny_net):
         assert torch.allclose(_flat(ad.model), theta, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("bad", [float("nan"), 50.0])
 @pytest.mark.parametrize("cls", [SgdAdaptor, AdamAdaptor])
-def test_non_finite_gradient_step_is_skipped_and_state_kept(tiny_net, cls):
+def test_non_finite_or_out_of_reach_step_is_skipped_and_state_kept(tiny_net, cls, bad):
     ad = cls(tiny_net, params=NAMES, lr=1e-3)
     ad.update(*_sample(0))
     state = copy.deepcopy(ad._state)
     before = _flat(ad.model).clone()
     X, Y = _sample(1)
-    Y[0, 0] = float("nan")
+    Y[0, 0] = bad
     assert ad.update(X, Y) is False and ad.skipped == 1 and ad.updates == 1
     assert torch.equal(_flat(ad.model), before)
     if state is not None:

@@ -200,8 +200,9 @@ def test_float32_covariance_stays_symmetric(tiny_net, monkeypatch):
     assert torch.linalg.eigvalsh(P).min() > 0
 
 
-@pytest.mark.parametrize("what", ["nan_observation", "inf_observation", "nan_history"])
-def test_non_finite_update_is_skipped_and_weights_kept(tiny_net, what):
+@pytest.mark.parametrize("what", ["nan_observation", "inf_observation", "nan_history", "glitch_observation",
+                                  "glitch_history", "centimetres"])
+def test_non_finite_or_out_of_reach_update_is_skipped_and_weights_kept(tiny_net, what):
     ad = NrlsAdaptor(tiny_net, params=NAMES)
     samples = _samples(3, 2, seed=7)
     for X, Y in samples:
@@ -214,8 +215,14 @@ def test_non_finite_update_is_skipped_and_weights_kept(tiny_net, what):
         Y[1, 2] = float("nan")
     elif what == "inf_observation":
         Y[0, 0] = float("inf")
-    else:
+    elif what == "nan_history":
         X[2, 1] = float("nan")
+    elif what == "glitch_observation":  # finite, but no wrist: fitted, it would throw the weights far off
+        Y[1, 0] = 3.4e38
+    elif what == "glitch_history":
+        X[4, 2] = -1e3
+    else:
+        X, Y = X * 100.0, Y * 100.0  # a stream in cm: positions near 120
     assert ad.update(X, Y) is False
     assert ad.skipped == 1 and ad.updates == 3
     assert torch.equal(_flat(ad.model, NAMES), before_theta)

@@ -95,11 +95,12 @@ def test_rls_lowers_error_on_shifted_output_layer(tiny_config, output):
     assert ad.P.shape == (8, 8) and ad.P_bytes == 8 * 8 * 8
 
 
-def test_rls_non_finite_is_skipped(tiny_predictor):
+@pytest.mark.parametrize("bad", [float("nan"), 1e30])
+def test_rls_non_finite_or_out_of_reach_is_skipped(tiny_predictor, bad):
     ad = RlsAdaptor(tiny_predictor)
     X = _walk(np.random.default_rng(0), 6, 4)
     Y = torch.zeros(2, 3)
-    Y[1, 1] = float("nan")
+    Y[1, 1] = bad
     before = ad.model.decoder.out.weight.clone()
     assert ad.update(X, Y) is False and ad.skipped == 1
     assert torch.equal(ad.model.decoder.out.weight, before) and torch.equal(ad.P, ad.p0 * torch.eye(8).double())
