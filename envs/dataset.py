@@ -42,6 +42,8 @@ __all__ = [
     "DatasetWriter",
     "EpisodeRejected",
     "GraphMismatchError",
+    "episode_seconds",
+    "is_valid_text",
     "load_dataset",
     "open_writer",
     "read_manifest",
@@ -57,6 +59,9 @@ ARRAYS = ("positions", "labels", "valid", "timestamps")
 ENTRY_KEYS = ("file", "subject", "session", "kind", "frames", "source")
 HEADER_KEYS = ("format_version", "task", "graph_hash", "labels", "fps", "units", "frame", "joints")
 _EPISODE_FILE = re.compile(r"^(\d{6,})\.npz$")
+# What a YAML reader refuses (DEL, C1 controls, U+FFFE, U+FFFF) or reads as a line break (U+0085,
+# U+2028, U+2029) and json.dumps(ensure_ascii=False) writes as it is; C0 controls JSON escapes itself.
+_YAML_UNSAFE = re.compile("[\x7f-\x9f\u2028\u2029\ufffe\uffff]")
 
 
 # --- the manifest -------------------------------------------------------------------------------
@@ -71,9 +76,34 @@ def _jsonable(value):
     return str(value)
 
 
-def _entry_line(entry: dict) -> str:
-    """One manifest entry as a YAML flow mapping on one line (JSON syntax, which YAML reads)."""
-    return "  - " + json.dumps(entry, ensure_ascii=False, default=_jsonable) + "\n"
+def is_valid_text(text: str) -> bool:
+    """Whether ``text`` is valid Unicode that UTF-8 can encode (no lone surrogate, as Python makes
+    of bytes that are not UTF-8 in a command-line argument or a file name)."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def _escape(match: re.Match) -> str:
+    return f"\\u{ord(match.group()):04x}"
+
+
+def _entry_line(entry: dict, where: str) -> str:
+    """One manifest entry as a YAML flow mapping on one line (JSON syntax, which YAML reads).
+
+    JSON leaves some characters as they are that YAML refuses or reads as a line break; they are
+    written as ``\\uXXXX`` escapes, which JSON and YAML both read back exactly. Text that is not
+    valid Unicode is refused with a :class:`DatasetError` starting with ``where``.
+    """
+    text = json.dumps(entry, ensure_ascii=False, default=_jsonable)
+    if not is_valid_text(text):
+        key = next(k for k, v in entry.items()
+                   if not is_valid_text(json.dumps(v, ensure_ascii=False, default=_jsonable)))
+        raise DatasetError(f"{where}: {key} {entry[key]!r} is not valid Unicode text (bytes that are not UTF-8?); "
+                           "a manifest holds UTF-8 text only")
+    return "  - " + _YAML_UNSAFE.sub(_escape, text) + "\n"
 
 
 def _header_text(header: dict) -> str:
@@ -109,7 +139,7 @@ def read_manifest(path: str | os.PathLike) -> dict:
     if "format_version" not in data:
         raise _fail(manifest_path, "missing key format_version: this is not an aog-hrc dataset manifest")
     version = data["format_version"]
-    if version != FORMAT_VERSION:
+    if not isinstance(version, int) or isinstance(version, bool) or version != FORMAT_VERSION:
         raise _fail(
             manifest_path,
             f"format version {version!r} is not supported (this aog-hrc reads version {FORMAT_VERSION}); "
@@ -160,6 +190,8 @@ def _check_entry(manifest_path: Path, number: int, entry) -> None:
         raise _fail(manifest_path, f"{where}: kind must be one of {KINDS}; got {entry['kind']!r}")
     if not isinstance(entry["frames"], int) or entry["frames"] < 0:
         raise _fail(manifest_path, f"{where}: frames must be a non-negative integer; got {entry['frames']!r}")
+    if entry.get("meta") is not None and not isinstance(entry["meta"], dict):
+        raise _fail(manifest_path, f"{where}: meta must be a mapping (or absent); got {entry['meta']!r}")
 
 
 def _check_graph(root: Path, manifest: dict, graph) -> None:
@@ -313,7 +345,8 @@ class DatasetWriter:
         self.appended = 0
         self._exists = exists
         self._header_text = _header_text(header)
-        self._lines = [_entry_line(e) for e in self.entries]
+        where = f"{path / MANIFEST_NAME}: error: episode entry"
+        self._lines = [_entry_line(e, f"{where} {number}") for number, e in enumerate(self.entries)]
         numbers = [int(m.group(1)) for e in self.entries if (m := _EPISODE_FILE.match(Path(e["file"]).name))]
         self._next = max(numbers, default=-1) + 1
 
@@ -346,13 +379,8 @@ class DatasetWriter:
                 f"{self.path}: error: the episode has {episode.positions.shape[1]} joints but the dataset "
                 f"records {joints} ({', '.join(self.header['joints'])})"
             )
-        if not self._exists:  # a loadable, empty dataset before the first episode file
-            self.path.mkdir(parents=True, exist_ok=True)
-            self._write_manifest()
-            self._exists = True
         name = f"{EPISODES_DIR}/{self._next:06d}.npz"
         data = _episode_bytes(episode)
-        write_bytes(self.path / name, data)
         entry = {
             "file": name,
             "subject": str(episode.subject),
@@ -364,8 +392,15 @@ class DatasetWriter:
         }
         if episode.meta:
             entry["meta"] = json.loads(json.dumps(episode.meta, default=_jsonable))
+        # before any write: an entry the manifest cannot hold leaves no file behind
+        line = _entry_line(entry, f"{self.path}: error: the episode ({episode.source or 'no source'})")
+        if not self._exists:  # a loadable, empty dataset before the first episode file
+            self.path.mkdir(parents=True, exist_ok=True)
+            self._write_manifest()
+            self._exists = True
+        write_bytes(self.path / name, data)
         self.entries.append(entry)
-        self._lines.append(_entry_line(entry))
+        self._lines.append(line)
         self._next += 1
         self._write_manifest()  # the manifest last: the episode exists once it is listed
         self.appended += 1
@@ -417,6 +452,8 @@ def open_writer(
     joints = [str(j) for j in joints]
     if not joints:
         raise DatasetError("joints must name at least one joint")
+    if not str(frame).isprintable():  # the header is block YAML: no control characters or line breaks
+        raise _fail(root, f"the coordinate frame's name must be printable characters; got {frame!r}")
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
         raise DatasetError(f"fps must be a positive number; got {fps!r}")
     header = {
@@ -459,6 +496,13 @@ def _stats(values: list[float]) -> dict:
     return {"mean": float(np.mean(values)), "min": float(np.min(values)), "max": float(np.max(values))}
 
 
+def episode_seconds(episode: Episode, fps: float) -> float:
+    """An episode's duration: its first to its last timestamp plus one nominal frame interval, so that
+    a uniformly sampled episode of T frames lasts T / ``fps`` (0 without frames)."""
+    t = episode.timestamps
+    return float(t[-1] - t[0] + 1.0 / fps) if episode.frames else 0.0
+
+
 def summarize(dataset: Dataset) -> dict:
     """Counts and durations of a dataset: per subject, and per action over label segments.
 
@@ -473,7 +517,7 @@ def summarize(dataset: Dataset) -> dict:
     total_frames, total_seconds = 0, 0.0
     for number, episode in enumerate(dataset.episodes):
         t = episode.timestamps
-        seconds = float(t[-1] - t[0] + dt) if episode.frames else 0.0
+        seconds = episode_seconds(episode, dataset.fps)
         s = subjects.setdefault(episode.subject, {"episodes": 0, "frames": 0, "seconds": 0.0, "kinds": {}})
         s["episodes"] += 1
         s["frames"] += episode.frames

@@ -15,18 +15,22 @@ from __future__ import annotations
 import csv
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
 
+from .dataset import is_valid_text
 from .errors import DatasetError, MissingSplitError
 from .episode import KINDS, Episode
+from .validate import MAX_POSITION_M
 
 __all__ = [
     "CSV_COLUMNS",
     "KINECT_FPS",
     "KINECT_FRAME",
     "KINECT_SUBJECTS",
+    "MAX_CSV_SECONDS",
     "UNIT_SCALE",
     "import_csv",
     "import_kinect",
@@ -35,12 +39,15 @@ __all__ = [
 KINECT_FPS = 20.0  # the paper: "an approximate frequency of 20Hz"
 KINECT_FRAME = "kinect_camera"
 MAX_KINECT_CM = 1e5  # 1 km: past this a "position" is garbage, and past float32's range it would become inf
+_INT64 = np.iinfo(np.int64)  # the range of the labels arrays
 #: Split -> subject: actor A recorded the training and validation splits, actor B the test split.
 KINECT_SUBJECTS = {"train": "actorA", "valid": "actorA", "test": "actorB"}
 #: Unit name -> factor to metres.
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 CSV_COLUMNS = ("t", "x", "y", "z", "label")
 _CSV_OPTIONAL = ("episode", "valid")
+MAX_CSV_SECONDS = 1e10  # ~317 years: room for Unix times in seconds; past it, t is not seconds
+_LABEL_DIGITS = re.compile(r"[0-9]+")  # an integer label: ASCII digits only
 _TRUE = {"1", "true", "yes", "y", "t"}
 _FALSE = {"0", "false", "no", "n", "f"}
 
@@ -63,6 +70,7 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
         raise DatasetError(f"{path}: error: is a folder; give the public Kinect dataset's file (a joblib .pkl)")
     if not path.is_file():
         raise DatasetError(f"{path}: error: no such file (the public Kinect dataset, a joblib .pkl)")
+    _check_file_name(path)
     import joblib  # the project's only pickle load
 
     try:
@@ -105,8 +113,13 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
                                f"(more than {MAX_KINECT_CM:g} cm from the camera); the file's units are cm")
         if isinstance(action, bool) or not isinstance(action, (int, np.integer)):
             raise DatasetError(f"{where}: action must be an integer label; got {action!r}")
+        if not _INT64.min <= int(action) <= _INT64.max:
+            raise DatasetError(f"{where}: action {int(action)} is out of range: labels are 64-bit integers (the "
+                               "task's labels are small numbers)")
         frames = cm.shape[0]
         meta = {"id": str(clip_id)} if clip_id is not None else {}
+        if not is_valid_text(meta.get("id", "")):
+            raise DatasetError(f"{where}: clip id {meta['id']!r} is not valid Unicode text")
         episodes.append(Episode(
             positions=(cm * UNIT_SCALE["cm"]).astype(np.float32),  # (T, 3) cm -> m
             labels=np.full(frames, int(action), dtype=np.int64),
@@ -121,6 +134,13 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
     return episodes
 
 
+def _check_file_name(path: Path) -> None:
+    if not is_valid_text(path.name):
+        shown = os.fsencode(path).decode("utf-8", "backslashreplace")  # its bytes, printable
+        raise DatasetError(f"{shown}: error: the file name is not valid UTF-8 text; rename the file (its name is "
+                           "recorded as the episodes' source)")
+
+
 def _column(path: Path, split: str, part: dict, key: str) -> list:
     value = part[key]
     if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__"):
@@ -129,14 +149,16 @@ def _column(path: Path, split: str, part: dict, key: str) -> list:
 
 
 def _number(where: str, column: str, text: str) -> float:
-    try:
+    if _is_number(text):
         return float(text)
-    except ValueError:
-        hint = "; write the decimal mark as '.'" if text.count(",") == 1 and _is_number(text.replace(",", ".")) else ""
-        raise DatasetError(f"{where}: column {column!r}: {text!r} is not a number{hint}") from None
+    hint = "; write the decimal mark as '.'" if text.count(",") == 1 and _is_number(text.replace(",", ".")) else ""
+    raise DatasetError(f"{where}: column {column!r}: {text!r} is not a number{hint}")
 
 
 def _is_number(text: str) -> bool:
+    """Whether ``text`` is a number as a CSV writes one: what float() reads, but in ASCII and without '_'."""
+    if not text.isascii() or "_" in text:  # float() also reads '1_0' and other scripts' digits
+        return False
     try:
         float(text)
     except ValueError:
@@ -164,10 +186,13 @@ def import_csv(
     ``csv:FILE`` or ``csv:FILE#EPISODE``.
 
     Raises :class:`DatasetError` naming ``FILE:LINE`` for a missing column, a value that is
-    not a number, a NaN or infinite value in a valid row, an unknown label, or a time that
-    does not increase.
+    not a number (numbers are ASCII, without '_'), a NaN, infinite or out-of-range value in a
+    valid row (past :data:`envs.validate.MAX_POSITION_M`), an unknown label (integer labels are
+    ASCII digits), or a time that is out of range (past :data:`MAX_CSV_SECONDS`) or does not
+    increase.
     """
     path = Path(path)
+    _check_file_name(path)
     if units not in UNIT_SCALE:
         raise DatasetError(f"unknown units {units!r}; expected one of: {', '.join(UNIT_SCALE)}")
     if kind not in KINDS:
@@ -222,6 +247,9 @@ def import_csv(
                 t = _number(where, "t", cell["t"])
                 if not math.isfinite(t):
                     raise DatasetError(f"{where}: column 't': {cell['t']!r} is not a finite time")
+                if abs(t) > MAX_CSV_SECONDS:
+                    raise DatasetError(f"{where}: column 't': {cell['t']!r} is out of range: t is in seconds, at "
+                                       f"most {MAX_CSV_SECONDS:g} (about 300 years)")
                 xyz = []
                 for c in ("x", "y", "z"):
                     if not valid and cell[c] == "":
@@ -233,13 +261,24 @@ def import_csv(
                             f"{where}: column {c!r}: {cell[c]!r} is not finite; drop the row or add a "
                             "'valid' column with 0 for frames where the sensor lost the wrist"
                         )
+                    if valid and abs(value * scale) > MAX_POSITION_M:
+                        raise DatasetError(
+                            f"{where}: column {c!r}: {cell[c]!r} is out of range: {abs(value * scale):.4g} m is more "
+                            f"than {MAX_POSITION_M:g} m from the origin (x,y,z are in {units})"
+                        )
                     xyz.append(value)
                 text = cell["label"]
                 if text not in resolved:
                     try:
-                        resolved[text] = graph.labels[graph.resolve(text)]
+                        label = graph.labels[graph.resolve(text)]
                     except KeyError as exc:  # taskgraph.UnknownActionError
                         raise DatasetError(f"{where}: label {text!r}: {exc}") from None
+                    except ValueError:  # int() of a digit that is not ASCII, such as '²'
+                        label = None
+                    if label is None or (text not in graph.labels and not _LABEL_DIGITS.fullmatch(text)):
+                        raise DatasetError(f"{where}: label {text!r} is neither an action's name nor an integer "
+                                           "label written in the digits 0-9")
+                    resolved[text] = label
                 key = cell.get("episode", "")
                 group = groups.setdefault(key, {"t": [], "xyz": [], "label": [], "valid": [], "line": []})
                 if group["t"] and t <= group["t"][-1]:
@@ -262,8 +301,10 @@ def import_csv(
     subject = path.stem if subject is None else subject
     episodes = []
     for key, group in groups.items():
+        with np.errstate(over="ignore"):  # only a frame marked invalid holds a value past float32's range: inf
+            positions = (np.asarray(group["xyz"], dtype=np.float64) * scale).astype(np.float32)  # (T, 3) -> m
         episodes.append(Episode(
-            positions=(np.asarray(group["xyz"], dtype=np.float64) * scale).astype(np.float32),  # (T, 3) -> m
+            positions=positions,
             labels=np.asarray(group["label"], dtype=np.int64),
             valid=np.asarray(group["valid"], dtype=bool),
             timestamps=np.asarray(group["t"], dtype=np.float64),

@@ -19,7 +19,7 @@ import numpy as np
 from . import synthetic
 from .chain import ClipLibrary
 from .errors import StreamError
-from .spaces import observation_space, prediction_space
+from .spaces import OBSERVATION_BOUND, observation_space, prediction_space
 
 __all__ = ["ClipLibrary", "StreamError", "TaskStreamEnv"]
 
@@ -61,6 +61,8 @@ class TaskStreamEnv(gym.Env):
     ):
         import taskgraph as tg
 
+        if not isinstance(task, (tg.AndOrGraph, str, os.PathLike)):
+            raise StreamError(f"task must be a taskgraph.AndOrGraph or the path of a .aog file; got {task!r}")
         self.graph = task if isinstance(task, tg.AndOrGraph) else tg.load(task)
         for name, value, low in (("n_history", n_history, 2), ("horizon", horizon, 1)):
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
@@ -81,7 +83,7 @@ class TaskStreamEnv(gym.Env):
             self.places = synthetic.subject_places(self.layout, self.subject)
             self.places["rest"] = synthetic.rest_position(self.layout, self.subject)
         elif isinstance(source, (str, os.PathLike)) and Path(source).is_dir():
-            self.clips = ClipLibrary.from_dataset(source, self.graph)
+            self.clips = self._clips(source)
             self.source_name = f"dataset:{Path(source).name}"
             self.layout = self._optional_layout(layout)
             self.places = dict(self.layout.places) if self.layout else {}
@@ -96,6 +98,21 @@ class TaskStreamEnv(gym.Env):
         self._renderer = None
         self._obs = None
         self._ended = False
+
+    def _clips(self, path) -> ClipLibrary:
+        """The clips of the dataset folder ``path``, refused if a position lies outside the observation space."""
+        from .dataset import load_dataset
+
+        data = load_dataset(path, self.graph)
+        for entry, episode in zip(data.entries, data.episodes):
+            reach = float(np.abs(episode.positions[episode.valid]).max(initial=0.0))
+            if reach > OBSERVATION_BOUND:
+                raise StreamError(
+                    f"{path}: error: episode {entry['file']} ({episode.source or 'no source'}) holds a position "
+                    f"{reach:.4g} m from the origin, outside the observation space's bound of {OBSERVATION_BOUND:g}; "
+                    "positions are metres (was it recorded in cm or mm without --units?)"
+                )
+        return ClipLibrary(data.episodes, self.graph, where=str(path))
 
     def _optional_layout(self, layout):
         if layout is not None:
@@ -120,8 +137,14 @@ class TaskStreamEnv(gym.Env):
                 "lower n_history"
             )
         velocity = np.diff(positions, axis=0, prepend=positions[:1])  # (T, 3) metres per frame, 0 at frame 0
+        obs = np.concatenate([positions, velocity], axis=1).astype(np.float32)  # (T, 6)
+        if not np.all(np.abs(obs) <= OBSERVATION_BOUND):  # chained clips can drift, or jump, past the bound
+            raise StreamError(
+                f"an episode from {self.source_name} reaches {float(np.abs(obs).max()):.4g} (m, or m per frame), "
+                f"outside the observation space's bound of {OBSERVATION_BOUND:g}; positions are metres"
+            )
         self._positions = positions
-        self._obs = np.concatenate([positions, velocity], axis=1).astype(np.float32)  # (T, 6)
+        self._obs = obs
         self._labels = labels
         self._classes = np.array([self._class[int(l)] for l in labels], dtype=np.int64)  # (T,)
         self._execution = list(execution)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import os
 import random
+import re
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,7 @@ from .motion import MOTIONS, MotionKind
 __all__ = [
     "DEFAULT_SUBJECT",
     "FPS",
+    "MAX_ACTION_SECONDS",
     "MOTIONS",
     "SUBJECTS",
     "ActionSpec",
@@ -57,6 +59,7 @@ __all__ = [
 ]
 
 FPS = 20.0
+MAX_ACTION_SECONDS = 600.0  # a synthesised action lasting longer comes from a mistyped layout, not a person
 _UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 
 
@@ -153,12 +156,24 @@ def _vector(where: str, what: str, value, scale: float) -> np.ndarray:
 
 def _number(where: str, what: str, value, *, positive: bool = False, minimum: float | None = None) -> float:
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-        raise LayoutError(f"{where}: {what} must be a number; got {value!r}")
+        raise LayoutError(f"{where}: {what} must be a number; got {value!r}{_exponent_hint(value)}")
     if positive and value <= 0:
         raise LayoutError(f"{where}: {what} must be > 0; got {value!r}")
     if minimum is not None and value < minimum:
         raise LayoutError(f"{where}: {what} must be >= {minimum}; got {value!r}")
     return float(value)
+
+
+def _exponent_hint(value) -> str:
+    """For a number YAML 1.1 read as a string ('1e300'): how to write it so that YAML reads a number."""
+    if not isinstance(value, str):
+        return ""
+    match = re.fullmatch(r"([-+]?[0-9]+)(?:\.([0-9]*))?[eE]([-+]?)([0-9]+)", value.strip())
+    if match is None:
+        return ""
+    whole, fraction, sign, exponent = match.groups()
+    return (f" (YAML reads a number with an exponent only with a decimal point and a signed exponent: "
+            f"write {whole}.{fraction or 0}e{sign or '+'}{exponent})")
 
 
 _TOP_KEYS = {"task", "units", "frame", "up", "rest", "places", "actions", "description"}
@@ -208,7 +223,7 @@ def load_layout(path: str | os.PathLike | None, graph) -> Layout:
     if "task" in data and data["task"] != graph.name:
         raise LayoutError(f"{where}: the layout is for task {data['task']!r}, not {graph.name!r}")
     units = data.get("units", "m")
-    if units not in _UNITS:
+    if not isinstance(units, str) or units not in _UNITS:
         raise LayoutError(f"{where}: units must be one of {', '.join(_UNITS)}; got {units!r}")
     scale = _UNITS[units]
     frame = str(data.get("frame", "unknown"))
@@ -253,7 +268,7 @@ def _action_spec(where: str, name: str, raw, places: dict[str, np.ndarray], scal
         if key not in raw:
             raise LayoutError(f"{here}: missing {key!r}")
     kind_name = raw["motion"]
-    if kind_name not in MOTIONS:
+    if not isinstance(kind_name, str) or kind_name not in MOTIONS:
         raise LayoutError(f"{here}: unknown motion {kind_name!r}; choose one of {', '.join(MOTIONS)}")
     kind = MOTIONS[kind_name]
     to, place = raw["to"], None
@@ -493,6 +508,11 @@ def synthesize_action(graph, layout: Layout, subject: str | Subject, action: str
     if kind.reach:
         reference = spec.distance or float(np.linalg.norm(spec.target - layout.rest)) or distance
         duration *= math.sqrt(max(distance, 1e-3) / reference)
+    if not duration <= MAX_ACTION_SECONDS:  # NaN too
+        raise LayoutError(
+            f"{layout.path}: action {name!r} would last {duration:.4g} s, more than {MAX_ACTION_SECONDS:g} s; "
+            "check its 'duration', 'distance' and 'to' (and the layout's units)"
+        )
     frames = max(2, round(duration * FPS))
     via = motion.via_point(start, target, layout.up, subject.curvature * spec.curve, subject.side, spec.lift * subject.lift)
     path = motion.curved_reach(start, target, via, frames, overshoot=subject.overshoot * spec.overshoot if kind.reach else 0.0)

@@ -91,7 +91,7 @@ _ONLY = {
 
 
 def _check_options(args) -> None:
-    from envs.dataset import DatasetError
+    from envs.dataset import DatasetError, is_valid_text
 
     for option, source in _ONLY.items():
         if getattr(args, option) is not None and not getattr(args, source):
@@ -99,6 +99,11 @@ def _check_options(args) -> None:
             raise DatasetError(f"aog record: error: --{option} applies to {flag} only")
     if args.subject is not None and args.from_kinect:
         raise DatasetError("aog record: error: --subject does not apply to --from-kinect (the split names the actor)")
+    for option in ("out", "subject", "session", "frame"):
+        value = getattr(args, option)
+        if value is not None and not is_valid_text(value):
+            raise DatasetError(f"aog record: error: --{option} {value!r} is not valid Unicode text (its bytes are not "
+                               "UTF-8); the dataset stores UTF-8 text")
 
 
 def _synthetic(graph, args) -> list:
@@ -150,7 +155,7 @@ def run(args) -> int:
     from tqdm import tqdm
 
     import taskgraph as tg
-    from envs.dataset import EpisodeRejected, open_writer, validate_episode
+    from envs.dataset import EpisodeRejected, episode_seconds, open_writer, validate_episode
 
     _check_options(args)
     graph = tg.load(args.task)
@@ -159,7 +164,7 @@ def run(args) -> int:
     episodes = load_source(graph, args)
     if args.from_csv and episodes:
         intervals = np.concatenate([np.diff(e.timestamps) for e in episodes])
-        if intervals.size and abs(np.median(intervals) * fps - 1.0) > 0.1:
+        if intervals.size and abs(float(np.median(intervals)) * fps - 1.0) > 0.1:  # a Python float: no overflow warning
             print(f"aog record: warning: the CSV's median frame interval {np.median(intervals):.4g} s does not "
                   f"match {fps:g} Hz; pass --fps for a new dataset", file=sys.stderr)
         reach = np.concatenate([np.linalg.norm(e.positions[e.valid], axis=-1).ravel() for e in episodes])
@@ -193,9 +198,11 @@ def run(args) -> int:
     frames = sum(e.frames for e in accepted)
     invalid = [int((~e.valid).sum()) for e in accepted]
     if sum(invalid):
-        print(f"note: {sum(invalid)} of {frames} frames, in {sum(n > 0 for n in invalid)} episodes, hold no finite "
-              "position and are marked invalid", file=sys.stderr)
-    seconds = sum(e.duration for e in accepted)  # from the timestamps, whatever the rate
+        what = "are marked invalid by the CSV's 'valid' column" if args.from_csv else (
+            "hold no finite position and are marked invalid")
+        print(f"note: {sum(invalid)} of {frames} frames, in {sum(n > 0 for n in invalid)} episodes, {what}",
+              file=sys.stderr)
+    seconds = sum(episode_seconds(e, fps) for e in accepted)  # as 'aog demos' counts them: T frames last T / fps
     refusal = f"; refused {refused} (reasons above)" if refused else ""
     if not accepted:
         print(f"recorded 0 of {len(episodes)} episodes: nothing written to {args.out}{refusal}")

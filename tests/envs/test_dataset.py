@@ -403,12 +403,77 @@ def _edit_manifest(path, change):
         (lambda m: m["episodes"][2].update(frames=-1), r"episode entry 2: frames must be a non-negative integer"),
         (lambda m: m["episodes"][2].update(file=m["episodes"][0]["file"]),
          r"episode entry 2 lists 'episodes/000000.npz' again \(entry 0 lists it first\)"),
+        (lambda m: m.update(format_version=True), r"format version True is not supported"),
+        (lambda m: m.update(format_version=1.0), r"format version 1\.0 is not supported"),
+        (lambda m: m["episodes"][1].update(meta=5), r"episode entry 1: meta must be a mapping \(or absent\); got 5"),
+        (lambda m: m["episodes"][1].update(meta="abc"), r"episode entry 1: meta must be a mapping .*; got 'abc'"),
+        (lambda m: m["episodes"][1].update(meta=["ab", "cd"]),
+         r"episode entry 1: meta must be a mapping .*; got \['ab', 'cd'\]"),
     ],
 )
 def test_bad_manifest(recorded, change, message):
     _edit_manifest(recorded, change)
     with pytest.raises(DatasetError, match=message):
         read_manifest(recorded)
+
+
+@pytest.mark.parametrize("meta", ["5", '"abc"', '["ab", "cd"]'])
+def test_an_episode_meta_that_is_not_a_mapping_is_refused_naming_the_file_and_entry(tmp_path, card_graph, meta):
+    path = tmp_path / "ds"
+    with open_writer(path, card_graph) as writer:
+        writer.append(action_episode(0, meta={"id": "clip0"}))
+    manifest = path / MANIFEST_NAME
+    manifest.write_text(manifest.read_text().replace('"meta": {"id": "clip0"}', f'"meta": {meta}'))
+    with pytest.raises(DatasetError, match=re.escape(str(manifest)) + r": error: episode entry 0: meta must be a "
+                       r"mapping \(or absent\); got "):
+        load_dataset(path)
+
+
+# Characters YAML refuses (DEL, C1 controls, U+FFFE/U+FFFF) or reads as a line break (NEL, LS, PS),
+# with some it holds as they are (a tab, a NUL, which JSON escapes; non-ASCII letters; an emoji).
+ODD_TEXT = ["bob\x7f", "a\x85b", "x\u2028y\u2029z", "c1\x80\x9f", "\ufffe\uffff", "tab\tnul\x00", "Zoë 😀"]
+
+
+def test_text_yaml_cannot_hold_as_it_is_round_trips_exactly(tmp_path, card_graph):
+    path = tmp_path / "ds"
+    with open_writer(path, card_graph) as writer:
+        writer.append(action_episode(0, subject=ODD_TEXT[0], meta={"id": ODD_TEXT[0]}))
+    with open_writer(path, card_graph) as writer:  # an append rewrites the earlier entries too
+        for text in ODD_TEXT[1:]:
+            writer.append(action_episode(0, subject=text, session=text, source=text, meta={"id": text, text: 1}))
+    text = (path / MANIFEST_NAME).read_text(encoding="utf-8")
+    assert not re.search("[\x7f-\x9f\u2028\u2029\ufffe\uffff]", text)  # written as \uXXXX escapes
+    ds = load_dataset(path)
+    assert [e.subject for e in ds] == ODD_TEXT
+    assert [e.session for e in ds][1:] == [e.source for e in ds][1:] == ODD_TEXT[1:]
+    assert [e.meta for e in ds] == [{"id": ODD_TEXT[0]}] + [{"id": t, t: 1} for t in ODD_TEXT[1:]]
+
+
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        ({"subject": "a\udcffb"}, r"subject 'a\\udcffb' is not valid Unicode text"),
+        ({"source": "csv:\udcff.csv"}, r"source 'csv:\\udcff\.csv' is not valid Unicode text"),
+        ({"meta": {"id": "id\udcff"}}, r"meta \{'id': 'id\\udcff'\} is not valid Unicode text"),
+    ],
+)
+def test_text_that_is_not_unicode_is_refused_before_anything_is_written(tmp_path, card_graph, fields, message):
+    new, old = tmp_path / "new", tmp_path / "old"
+    with pytest.raises(DatasetError, match=re.escape(str(new)) + r": error: the episode \(.*\): " + message):
+        open_writer(new, card_graph).append(action_episode(0, **fields))
+    assert not new.exists()
+    with open_writer(old, card_graph) as writer:
+        writer.append(action_episode(0))
+        with pytest.raises(DatasetError, match=message):
+            writer.append(action_episode(1, **fields))
+    assert sorted(p.name for p in (old / "episodes").iterdir()) == ["000000.npz"]  # no unlisted file
+    assert len(load_dataset(old)) == 1
+
+
+def test_a_frame_name_the_header_cannot_hold_is_refused(tmp_path, card_graph):
+    with pytest.raises(DatasetError, match=r"the coordinate frame's name must be printable characters; got 'a\\x85b'"):
+        open_writer(tmp_path / "ds", card_graph, frame="a\x85b")
+    assert not (tmp_path / "ds").exists()
 
 
 def test_unreadable_manifest(recorded):

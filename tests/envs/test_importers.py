@@ -88,11 +88,23 @@ def test_kinect_test_split_is_actor_b(tmp_path):
         ({"train": {"traj": [np.full((3, 3), np.nan)], "action": [1]}},
          r"train/0: no frame of the trajectory holds a finite position"),
         ({"train": {"traj": [np.full((3, 3), 1e300)], "action": [1]}}, r"train/0: a position of 1e\+300 cm is out of range"),
+        ({"train": {"traj": [np.zeros((3, 3))], "action": [2**70]}},
+         r"train/0: action 1180591620717411303424 is out of range: labels are 64-bit integers"),
+        ({"train": {"traj": [np.zeros((3, 3))], "action": [np.uint64(2**63 + 5)]}},
+         r"train/0: action 9223372036854775813 is out of range"),
+        ({"train": {"traj": [np.zeros((3, 3))], "action": [1], "id": ["id\udcff"]}},
+         r"train/0: clip id 'id\\udcff' is not valid Unicode text"),
     ],
 )
 def test_kinect_bad_structure(tmp_path, data, message):
     with pytest.raises(DatasetError, match=message):
         import_kinect(_fake_kinect(tmp_path, data), "train")
+
+
+def test_kinect_labels_at_the_ends_of_int64_are_kept_for_the_validator(tmp_path):
+    ends = [int(np.iinfo(np.int64).min), int(np.iinfo(np.int64).max)]
+    path = _fake_kinect(tmp_path, {"train": {"traj": [np.zeros((3, 3))] * 2, "action": ends}})
+    assert [int(e.labels[0]) for e in import_kinect(path, "train")] == ends
 
 
 def test_kinect_bad_file(tmp_path):
@@ -194,11 +206,55 @@ def test_csv_separated_by_semicolons_or_tabs(tmp_path, card_graph, sep):
         ("t,x,y,z,label,t\n0,0,0,0,0,1\n", r"demo\.csv:1: error: duplicate column\(s\): t"),
         ("", r"demo\.csv: error: the file is empty; expected a header row t,x,y,z,label"),
         ("t,x,y,z,label\n", r"demo\.csv: error: no data rows after the header"),
+        ("t,x,y,z,label\n0,1e300,0,0,0\n",
+         r"demo\.csv:2: error: column 'x': '1e300' is out of range: 1e\+300 m is more than 10000 m from the origin"),
+        ("t,x,y,z,label\n0,0,-2e4,0,0\n", r"demo\.csv:2: error: column 'y': '-2e4' is out of range: 2e\+04 m"),
+        ("t,x,y,z,label\n0,0,0,0,0\n1e308,0,0,0,0\n",
+         r"demo\.csv:3: error: column 't': '1e308' is out of range: t is in seconds, at most 1e\+10"),
+        ("t,x,y,z,label\n-1.7e308,0,0,0,0\n", r"demo\.csv:2: error: column 't': '-1.7e308' is out of range"),
+        ("t,x,y,z,label\n1_0,0,0,0,0\n", r"demo\.csv:2: error: column 't': '1_0' is not a number"),
+        ("t,x,y,z,label\n0,0,1_000.5,0,0\n", r"demo\.csv:2: error: column 'y': '1_000.5' is not a number"),
+        ("t,x,y,z,label\n0,\u0663,0,0,0\n", r"demo\.csv:2: error: column 'x': '\u0663' is not a number"),
+        ("t,x,y,z,label\n0,0,0,0,\u00b2\n",
+         r"demo\.csv:2: error: label '\u00b2'(: '\u00b2' is not an action| is neither an action's name nor an integer)"),
+        ("t,x,y,z,label\n0,0,0,0,\u0661\n",
+         r"demo\.csv:2: error: label '\u0661'(: '\u0661' is not an action| is neither an action's name nor an integer)"),
+        ("t,x,y,z,label\n0,0,0,0,-1\n", r"demo\.csv:2: error: label '-1': '-1' is not an action of task"),
     ],
 )
 def test_bad_csv(tmp_path, card_graph, text, message):
     with pytest.raises(DatasetError, match=message):
         import_csv(write_csv(tmp_path, text), card_graph)
+
+
+def test_csv_label_that_resolve_cannot_parse_is_a_located_error(tmp_path, card_graph, monkeypatch):
+    """However AndOrGraph.resolve parses a label, a ValueError from it becomes a located CSV error."""
+    def resolve(text):  # a resolve that reads labels with int(), as one did: int('²') raises ValueError
+        return text if text in card_graph.labels else card_graph.actions[int(text)]
+
+    monkeypatch.setattr(card_graph, "resolve", resolve)
+    for text in ("\u00b2", "\u0661"):  # int('١') is 1: refused all the same, labels are ASCII digits
+        path = write_csv(tmp_path, f"t,x,y,z,label\n0,0,0,0,take_card\n0.05,0,0,0,{text}\n")
+        with pytest.raises(DatasetError, match=rf"demo\.csv:3: error: label '{text}' is neither an action's name nor "
+                           r"an integer label written in the digits 0-9"):
+            import_csv(path, card_graph)
+
+
+@pytest.mark.filterwarnings("error")  # no numpy overflow warning either
+def test_csv_in_range_values_and_a_huge_one_in_an_invalid_row_are_kept(tmp_path, card_graph):
+    text = "t,x,y,z,label,valid\n0,1e4,0,-1e4,0,1\n0.05,1e300,0,0,0,0\n1e10,0,0,0,0,1\n"
+    (episode,) = import_csv(write_csv(tmp_path, text), card_graph)
+    assert episode.positions[0, 0].tolist() == [1e4, 0, -1e4] and np.isinf(episode.positions[1, 0, 0])
+    assert episode.timestamps.tolist() == [0, 0.05, 1e10] and episode.valid.tolist() == [True, False, True]
+
+
+def test_csv_and_kinect_file_names_that_are_not_utf8_are_refused(tmp_path, card_graph):
+    path = write_csv(tmp_path, "t,x,y,z,label\n0,0,0,0,0\n", name="st\udcffem.csv")  # the bytes st\xffem.csv
+    with pytest.raises(DatasetError, match=r"st\\xffem\.csv: error: the file name is not valid UTF-8 text; rename"):
+        import_csv(path, card_graph)
+    path = _fake_kinect(tmp_path, {"train": {"traj": [np.zeros((3, 3))], "action": [1]}}).rename(tmp_path / "k\udcff.pkl")
+    with pytest.raises(DatasetError, match=r"k\\xff\.pkl: error: the file name is not valid UTF-8 text"):
+        import_kinect(path, "train")
 
 
 def test_csv_bad_arguments(tmp_path, card_graph):

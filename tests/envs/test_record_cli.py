@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -382,3 +383,145 @@ def test_recording_the_same_episodes_twice_warns(tmp_path, capsys):
     assert main([*argv[:-3], "4", "--out", out_dir]) == 0  # another seed: new episodes
     assert "byte for byte" not in capsys.readouterr().err
     assert len(load_dataset(out_dir)) == 6
+
+
+# --- text a manifest must hold, bad input that crashed, and what record and demos report --------
+TWO_FRAMES = "t,x,y,z,label\n0,0.5,0,0,0\n0.05,0.5,0,0,11\n"
+
+
+def test_record_subjects_yaml_cannot_hold_as_they_are_round_trip(tmp_path, capsys):
+    csv_path = tmp_path / "demo.csv"
+    csv_path.write_text(TWO_FRAMES)
+    out_dir = tmp_path / "ds"
+    subjects = ["bob\x7f", "a\x85b", "x\u2028y\u2029z\x9f"]
+    for subject in subjects:
+        assert main(["record", TASK, "--from-csv", str(csv_path), "--allow-partial", "--subject", subject,
+                     "--session", subject, "--out", str(out_dir), "-q"]) == 0
+    capsys.readouterr()
+    assert main(["demos", str(out_dir), "--json"]) == 0
+    assert list(json.loads(capsys.readouterr().out)["subjects"]) == sorted(subjects)
+    assert [(e.subject, e.session) for e in load_dataset(out_dir)] == [(s, s) for s in subjects]
+
+
+@pytest.mark.parametrize("option", ["--out", "--subject", "--session", "--frame"])
+def test_record_refuses_an_option_that_is_not_unicode_before_writing(tmp_path, capsys, option):
+    csv_path = tmp_path / "demo.csv"
+    csv_path.write_text(TWO_FRAMES)
+    text = os.fsdecode(b"a\xffb")  # how Python hands a command-line argument that is not UTF-8 to the program
+    out = {"--out": str(tmp_path / text)}.get(option, str(tmp_path / "ds"))
+    argv = ["record", TASK, "--from-csv", str(csv_path), "--allow-partial", "--out", out, "-q"]
+    assert main(argv + ([option, text] if option != "--out" else [])) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"aog record: error: {option} '") and "a\\udcffb' is not valid Unicode text" in err
+    assert list(tmp_path.iterdir()) == [csv_path]
+
+
+def test_record_csv_stems_and_kinect_clip_ids_round_trip_or_are_refused(tmp_path, capsys):
+    import joblib
+
+    odd = tmp_path / "st\x7fem.csv"
+    odd.write_text(TWO_FRAMES)
+    assert main(["record", TASK, "--from-csv", str(odd), "--allow-partial", "--out", str(tmp_path / "ds"), "-q"]) == 0
+    assert load_dataset(tmp_path / "ds")[0].subject == "st\x7fem"
+    bad = tmp_path / os.fsdecode(b"st\xffem.csv")
+    bad.write_text(TWO_FRAMES)
+    assert main(["record", TASK, "--from-csv", str(bad), "--allow-partial", "--out", str(tmp_path / "x"), "-q"]) == 2
+    assert "the file name is not valid UTF-8 text" in capsys.readouterr().err
+    pkl = tmp_path / "clips.pkl"
+    joblib.dump({"train": {"traj": [np.zeros((3, 3))] * 2, "action": [0, 0], "id": ["id\x7f", "id\x85"]}}, pkl)
+    assert main(["record", TASK, "--from-kinect", str(pkl), "--out", str(tmp_path / "k"), "-q"]) == 0
+    assert [e.meta for e in load_dataset(tmp_path / "k")] == [{"id": "id\x7f"}, {"id": "id\x85"}]
+    joblib.dump({"train": {"traj": [np.zeros((3, 3))], "action": [0], "id": ["id\udcff"]}}, pkl)
+    assert main(["record", TASK, "--from-kinect", str(pkl), "--out", str(tmp_path / "k2"), "-q"]) == 2
+    assert "train/0: clip id 'id\\udcff' is not valid Unicode text" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists() and not (tmp_path / "k2").exists()
+
+
+@pytest.mark.parametrize("action", [2**70, np.uint64(2**63 + 5)])
+def test_record_refuses_a_kinect_label_past_int64(tmp_path, capsys, action):
+    import joblib
+
+    joblib.dump({"train": {"traj": [np.zeros((3, 3))], "action": [action]}}, tmp_path / "big.pkl")
+    assert main(["record", TASK, "--from-kinect", str(tmp_path / "big.pkl"), "--out", str(tmp_path / "o"), "-q"]) == 2
+    assert f"train/0: action {int(action)} is out of range" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ('"meta": {"id": "clip0"}', '"meta": 5', r"episode entry 0: meta must be a mapping \(or absent\); got 5"),
+        ('"meta": {"id": "clip0"}', '"meta": "abc"', r"episode entry 0: meta must be a mapping .*; got 'abc'"),
+        ('"meta": {"id": "clip0"}', '"meta": ["ab", "cd"]', r"episode entry 0: meta must be a mapping"),
+        ("format_version: 1\n", "format_version: true\n", r"format version True is not supported"),
+    ],
+)
+def test_demos_refuses_a_hand_edited_manifest(tmp_path, capsys, old, new, message):
+    import joblib
+
+    joblib.dump({"train": {"traj": [np.zeros((3, 3))], "action": [0], "id": ["clip0"]}}, tmp_path / "one.pkl")
+    assert main(["record", TASK, "--from-kinect", str(tmp_path / "one.pkl"), "--out", str(tmp_path / "ds"), "-q"]) == 0
+    manifest = tmp_path / "ds" / MANIFEST_NAME
+    assert old in manifest.read_text()
+    manifest.write_text(manifest.read_text().replace(old, new))
+    capsys.readouterr()
+    assert main(["demos", str(tmp_path / "ds")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"{manifest}: error: ") and re.search(message, err), err
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("units: cm", "units: [cm]", r"card_making\.layout\.yaml: units must be one of m, cm, mm; got \['cm'\]"),
+        ("motion: drawing", "motion: [drawing]", r"action 'draw_lines': unknown motion \['drawing'\]"),
+        ("duration: 2.41", "duration: 1e300", r"'duration' must be a number; got '1e300' \(.*write 1\.0e\+300\)"),
+        ("duration: 2.41", "duration: 1.0e+300", r"action 'draw_lines' would last .* s, more than 600 s"),
+    ],
+)
+def test_record_synthetic_with_a_malformed_layout_exits_2(tmp_path, capsys, old, new, message):
+    layout = (ROOT / "tasks" / "card_making.layout.yaml").read_text()
+    assert old in layout
+    (tmp_path / "card_making.layout.yaml").write_text(layout.replace(old, new))
+    (tmp_path / "card_making.aog").write_text((ROOT / "tasks" / "card_making.aog").read_text())
+    assert main(["record", str(tmp_path / "card_making.aog"), "--synthetic", "--episodes", "1",
+                 "--out", str(tmp_path / "ds"), "-q"]) == 2
+    assert re.search(message, capsys.readouterr().err)
+    assert not (tmp_path / "ds").exists()
+
+
+@pytest.mark.filterwarnings("error")  # numpy's overflow warnings too
+def test_record_csv_times_far_apart_or_absurd(tmp_path, capsys):
+    path = tmp_path / "slow.csv"
+    path.write_text("t,x,y,z,label\n0,0.5,0,0,0\n1e9,0.5,0,0,11\n")
+    assert main(["record", TASK, "--from-csv", str(path), "--allow-partial", "--fps", "1e300",
+                 "--out", str(tmp_path / "ds"), "-q"]) == 0
+    out, err = capsys.readouterr()
+    assert "median frame interval 1e+09 s does not match 1e+300 Hz" in err and "(2 frames, 1000000000.0 s)" in out
+    for t in ("1e308", "1.7e308"):
+        path.write_text(f"t,x,y,z,label\n0,0.5,0,0,0\n{t},0.5,0,0,11\n")
+        assert main(["record", TASK, "--from-csv", str(path), "--allow-partial", "--out", str(tmp_path / "x")]) == 2
+        assert f"slow.csv:3: error: column 't': '{t}' is out of range: t is in seconds" in capsys.readouterr().err
+    path.write_text("t,x,y,z,label\n0,1e300,0,0,0\n")
+    assert main(["record", TASK, "--from-csv", str(path), "--allow-partial", "--out", str(tmp_path / "x")]) == 2
+    assert "slow.csv:2: error: column 'x': '1e300' is out of range" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_record_and_demos_report_the_same_duration(tmp_path, capsys):
+    path = tmp_path / "clips.csv"
+    rows = [f"{i / 20:.2f},0.5,0,{i / 100},take_card,{e}" for e in "ab" for i in range(10)]
+    path.write_text("t,x,y,z,label,episode\n" + "\n".join(rows) + "\n")
+    assert main(["record", TASK, "--from-csv", str(path), "--kind", "action", "--out", str(tmp_path / "ds")]) == 0
+    assert "(20 frames, 1.0 s)" in capsys.readouterr().out  # 2 clips of 10 frames at 20 Hz
+    assert main(["demos", str(tmp_path / "ds")]) == 0
+    assert "2 episodes, 20 frames, 1.0 s at 20 Hz" in capsys.readouterr().out
+
+
+def test_record_notes_csv_frames_marked_invalid_in_the_words_of_the_csv(tmp_path, capsys):
+    path = tmp_path / "gaps.csv"
+    path.write_text("t,x,y,z,label,valid\n0,0.5,0,0,0,1\n0.05,0.5,0,0,0,0\n0.1,,,,0,0\n0.15,0.5,0,0,0,1\n")
+    assert main(["record", TASK, "--from-csv", str(path), "--kind", "action", "--out", str(tmp_path / "ds")]) == 0
+    err = capsys.readouterr().err
+    assert "note: 2 of 4 frames, in 1 episodes, are marked invalid by the CSV's 'valid' column" in err
+    assert "finite" not in err

@@ -322,3 +322,44 @@ def test_any_task_with_a_layout_streams(tmp_path, small_graph):
         check_env(env)
     _, info = env.reset(seed=0)
     assert info["action_name"] in {"a", "b"} and env.action_space["intention"].n == 4
+
+
+def test_replay_refuses_a_dataset_outside_the_observation_space(tmp_path, card_graph):
+    """Millimetres stored as metres pass the dataset's 10 km rule but not the observation space's bound."""
+    from envs.spaces import OBSERVATION_BOUND
+
+    recorded = synthesize_episodes(card_graph, subject="steady", episodes=2, seed=0)
+    recorded[1].positions = recorded[1].positions * 1000.0  # mm read as m
+    path = _dataset(tmp_path, card_graph, recorded)
+    with pytest.raises(StreamError, match=r"demos: error: episode episodes/000001\.npz \(synthetic:steady\) holds a "
+                       rf"position .* m from the origin, outside the observation space's bound of {OBSERVATION_BOUND:g}; "
+                       r"positions are metres") as info:
+        gym.make("aog/TaskStream-v0", task=card_graph, source=path)
+    assert info.value.exit_code == 2
+    recorded[1].positions = recorded[1].positions / 1000.0
+    env = gym.make("aog/TaskStream-v0", task=card_graph, source=_dataset(tmp_path / "ok", card_graph, recorded))
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+
+
+def test_an_episode_leaving_the_observation_space_is_refused_at_reset(card_graph, monkeypatch):
+    """Whatever the episode came from (chained clips can drift), no observation leaves the space."""
+    from envs import synthetic
+
+    synthesize = synthetic.synthesize_episode
+
+    def far_away(*args, **kwargs):
+        episode = synthesize(*args, **kwargs)
+        episode.positions = episode.positions + np.float32(150.0)  # (T, 1, 3) metres
+        return episode
+
+    monkeypatch.setattr(synthetic, "synthesize_episode", far_away)
+    with pytest.raises(StreamError, match=r"an episode from steady reaches 150\.\d* \(m, or m per frame\), outside "
+                       r"the observation space's bound of 100; positions are metres"):
+        TaskStreamEnv(card_graph).reset(seed=0)
+
+
+@pytest.mark.parametrize("task", [3, None, ["tasks/card_making.aog"]])
+def test_a_task_that_is_neither_a_graph_nor_a_path_is_a_stream_error(task):
+    with pytest.raises(StreamError, match=r"task must be a taskgraph\.AndOrGraph or the path of a \.aog file; got "):
+        gym.make("aog/TaskStream-v0", task=task)

@@ -189,6 +189,14 @@ def test_a_small_layout_loads(tmp_path, small_graph):
         ("units: cm", "units: cm\ntask: chair", r"the layout is for task 'chair', not 'small'"),
         ("units: cm", "units: cm\nup: [0, 0, 0]", r"'up' must not be the zero vector"),
         ("  a: {motion", "  a: [motion", r"small\.layout\.yaml:\d+:\d+: not valid YAML"),
+        ("units: cm", "units: [cm]", r"units must be one of m, cm, mm; got \['cm'\]"),
+        ("units: cm", "units: {cm: 1}", r"units must be one of m, cm, mm; got \{'cm': 1\}"),
+        ("motion: writing", "motion: [writing]", r"action 'c': unknown motion \['writing'\]; choose one of"),
+        ("duration: 2.0}", "duration: 1e300}",
+         (r"action 'c': 'duration' must be a number; got '1e300' \(YAML reads a number with an exponent only with a "
+          r"decimal point and a signed exponent: write 1\.0e\+300\)")),
+        ("duration: 2.0}", "duration: 25E-2}", r"got '25E-2' \(YAML reads .*: write 25\.0e-2\)"),
+        ("duration: 2.0}", "duration: 2.e3}", r"got '2\.e3' \(YAML reads .*: write 2\.0e\+3\)"),
     ],
 )
 def test_layout_errors_name_the_file_and_the_problem(tmp_path, small_graph, old, new, message):
@@ -197,6 +205,19 @@ def test_layout_errors_name_the_file_and_the_problem(tmp_path, small_graph, old,
     with pytest.raises(LayoutError, match=message) as info:
         load_layout(path, small_graph)
     assert str(info.value).startswith(str(path)) and info.value.exit_code == 2
+
+
+def test_a_number_that_is_no_number_gets_no_exponent_hint(tmp_path, small_graph):
+    path = _write(tmp_path, GOOD.replace("duration: 2.0}", "duration: 1e3x}"))
+    with pytest.raises(LayoutError, match=r"'duration' must be a number; got '1e3x'$"):
+        load_layout(path, small_graph)
+
+
+@pytest.mark.parametrize("change", ["duration: 1.0e+300}", "duration: 1.0e+6}"])
+def test_an_action_lasting_absurdly_long_is_a_layout_error(tmp_path, small_graph, change):
+    layout = load_layout(_write(tmp_path, GOOD.replace("duration: 2.0}", change)), small_graph)
+    with pytest.raises(LayoutError, match=r"small\.layout\.yaml: action 'c' would last .* s, more than 600 s; check"):
+        synthesize_action(small_graph, layout, DEFAULT_SUBJECT, "c", layout.rest, np.random.default_rng(0))
 
 
 def test_layout_that_is_not_a_mapping_or_missing(tmp_path, small_graph):
