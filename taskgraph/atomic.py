@@ -17,12 +17,19 @@ from pathlib import Path
 __all__ = ["atomic_path", "check_output", "write_text", "write_bytes", "save_figure"]
 
 
-def check_output(path: str | os.PathLike) -> None:
-    """Refuse, before any work, an output path that a write would fail on: a folder, or a file as a parent.
+def check_output(path: str | os.PathLike, inputs: tuple = ()) -> None:
+    """Refuse, before any work, an output path that a write would fail on: a folder, or a file as a parent,
+    or one that would destroy an input.
 
-    Raises :class:`OSError` naming ``path`` (the CLI reports it with exit code 2). Creates nothing.
+    ``inputs`` are the command's input files and dataset folders (None entries are skipped): the output
+    may not be one of those files, nor a dataset's manifest or episode file. Raises :class:`OSError`
+    naming ``path`` (the CLI reports it with exit code 2). Creates nothing.
     """
     target = Path(path)
+    for source in inputs:
+        if source is not None and _overwrites(target, Path(source)):
+            raise FileExistsError(errno.EEXIST, f"is an input of this command ({source}); writing it would "
+                                  "destroy it: give another file name", str(target))
     if target.is_dir():
         raise IsADirectoryError(errno.EISDIR, "is a folder; give a file name", str(target))
     for parent in target.parents:
@@ -32,6 +39,17 @@ def check_output(path: str | os.PathLike) -> None:
             if not os.access(parent, os.W_OK | os.X_OK):
                 raise PermissionError(errno.EACCES, f"cannot be written: no write permission in {parent}", str(target))
             return
+
+
+def _overwrites(target: Path, source: Path) -> bool:
+    """True when writing ``target`` would replace the file ``source``, or the manifest or an episode of the
+    dataset folder ``source``."""
+    if not target.is_file():  # a new file destroys nothing
+        return False
+    if source.is_dir():
+        real, folder = target.resolve(), source.resolve()
+        return real == folder / "dataset.yaml" or folder / "episodes" in real.parents
+    return source.is_file() and os.path.samefile(target, source)
 
 
 @contextlib.contextmanager

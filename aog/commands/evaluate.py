@@ -32,7 +32,7 @@ def add_arguments(parser) -> None:
     group.add_argument("--adapt", metavar="METHODS", help="comma list of nrls, rls, sgd, adam, none: one row per "
                        "method and k, each beside no adaptation on the same stream (the options below apply only "
                        "with it)")
-    group.add_argument("--steps", type=_steps, default="5", metavar="K,K",
+    group.add_argument("--steps", type=_steps, default=None, metavar="K,K",
                        help="k-step adaptation, e.g. 1,2,5, each at most the model's horizon (default 5)")
     group.add_argument("--params", metavar="PATTERN", help="weights adapted by nrls, sgd and adam (default "
                        "encoder.weight_hh; rls adapts the last linear layer)")
@@ -69,8 +69,8 @@ def _variance_bound(text: str):
         value = float(text)
     except ValueError:
         value = float("nan")
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"takes a number > 0 or 'none'; got {text!r}")
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"takes a finite number > 0 or 'none'; got {text!r}")
     return value
 
 
@@ -88,10 +88,13 @@ def _load(args):
 
     import taskgraph as tg
     from envs.dataset import load_dataset
-    from predictor.errors import ConfigError, DataError
+    from predictor.errors import ConfigError, DataError, ModelFileError
     from predictor.io import load_model, read_header
 
     header = read_header(args.model)
+    if not isinstance(header.get("graph_text"), str):
+        raise ModelFileError(f"{args.model}: error: the model's header holds no task graph (graph_text), which aog "
+                             "evaluate reads the task from: the file is damaged, or was not written by aog train")
     graph = tg.parse(header["graph_text"], f"{args.model}#graph")
     model, header = load_model(args.model, graph)
     n = int(model.config.n_history)
@@ -110,7 +113,7 @@ def _check_outputs(args, *plots) -> None:
 
     for path in (*plots, None if args.json == "-" else args.json):
         if path:
-            check_output(path)
+            check_output(path, (args.model, args.demos))
 
 
 def _emit(args, public: dict, table: str, written: list[str]) -> None:
@@ -140,7 +143,9 @@ def run(args) -> int:
 
     if args.adapt is not None:
         return run_adaptation(args)
-    ignored = [f"--{name}" for name in ("params", "block", "intention") if getattr(args, name) is not None]
+    ignored = [f"--{name}" for name in ("params", "block", "intention", "steps") if getattr(args, name) is not None]
+    if args.variance_bound != 1.0:
+        ignored.append("--variance-bound")
     if ignored:
         print(f"aog evaluate: warning: {', '.join(ignored)} appl{'ies' if len(ignored) == 1 else 'y'} only with "
               "--adapt; ignored", file=sys.stderr)
@@ -215,13 +220,19 @@ def run_adaptation(args) -> int:
     if args.params is not None and not {"nrls", "sgd", "adam"} & set(methods):
         raise ConfigError(f"aog evaluate: error: --params applies to nrls, sgd and adam (rls adapts the last "
                           f"linear layer); got --adapt {args.adapt}")
+    nrls_only = [name for name, given in (("--block", args.block is not None),
+                                          ("--variance-bound", args.variance_bound != 1.0)) if given]
+    if nrls_only and "nrls" not in methods:
+        raise ConfigError(f"aog evaluate: error: {' and '.join(nrls_only)} appl{'ies' if len(nrls_only) == 1 else 'y'} "
+                          f"to nrls only; got --adapt {args.adapt}")
+    steps = args.steps or [5]
     folder = Path(args.plots) if args.plots else Path(args.model).parent
     plot = folder / f"{Path(args.model).stem}-{Path(args.demos).resolve().name}.adapt.png"
     _check_outputs(args, plot)
     graph, model, dataset = _load(args)
-    check_adaptation("evaluate", model, args.steps if set(methods) - {"none"} else [], args.params)
+    check_adaptation("evaluate", model, steps if set(methods) - {"none"} else [], args.params)
     try:
-        rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, args.steps,
+        rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, steps,
                                         block=args.block or "neuron", params=args.params, progress=not args.quiet,
                                         intention=args.intention or "adapted", variance_bound=args.variance_bound,
                                         min_history=args.min_history)

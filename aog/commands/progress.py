@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import check_adaptation, positive_int
+from . import check_adaptation, non_negative_int, positive_int
 
 HELP = "stream whole-task episodes through predictor, adaptor and graph decoder; report progress"
 DESCRIPTION = (
@@ -63,14 +63,14 @@ def add_arguments(parser) -> None:
     source.add_argument("--synthetic", metavar="SUBJECT", help="a synthetic subject (see aog record --help; never a folder)")
     parser.add_argument("--chain", type=positive_int, default=10, metavar="N",
                         help="episodes to chain from action clips, or to synthesise (default 10)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the executions and clips (default 0)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="seed of the executions and clips (default 0)")
     parser.add_argument("--off-graph", action="store_true",
                         help="insert one action the graph does not allow into each episode (measures recovery)")
     parser.add_argument("--adapt", default="nrls", choices=["nrls", "rls", "sgd", "adam", "none"],
                         help="online adaptation (default nrls)")
     parser.add_argument("--steps", type=positive_int, default=5, metavar="K",
                         help="k-step adaptation, at most the model's horizon (default 5; unused with --adapt none)")
-    parser.add_argument("--block", default="neuron", choices=["dense", "tensor", "neuron", "unit", "gate"],
+    parser.add_argument("--block", default=None, choices=["dense", "tensor", "neuron", "unit", "gate"],
                         help="NRLS-PAA covariance blocks (default neuron: real time)")
     parser.add_argument("--params", default=None, metavar="PATTERN",
                         help="weights adapted by nrls, sgd and adam (default encoder.weight_hh)")
@@ -110,6 +110,7 @@ def run(args) -> int:
     from predictor.online import OnlinePipeline
     from predictor.whole_task import whole_task_metrics
     from taskgraph.atomic import check_output, write_text
+    from taskgraph.draw import SUFFIXES
 
     adapting = args.adapt != "none"
     if args.live and args.json == "-":
@@ -121,13 +122,27 @@ def run(args) -> int:
     if args.synthetic is not None and args.synthetic not in SUBJECTS:
         raise ConfigError(f"aog progress: error: --synthetic: unknown subject {args.synthetic!r}; choose one of "
                           f"{', '.join(SUBJECTS)} (a dataset folder goes with --episodes)")
+    notes = []
+    if args.block is not None and args.adapt != "nrls":
+        notes.append("--block applies only with --adapt nrls")
+    if args.speed is not None and not args.live:
+        notes.append("--speed applies only with --live")
+    for note in notes:
+        print(f"aog progress: warning: {note}; ignored", file=sys.stderr)
     plot = args.plot or str(Path(args.json).with_name("progress_timeline.png") if args.json else "progress_timeline.png")
+    if Path(plot).suffix.lower() not in ("", *SUFFIXES):
+        raise ConfigError(f"aog progress: error: --plot: the timeline is written as {', '.join(SUFFIXES)} (or PNG "
+                          f"without a suffix); got {plot!r}")
+    inputs = (args.task, args.model, args.episodes)
     for out in (plot, None if args.json == "-" else args.json):  # before any work, not after the stream
         if out:
-            check_output(out)
+            check_output(out, inputs)
     torch.set_num_threads(1)  # a per-frame update is a chain of tiny ops: one thread is fastest
     graph = tg.load(args.task)
     model, header = load_model(args.model, graph)
+    if model.config.mode == "trajectory":
+        raise ConfigError(f"{args.model}: error: a trajectory-only model (mode trajectory) has no intention "
+                          "classifier, so it gives no intentions to decode: train a multi-task (or intention) model")
     check_adaptation("progress", model, [args.steps] if adapting else [], args.params)
     source = args.episodes if args.episodes is not None else args.synthetic
     episodes = task_episodes(graph, source, count=args.chain, seed=args.seed, off_graph=args.off_graph,
@@ -136,7 +151,7 @@ def run(args) -> int:
     decoder_options.update(dict(args.decoder))
     adapt_options = {}
     if args.adapt == "nrls":
-        adapt_options["block"] = args.block
+        adapt_options["block"] = args.block or "neuron"
     if args.params is not None:
         adapt_options["params"] = args.params
     speed = args.speed if args.speed is not None else (1.0 if sys.stdout.isatty() else 0.0)
@@ -151,14 +166,21 @@ def run(args) -> int:
 
     traces = stream(args.adapt, args.live)
     result = whole_task_metrics(traces, graph)
+    if model.config.mode == "intention":  # no trajectory head: its "path" is no prediction to score
+        result["mse_cm2"] = None
+    if args.off_graph and not any(t.meta.get("off_graph") for t in traces):
+        print("aog progress: warning: --off-graph inserted nothing: it goes into chained action clips and synthetic "
+              "episodes, and a dataset's task episodes stream as they were recorded", file=sys.stderr)
     result.update({"task": graph.name, "model": str(args.model), "source": source,
                    "adapt": args.adapt, "steps": args.steps if adapting else None,
-                   "block": args.block if args.adapt == "nrls" else None,
+                   "block": adapt_options.get("block"),
                    "intention_from": args.intention, "decoder": dict(args.decoder)})
     baseline = None
     if adapting and not args.no_baseline:
         baseline = stream("none", False)
         base = whole_task_metrics(baseline, graph)
+        if model.config.mode == "intention":
+            base["mse_cm2"] = None
         result["without_adaptation"] = {k: base[k] for k in ("intention_accuracy", "mse_cm2", "progress_mae_actions")}
     report = sys.stderr if args.json == "-" else sys.stdout  # stdout then holds the JSON alone
     print(_report(result), file=report)

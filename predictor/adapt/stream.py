@@ -38,7 +38,7 @@ class StreamResult:
     Attributes
     ----------
     settings : dict
-        ``adaptor.describe()`` plus ``k`` and ``reset``.
+        ``adaptor.describe()`` plus ``k``, ``reset`` and the model's ``mode``.
     episode, frame : int64 (N,)
         Where each scored prediction was made (frame = its last observed frame).
     sq_error_cm2 : float64 (N,)
@@ -77,11 +77,17 @@ class StreamResult:
 
     @property
     def mse_cm2(self) -> float:
-        return float(self.sq_error_cm2.mean()) if self.samples else float("nan")
+        """NaN without samples, or for an intention-only model (it predicts no path)."""
+        if not self.samples or self.settings.get("mode") == "intention":
+            return float("nan")
+        return float(self.sq_error_cm2.mean())
 
     @property
     def accuracy(self) -> float:
-        return float((self.predicted == self.label).mean()) if self.samples else float("nan")
+        """NaN without samples, or for a trajectory-only model (it has no classifier)."""
+        if not self.samples or self.settings.get("mode") == "trajectory":
+            return float("nan")
+        return float((self.predicted == self.label).mean())
 
     @property
     def skipped(self) -> int:
@@ -288,7 +294,7 @@ def _stream(adaptor, episodes, n, H, min_history, k, reset, joint, lookup, graph
                 bar.update(1)
     if bar is not None:
         bar.close()
-    settings = {**adaptor.describe(), "k": k, "reset": reset}
+    settings = {**adaptor.describe(), "k": k, "reset": reset, "mode": getattr(getattr(adaptor.model, "config", None), "mode", "multi")}
     return StreamResult(
         settings=settings,
         episode=np.asarray(rec["episode"], dtype=np.int64),

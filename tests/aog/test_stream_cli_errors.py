@@ -318,3 +318,87 @@ def test_a_folder_given_as_the_model_is_named_a_folder(files, tmp_path, capsys, 
 def test_evaluate_says_a_missing_dataset_folder_does_not_exist(files, tmp_path, capsys, extra):
     code, _, err = run(capsys, "evaluate", files["model"], "--demos", tmp_path / "nope", *extra)
     assert code == 2 and err.strip() == f"{tmp_path / 'nope'}: error: no such folder (record a dataset there with 'aog record')"
+
+
+# An output that is also an input is refused before any work: writing it would destroy the input
+@pytest.mark.parametrize("command", ["evaluate", "progress"])
+def test_an_output_that_is_an_input_is_refused_and_the_input_kept(files, tmp_path, capsys, monkeypatch, command):
+    no_stream(monkeypatch)
+    model = tmp_path / "card.pt"
+    model.write_bytes(files["model"].read_bytes())
+    before = model.read_bytes()
+    argv = (["evaluate", model, "--demos", files["demos"]] if command == "evaluate"
+            else ["progress", CARD_TASK, "--model", model, "--episodes", files["demos"]])
+    for option, target in (("--json", model), ("--json", files["demos"] / "dataset.yaml")):
+        manifest = (files["demos"] / "dataset.yaml").read_bytes()
+        code, _, err = run(capsys, *argv, option, target)
+        assert code == 2 and err.startswith(f"{target}: error: is an input of this command"), err
+        assert model.read_bytes() == before and (files["demos"] / "dataset.yaml").read_bytes() == manifest
+
+
+def test_progress_refuses_a_plot_format_it_cannot_write_before_streaming(files, tmp_path, capsys, monkeypatch):
+    no_stream(monkeypatch)
+    code, _, err = run(capsys, *progress(files, "--episodes", files["demos"], "--plot", tmp_path / "t.txt",
+                                         "--json", tmp_path / "p.json"))
+    assert code == 2 and "--plot: the timeline is written as .png, .svg, .pdf (or PNG without a suffix)" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_progress_names_the_seed_option(files, capsys):
+    err = refused(capsys, *progress(files, "--synthetic", "lefty", "--seed", "-1"))
+    assert "argument --seed: expected an integer >= 0; got '-1'" in err
+
+
+def test_progress_warns_of_options_it_would_ignore(files, tmp_path, capsys):
+    code, _, err = run(capsys, *progress(files, "--episodes", files["demos"], "--adapt", "sgd", "--block", "dense",
+                                         "--speed", "3", "--off-graph", "--no-baseline",
+                                         "--plot", tmp_path / "t.png"))
+    assert code == 0, err
+    assert "warning: --block applies only with --adapt nrls; ignored" in err
+    assert "warning: --speed applies only with --live; ignored" in err
+    assert "warning: --off-graph inserted nothing" in err  # the dataset's one task episode streams as recorded
+
+
+@pytest.fixture(scope="module")
+def single_task_models(files, tmp_path_factory):
+    import taskgraph as tg
+    from predictor.config import PredictorConfig
+    from predictor.io import model_header, save_model
+    from predictor.model import MultiTaskPredictor
+
+    graph = tg.load(CARD_TASK)
+    root = tmp_path_factory.mktemp("single")
+    out = {}
+    for mode in ("intention", "trajectory"):
+        model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8, mode=mode),
+                                   len(graph.actions)).eval()
+        save_model(root / f"{mode}.pt", model, model_header(graph, model))
+        out[mode] = root / f"{mode}.pt"
+    return out
+
+
+def test_single_task_models_report_only_what_they_predict(files, single_task_models, tmp_path, capsys):
+    rows = {}
+    for mode, path in single_task_models.items():
+        code, out, err = run(capsys, "evaluate", path, "--demos", files["demos"], "--adapt", "none", "--json", "-")
+        assert code == 0, err
+        rows[mode] = strict_json(out)["rows"][0]
+    assert rows["intention"]["mse_cm2"] is None and rows["intention"]["accuracy"] is not None
+    assert rows["trajectory"]["accuracy"] is None and rows["trajectory"]["mse_cm2"] > 0
+    code, out, err = run(capsys, "progress", CARD_TASK, "--model", single_task_models["intention"], "--episodes",
+                         files["demos"], "--adapt", "none", "--json", "-", "--plot", tmp_path / "t.png")
+    assert code == 0 and strict_json(out)["mse_cm2"] is None and "trajectory MSE: -" in err
+    code, _, err = run(capsys, "progress", CARD_TASK, "--model", single_task_models["trajectory"], "--episodes",
+                       files["demos"], "--adapt", "none")
+    assert code == 2 and "a trajectory-only model (mode trajectory) has no intention classifier" in err
+
+
+def test_evaluate_names_a_model_header_without_its_graph(files, tmp_path, capsys):
+    import taskgraph as tg
+    from predictor.io import load_model, save_model
+
+    model, header = load_model(files["model"], tg.load(CARD_TASK))
+    del header["graph_text"]
+    save_model(tmp_path / "nogt.pt", model, header)
+    code, _, err = run(capsys, "evaluate", tmp_path / "nogt.pt", "--demos", files["demos"])
+    assert code == 2 and "the model's header holds no task graph (graph_text)" in err

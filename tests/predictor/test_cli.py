@@ -216,12 +216,19 @@ def test_evaluate_adapt_rows_and_refusals(tmp_path, capsys):
     assert (tmp_path / "m-demos.adapt.png").stat().st_size > 1000
     code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "magic")
     assert code == 2 and "--adapt takes a comma list of" in err
-    for bad in ("0", "-1", "many"):
+    for bad in ("0", "-1", "many", "inf"):
         with pytest.raises(SystemExit) as stop:  # argparse's own refusal: usage and the reason, exit 2
             run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "nrls",
                 "--variance-bound", bad)
         assert stop.value.code == 2
-        assert f"--variance-bound: takes a number > 0 or 'none'; got '{bad}'" in capsys.readouterr().err
+        assert f"--variance-bound: takes a finite number > 0 or 'none'; got '{bad}'" in capsys.readouterr().err
+    for extra in (("--block", "dense"), ("--variance-bound", "5"), ("--block", "gate", "--variance-bound", "none")):
+        code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "rls,sgd",
+                           *extra)
+        assert code == 2 and f"appl{'ies' if len(extra) == 2 else 'y'} to nrls only; got --adapt rls,sgd" in err
+    code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--steps", "1,2",
+                       "--variance-bound", "none", "--json", out_json, "--quiet")
+    assert code == 0 and "--steps, --variance-bound apply only with --adapt; ignored" in err
     for bad in ("0", "1,-2", "five", ","):  # refused with or without --adapt
         for extra in ((), ("--adapt", "nrls")):
             with pytest.raises(SystemExit) as stop:

@@ -89,3 +89,19 @@ def test_a_pipe_is_written_into_not_replaced(tmp_path):
     reader.join(timeout=10)
     assert got == ["through the pipe"]
     assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+
+
+def test_check_output_refuses_to_overwrite_an_input_file_or_a_datasets_files(tmp_path):
+    model = tmp_path / "card.pt"
+    model.write_bytes(b"weights")
+    data = tmp_path / "data"
+    (data / "episodes").mkdir(parents=True)
+    (data / "dataset.yaml").write_text("manifest")
+    (data / "episodes" / "000000.npz").write_bytes(b"episode")
+    (tmp_path / "link.pt").symlink_to(model.name)
+    for target in (model, tmp_path / "link.pt", data / "dataset.yaml", data / "episodes" / "000000.npz"):
+        with pytest.raises(FileExistsError, match="is an input of this command"):
+            check_output(target, (None, model, data))
+    check_output(tmp_path / "other.pt", (model, data))  # new files, even inside the dataset's folder, destroy nothing
+    check_output(data / "card.pt", (model, data))
+    assert model.read_bytes() == b"weights" and (data / "dataset.yaml").read_text() == "manifest"
