@@ -104,7 +104,7 @@ def run(args) -> int:
     import taskgraph as tg
     from envs.chain import task_episodes
     from envs.synthetic import SUBJECTS
-    from predictor.errors import ConfigError
+    from predictor.errors import ConfigError, ModelFileError
     from predictor.evaluate import to_json
     from predictor.io import load_model
     from predictor.online import OnlinePipeline
@@ -148,6 +148,12 @@ def run(args) -> int:
     episodes = task_episodes(graph, source, count=args.chain, seed=args.seed, off_graph=args.off_graph,
                              dataset=args.episodes is not None)
     decoder_options = {"duration": header["action_frames"]} if header.get("action_frames") else {}
+    if decoder_options:
+        try:
+            tg.GraphDecoder(graph, **decoder_options)
+        except tg.TaskGraphError as exc:
+            raise ModelFileError(f"{args.model}: error: the header's action_frames (the decoder's durations): "
+                                 f"{exc}") from None
     decoder_options.update(dict(args.decoder))
     adapt_options = {}
     if args.adapt == "nrls":

@@ -402,3 +402,15 @@ def test_evaluate_names_a_model_header_without_its_graph(files, tmp_path, capsys
     save_model(tmp_path / "nogt.pt", model, header)
     code, _, err = run(capsys, "evaluate", tmp_path / "nogt.pt", "--demos", files["demos"])
     assert code == 2 and "the model's header holds no task graph (graph_text)" in err
+
+
+def test_progress_names_the_model_header_of_bad_durations(files, tmp_path, capsys, monkeypatch):
+    import taskgraph as tg
+    from predictor.io import load_model, save_model
+
+    no_stream(monkeypatch)
+    model, header = load_model(files["model"], tg.load(CARD_TASK))
+    header["action_frames"] = "abc"
+    save_model(tmp_path / "bad.pt", model, header)
+    code, _, err = run(capsys, "progress", CARD_TASK, "--model", tmp_path / "bad.pt", "--episodes", files["demos"])
+    assert code == 2 and err.startswith(f"{tmp_path / 'bad.pt'}: error: the header's action_frames")
