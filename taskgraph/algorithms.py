@@ -10,6 +10,8 @@ from __future__ import annotations
 import random
 from collections.abc import Iterable, Iterator
 
+import numpy as np
+
 from .errors import TaskGraphError
 from .model import GOAL, AndOrGraph
 
@@ -59,6 +61,10 @@ class _Analysis:
                 self._dnf(("act", name))
         self.plans = _minimal(self._dnf(graph.expression(GOAL)))
         self.plan_sizes = [p.bit_count() for p in self.plans]
+        # Many plans over at most 64 steps: also as one uint64 array, which allowed() filters in one numpy
+        # operation (4096 plans: 4.5 s instead of 21 s to count up to MAX_DONE_SETS).
+        many = len(self.plans) > 32 and len(self.steps) <= 64
+        self._plan_words = np.array(self.plans, dtype=np.uint64) if many else None
         self._counts: dict[int, int] = {}
 
     # Requirements in disjunctive normal form over bit masks, precondition closure included.
@@ -112,10 +118,14 @@ class _Analysis:
         """Non-recurring actions allowed after ``done`` (the recurring rule is the caller's)."""
         if self.complete(done):
             return []
-        fitting = [p for p in self.plans if p & done == done] or self.plans
-        in_plan = 0
-        for p in fitting:
-            in_plan |= p
+        if self._plan_words is not None:
+            words, d = self._plan_words, np.uint64(done)
+            fitting = words[(words & d) == d]
+            in_plan = int(np.bitwise_or.reduce(fitting if fitting.size else words))
+        else:
+            in_plan = 0
+            for p in [p for p in self.plans if p & done == done] or self.plans:
+                in_plan |= p
         return [
             a
             for a in self.steps
@@ -287,8 +297,6 @@ def sample_execution(graph: AndOrGraph, rng=None, recurring: bool = True) -> lis
     after their triggers unless ``recurring=False``. ``rng`` is a :class:`random.Random`, a
     :class:`numpy.random.Generator` (one draw seeds a ``random.Random``), an integer seed or None.
     """
-    import numpy as np
-
     if isinstance(rng, np.random.Generator):
         rng = random.Random(int(rng.integers(2**63)))
     elif rng is not None and not isinstance(rng, random.Random) and (

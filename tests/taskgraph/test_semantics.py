@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import itertools
 import random
 from collections import Counter
@@ -176,3 +177,24 @@ def test_counting_past_the_done_set_limit_is_refused_naming_the_file(tmp_path, m
     monkeypatch.setattr(algorithms, "MAX_DONE_SETS", 256)
     graph = tg.load(path)
     assert tg.count_executions(graph) == 40320  # 8!
+
+
+def test_allowed_next_of_many_plans_equals_the_plain_loop():
+    """With many plans allowed() filters them with numpy: it must give the plain loop's answer."""
+    import random
+
+    from taskgraph.algorithms import _analysis
+
+    text = "task t\n" + "".join(f"action a{i}\naction b{i}\n" for i in range(6)) + "action c\nc <- a0 | b1\n"
+    text += "goal <- " + " & ".join(f"(a{i} | b{i})" for i in range(6)) + " & c\n"  # c needs a0 or b1
+    g = tg.parse(text)
+    fast = _analysis(g)
+    assert fast._plan_words is not None and len(fast.plans) == 48  # 64 choices, less those c makes not minimal
+    slow = copy.copy(fast)
+    slow._plan_words = None
+    rng = random.Random(0)
+    for _ in range(300):
+        done = 0
+        for a in rng.sample(fast.steps, rng.randint(0, len(fast.steps))):
+            done |= fast.bit[a]
+        assert fast.allowed(done) == slow.allowed(done)
