@@ -15,8 +15,8 @@ from typing import Any
 
 from .errors import ConfigError
 
-__all__ = ["AugmentConfig", "PredictorConfig", "TrainConfig", "config_from_dict", "config_to_dict", "load_config",
-           "load_yaml"]
+__all__ = ["MAX_SEED", "AugmentConfig", "PredictorConfig", "TrainConfig", "config_from_dict", "config_to_dict",
+           "load_config", "load_yaml", "usable_cpus"]
 
 SCORES = ("dot", "general", "cosine")
 MODES = ("multi", "intention", "trajectory")
@@ -25,6 +25,17 @@ INPUT_FRAMES = ("absolute", "relative")
 L2_UNITS = ("relative", "cm2")
 SCHEDULES = ("none", "plateau", "cosine")
 COMPILE_MODES = ("auto", "on", "off")
+MAX_SEED = 2**63 - 1  # torch.manual_seed takes a 64-bit integer; the CLI's --seed has the same bound
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one, else the CPU count)."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 @dataclass
@@ -54,9 +65,9 @@ class PredictorConfig:
             _check_positive_int(name, getattr(self, name))
         if self.min_history > self.n_history:
             raise ConfigError(f"min_history must be <= n_history ({self.n_history}); got {self.min_history}")
-        if not 0.0 < float(self.gamma) < 1.0:
+        if not (_is_number(self.gamma) and 0.0 < self.gamma < 1.0):
             raise ConfigError(f"gamma must be in (0, 1) (the paper uses 0.5); got {self.gamma!r}")
-        if self.n_features != 6:
+        if not _is_int(self.n_features) or self.n_features != 6:
             raise ConfigError(f"n_features must be 6 (position and velocity of one joint); got {self.n_features!r}")
 
 
@@ -105,6 +116,10 @@ class AugmentConfig:
     valid: bool = False  # also validate on one fixed perturbed copy of each held-out episode
 
     def __post_init__(self) -> None:
+        for name in ("enabled", "valid"):
+            value = getattr(self, name)
+            if not isinstance(value, bool):
+                raise ConfigError(f"augment.{name} must be true or false; got {value!r}")
         for name in ("rotate_deg", "translate_m", "scale", "time_warp", "noise_m", "arc_mirror", "arc_rotate_deg",
                      "arc_scale", "arc_min_m", "place_jitter_m"):
             value = getattr(self, name)
@@ -114,13 +129,10 @@ class AugmentConfig:
             raise ConfigError(f"augment.arc_mirror is a probability in [0, 1]; got {self.arc_mirror!r}")
         if not _is_number(self.noise_correlation) or not 0 <= self.noise_correlation < 1:
             raise ConfigError(f"augment.noise_correlation must be a number in [0, 1); got {self.noise_correlation!r}")
-        try:
-            up = tuple(float(v) for v in self.up)
-        except (TypeError, ValueError):
-            up = ()
-        if len(up) != 3 or not all(math.isfinite(v) for v in up) or not any(up):
+        up = self.up
+        if not (isinstance(up, (list, tuple)) and len(up) == 3 and all(_is_number(v) for v in up) and any(up)):
             raise ConfigError(f"augment.up must be 3 finite numbers, not all 0 (e.g. [0, 1, 0]); got {self.up!r}")
-        self.up = up
+        self.up = tuple(float(v) for v in up)
         if self.scale >= 1 or self.time_warp >= 1 or self.arc_scale >= 1:
             raise ConfigError(f"augment.scale, augment.time_warp and augment.arc_scale must be < 1; got "
                               f"{self.scale}, {self.time_warp}, {self.arc_scale}")
@@ -165,13 +177,16 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if isinstance(self.augment, dict):
             self.augment = _build(AugmentConfig, self.augment, "augment.")
+        elif not isinstance(self.augment, AugmentConfig):  # null too: it could be read as "no augmentation"
+            raise ConfigError(f"augment must be a mapping of AugmentConfig keys (e.g. {{enabled: false}} to turn it "
+                              f"off; leave it out for the defaults); got {self.augment!r}")
         _check_choice("schedule", self.schedule, SCHEDULES)
         if isinstance(self.compile, bool):  # YAML 1.1 reads a bare on / off as a boolean
             self.compile = "on" if self.compile else "off"
         _check_choice("compile", self.compile, COMPILE_MODES)
         for name in ("batch_size", "epochs"):
             _check_positive_int(name, getattr(self, name))
-        if not isinstance(self.patience, int) or self.patience < 0:
+        if not _is_int(self.patience) or self.patience < 0:
             raise ConfigError(f"patience must be an integer >= 0; got {self.patience!r}")
         if not (_is_number(self.lr) and self.lr > 0):
             raise ConfigError(f"lr must be a number > 0 (the paper uses 0.01); got {self.lr!r}")
@@ -185,13 +200,24 @@ class TrainConfig:
             raise ConfigError(f"ema_decay must be in [0, 1) (0 turns the weight average off); got {self.ema_decay!r}")
         for name in ("threads", "seed"):
             value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            if not _is_int(value) or value < 0:
                 raise ConfigError(f"{name} must be an integer >= 0; got {value!r}")
+        if self.seed > MAX_SEED:
+            raise ConfigError(f"seed must be an integer in 0..{MAX_SEED} (2**63 - 1); got {self.seed}")
+        cpus = usable_cpus()
+        if self.threads > cpus:  # torch crashes or stalls the machine on far more threads than CPUs
+            raise ConfigError(f"threads must be at most {cpus}, the CPUs this process may use (0: torch's "
+                              f"default); got {self.threads}")
 
 
 def _is_number(value: Any) -> bool:
     """A finite int or float (not a bool, which YAML gives for yes/no)."""
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _is_int(value: Any) -> bool:
+    """An int, not a bool (YAML's yes/no) nor a float."""
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
@@ -200,13 +226,13 @@ def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
 
 
 def _check_positive_int(name: str, value: Any) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+    if not _is_int(value) or value < 1:
         raise ConfigError(f"{name} must be an integer >= 1; got {value!r}")
 
 
 def _build(cls, values: dict, prefix: str = ""):
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - names)
+    unknown = sorted(str(k) for k in set(values) - names)  # str: YAML keys may be numbers or booleans
     if unknown:
         raise ConfigError(f"unknown {cls.__name__} key(s) {', '.join(prefix + k for k in unknown)}; "
                           f"expected some of: {', '.join(sorted(names))}")
@@ -216,6 +242,16 @@ def _build(cls, values: dict, prefix: str = ""):
         raise ConfigError(f"{cls.__name__}: {exc}") from exc
 
 
+def _section(values: dict, name: str) -> dict:
+    """A copy of the ``model`` or ``train`` mapping popped from ``values``; absent or empty (null) gives {}."""
+    section = values.pop(name, None)
+    if section is None:
+        return {}
+    if not isinstance(section, dict):
+        raise ConfigError(f"{name} must be a mapping of keys (e.g. {name}: {{...}}); got {section!r}")
+    return dict(section)
+
+
 def config_from_dict(values: dict | None) -> tuple[PredictorConfig, TrainConfig]:
     """Build both configs from a dict: grouped under ``model`` / ``train``, or flat keys of either."""
     if values is not None and not isinstance(values, dict):
@@ -223,8 +259,8 @@ def config_from_dict(values: dict | None) -> tuple[PredictorConfig, TrainConfig]
     values = dict(values or {})
     model_keys = {f.name for f in dataclasses.fields(PredictorConfig)}
     train_keys = {f.name for f in dataclasses.fields(TrainConfig)}
-    model_values = dict(values.pop("model", None) or {})
-    train_values = dict(values.pop("train", None) or {})
+    model_values = _section(values, "model")
+    train_values = _section(values, "train")
     for key, value in values.items():
         if key in model_keys:
             model_values[key] = value
@@ -271,6 +307,8 @@ def load_config(path: str | Path) -> tuple[PredictorConfig, TrainConfig]:
         values = load_yaml(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ConfigError(f"{path}: error: cannot read the config file: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: error: not UTF-8 text (byte {exc.start}); a config file is YAML text") from exc
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: error: not valid YAML: {exc}") from exc
     if values is not None and not isinstance(values, dict):

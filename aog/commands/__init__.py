@@ -9,6 +9,8 @@ several commands share are defined here.
 import argparse
 import math
 
+from predictor.config import MAX_SEED, usable_cpus  # light: no torch
+
 
 def positive_int(text: str) -> int:
     """argparse type: a whole number >= 1 (a count of episodes, epochs, frames)."""
@@ -22,13 +24,24 @@ def positive_int(text: str) -> int:
 
 
 def non_negative_int(text: str) -> int:
-    """argparse type: a whole number >= 0 (a seed)."""
+    """argparse type: a whole number in 0..MAX_SEED (a seed)."""
     try:
         value = int(text)
     except ValueError:
         value = -1
     if value < 0:
         raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {text!r}")
+    if value > MAX_SEED:
+        raise argparse.ArgumentTypeError(f"expected an integer in 0..{MAX_SEED} (2**63 - 1); got {text!r}")
+    return value
+
+
+def thread_count(text: str) -> int:
+    """argparse type: a whole number in 1..(the CPUs this process may use): torch crashes on far more."""
+    value = positive_int(text)
+    cpus = usable_cpus()
+    if value > cpus:
+        raise argparse.ArgumentTypeError(f"expected at most {cpus}, the CPUs this process may use; got {value}")
     return value
 
 

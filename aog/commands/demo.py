@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -34,13 +36,23 @@ class DemoError(Exception):
     exit_code = 2
 
 
+def _train_episodes(text: str) -> int:
+    """argparse type of --train-episodes: at least 2, since early stopping holds some of them out."""
+    value = positive_int(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 2 (some episodes are held out for validation); "
+                                         f"got {value}")
+    return value
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("--task", default=str(DEFAULT_TASK), help="task file (default: the bundled card task)")
-    parser.add_argument("--out", default="demo-output", help="output folder (default: demo-output)")
+    parser.add_argument("--out", default="demo-output", help="output folder (default: demo-output); a rerun replaces "
+                        "what an earlier one wrote there, its demos/ dataset included")
     parser.add_argument("--data", metavar="FILE.pkl", help="use the public Kinect dataset file instead of synthetic subjects")
     parser.add_argument("--train-subject", default="steady", help="synthetic subject to learn from (default steady)")
     parser.add_argument("--test-subject", default="lefty", help="the new person streamed online (default lefty)")
-    parser.add_argument("--train-episodes", type=positive_int, default=40,
+    parser.add_argument("--train-episodes", type=_train_episodes, default=40,
                         help="synthetic demos recorded, or with --data whole-task episodes chained (default 40)")
     parser.add_argument("--test-episodes", type=positive_int, default=3, help="whole-task episodes streamed (default 3)")
     parser.add_argument("--epochs", type=positive_int, default=15,
@@ -63,7 +75,7 @@ def run(args) -> int:
     import taskgraph as tg
     from envs.chain import chain_episodes
     from envs.dataset import open_writer
-    from predictor.config import PredictorConfig, TrainConfig
+    from predictor.config import PredictorConfig, TrainConfig, usable_cpus
     from predictor.evaluate import plot_running_errors, to_json
     from predictor.io import model_header, save_model
     from predictor.online import OnlinePipeline, action_frames
@@ -76,16 +88,22 @@ def run(args) -> int:
     from .progress import plot_timeline
 
     started = time.perf_counter()
-    torch.set_num_threads(2)
+    threads = min(2, usable_cpus())
+    torch.set_num_threads(threads)
     # every input and option is checked, and the demonstrations made, before anything is written
     out = Path(args.out)
     graph = tg.load(args.task)
     outputs = {name: out / name for name in (f"{graph.name}_graph.png", "model.pt", "training_curve.png",
                                              "timeline.png", "adaptation_error.png", "summary.json")}
+    inputs = (args.task, args.data)
     for path in outputs.values():
-        check_output(path)
+        check_output(path, inputs=inputs)
     demos = out / "demos"
-    demos_writer = open_writer(demos, graph)  # refuses a file or a dataset of another task; writes nothing yet
+    open_writer(demos, graph)  # refuses a file, or a folder that is not a dataset of this task; writes nothing
+    for option, path in (("--task", args.task), ("--data", args.data)):
+        if path is not None and demos.resolve() in Path(path).resolve().parents:
+            raise DemoError(f"aog demo: error: {option} {path} is inside {demos}, which the demo replaces with its "
+                            "demonstrations: move it or give another --out")
     if args.data:
         from envs.errors import MissingSplitError
         from envs.importers import import_kinect
@@ -125,16 +143,13 @@ def run(args) -> int:
     draw_graph(graph, picture)
     _say(f"   wrote {picture}")
 
-    # 2. demonstrations
-    with demos_writer as writer:
-        if len(writer.entries) == 0:
-            for ep in train_eps:
-                writer.append(ep, validate=True, graph=graph)
+    # 2. demonstrations: exactly the episodes trained on, replacing those of an earlier run
+    _replace_dataset(demos, graph, train_eps)
     _say(f"== 2. demonstrations ({source}): {len(train_eps)} episodes, "
          f"{sum(e.frames for e in train_eps)} frames, in {demos}")
 
     # 3. training
-    train_cfg = TrainConfig(epochs=args.epochs, max_seconds=args.train_seconds, seed=args.seed, threads=2)
+    train_cfg = TrainConfig(epochs=args.epochs, max_seconds=args.train_seconds, seed=args.seed, threads=threads)
     result = train_model(train_eps, graph, PredictorConfig(), train_cfg, valid_episodes=valid_eps)
     durations = action_frames(train_eps, graph)
     model_path = outputs["model.pt"]
@@ -178,6 +193,35 @@ def run(args) -> int:
     _say(f"\nwrote {timeline}, {errors}, {summary_file}")
     _say(f"done in {time.perf_counter() - started:.0f} s")
     return 0
+
+
+def _replace_dataset(folder: Path, graph, episodes) -> None:
+    """Write ``episodes`` as the dataset folder ``folder``, replacing the dataset an earlier run left there.
+
+    The new dataset is written into a fresh folder beside it, then swapped in by two renames: an
+    interrupted run leaves the old dataset or the new one there (between the renames, the old one in a
+    hidden ``.NAME.*.old`` folder beside it).
+    """
+    import shutil
+    import tempfile
+
+    from envs.dataset import open_writer
+
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    fresh = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
+    try:
+        with open_writer(fresh, graph) as writer:
+            for ep in episodes:
+                writer.append(ep, validate=True, graph=graph)
+        if folder.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".old", dir=folder.parent))
+            os.replace(folder, old / folder.name)
+            os.replace(fresh, folder)
+            shutil.rmtree(old)
+        else:
+            os.replace(fresh, folder)
+    finally:
+        shutil.rmtree(fresh, ignore_errors=True)  # gone once swapped in
 
 
 def _table(metrics: dict) -> str:

@@ -99,6 +99,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    import numpy as np
     import torch
 
     import taskgraph as tg
@@ -147,13 +148,14 @@ def run(args) -> int:
     source = args.episodes if args.episodes is not None else args.synthetic
     episodes = task_episodes(graph, source, count=args.chain, seed=args.seed, off_graph=args.off_graph,
                              dataset=args.episodes is not None)
-    decoder_options = {"duration": header["action_frames"]} if header.get("action_frames") else {}
-    if decoder_options:
-        try:
-            tg.GraphDecoder(graph, **decoder_options)
-        except tg.TaskGraphError as exc:
-            raise ModelFileError(f"{args.model}: error: the header's action_frames (the decoder's durations): "
-                                 f"{exc}") from None
+    frames = header.get("action_frames")
+    decoder_options = {"duration": frames} if frames else {}
+    if frames:
+        values = np.asarray(frames)
+        if (values.dtype.kind not in "iuf" or values.shape != (len(graph.actions),)
+                or not np.all(np.isfinite(values) & (values > 0))):
+            raise ModelFileError(f"{args.model}: error: the header's action_frames (the decoder's durations) must "
+                                 f"be {len(graph.actions)} numbers of frames > 0; got {frames!r:.80}")
     decoder_options.update(dict(args.decoder))
     adapt_options = {}
     if args.adapt == "nrls":

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import non_negative_int, positive_int, positive_seconds
+from . import non_negative_int, positive_int, positive_seconds, thread_count
 
 HELP = "train the multi-task intention and trajectory predictor for a task on recorded demonstrations"
 DESCRIPTION = (
@@ -68,7 +68,8 @@ def add_arguments(parser) -> None:
     group.add_argument("--batch-size", dest="batch_size", type=int, help="default 128")
     group.add_argument("--patience", type=int, help="early-stopping patience in epochs (default 6)")
     group.add_argument("--seed", type=non_negative_int, help="default 0")
-    group.add_argument("--threads", type=positive_int, help="torch threads (default: torch's choice)")
+    group.add_argument("--threads", type=thread_count, help="torch threads, at most the CPUs this process may use "
+                       "(default: torch's choice)")
     group.add_argument("--max-seconds", dest="max_seconds", type=positive_seconds,
                        help="stop training after this many seconds (default: no limit)")
     group.add_argument("--ema-decay", dest="ema_decay", type=float,
@@ -133,8 +134,11 @@ def run(args) -> int:
 
     curve = sidecar(args.out, ".curve.png")
     config_file = sidecar(args.out, ".config.yaml")
+    inputs = (args.task, args.demos, args.valid)  # an output may not overwrite one of these
     for path in (args.out, curve, config_file):  # before any work: a bad output must not cost a training run
-        check_output(path)
+        # --config may be the side file of --out (retraining with the config a run saved): it is read first,
+        # and rewritten with the new run's, like the model it describes
+        check_output(path, inputs=inputs if path == config_file else (*inputs, args.config))
     graph = tg.load(args.task)
     config, train = resolve_config(args)
     episodes = load_dataset(args.demos, graph).episodes

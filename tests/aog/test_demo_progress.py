@@ -140,3 +140,44 @@ def test_progress_help_states_the_decoders_own_defaults():
     defaults = inspect.signature(GraphDecoder.__init__).parameters
     assert set(stated) == set(DECODER_KEYS)
     assert all(stated[key] == float(defaults[key].default) for key in DECODER_KEYS)
+
+
+def test_demo_rerun_saves_the_episodes_it_trains_on(tmp_path, capsys, monkeypatch):
+    # a second run into the same folder used to report its own episodes but keep the first run's on disk
+    import predictor.train
+    import taskgraph as tg
+    from envs.dataset import load_dataset, open_writer
+    from envs.synthetic import synthesize_episodes
+
+    graph = tg.load(CARD_TASK)
+    out = tmp_path / "demo"
+    with open_writer(out / "demos", graph) as writer:  # what an earlier run left
+        for ep in synthesize_episodes(graph, subject="steady", episodes=2, seed=0):
+            writer.append(ep)
+    trained = []
+
+    class Stop(Exception):
+        exit_code = 3
+
+    def train_model(episodes, *args, **kwargs):  # the demos are written before training: stop there
+        trained.extend(episodes)
+        raise Stop("stopped before training")
+
+    monkeypatch.setattr(predictor.train, "train_model", train_model)
+    code = main(["demo", "--out", str(out), "--train-episodes", "3", "--test-episodes", "1", "--epochs", "1",
+                 "--train-subject", "brisk"])
+    text = capsys.readouterr().out
+    assert code == 3 and len(trained) == 3
+    saved = load_dataset(out / "demos", graph)
+    assert f"3 episodes, {sum(e.frames for e in trained)} frames, in {out / 'demos'}" in text
+    assert [(e.subject, e.frames) for e in saved] == [(e.subject, e.frames) for e in trained]
+    assert {e.subject for e in saved} == {"brisk"}
+    assert all((a.positions == b.positions).all() for a, b in zip(saved, trained))
+    assert sorted(p.name for p in out.iterdir()) == ["card_making_graph.png", "demos"]  # no temporary folder left
+
+
+def test_progress_refuses_a_seed_past_the_bound_of_train_and_demo(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["progress", str(CARD_TASK), "--model", "m.pt", "--synthetic", "brisk", "--seed", str(2**64)])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "argument --seed: expected an integer in 0..9223372036854775807" in err

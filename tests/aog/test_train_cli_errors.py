@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shlex
+from pathlib import Path
 
 import pytest
 
@@ -94,8 +95,15 @@ def test_train_quiet_prints_only_the_results(tmp_path, demos, capsys):
     (["--max-seconds", "-1"], "argument --max-seconds: expected a number of seconds > 0; got '-1'"),
     (["--threads", "0"], "argument --threads: expected a positive integer; got 0"),
     (["--seed", "-1"], "argument --seed: expected an integer >= 0; got '-1'"),
+    (["--seed", str(2**64)], ("argument --seed: expected an integer in 0..9223372036854775807 (2**63 - 1); "
+                              "got '18446744073709551616'")),
+    (["--seed", str(2**63)], "argument --seed: expected an integer in 0..9223372036854775807"),
+    (["--threads", "1000000"], "argument --threads: expected at most CPUS, the CPUs this process may use; got 1000000"),
 ])
 def test_train_refuses_bad_option_values(tmp_path, demos, capsys, argv, message):
+    from predictor.config import usable_cpus
+
+    message = message.replace("CPUS", str(usable_cpus()))
     err = refused(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "m.pt", *TINY, *argv)
     assert f"aog train: error: {message}" in err and not (tmp_path / "m.pt").exists()
 
@@ -109,6 +117,70 @@ def test_train_refuses_bad_config_values_from_flags(tmp_path, demos, capsys, arg
     code, _, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "m.pt", *TINY, *argv)
     assert code == 2 and err.startswith(f"aog train: error: {message}") and "Traceback" not in err
     assert not (tmp_path / "m.pt").exists()
+
+
+@pytest.mark.parametrize("text, argv, message", [
+    ("model: 5\n", [], "model must be a mapping of keys (e.g. model: {...}); got 5"),
+    ("model: abc\n", [], "model must be a mapping of keys (e.g. model: {...}); got 'abc'"),
+    ("train: [1, 2]\n", [], "train must be a mapping of keys (e.g. train: {...}); got [1, 2]"),
+    ("gamma: abc\n", [], "gamma must be in (0, 1) (the paper uses 0.5); got 'abc'"),
+    ('gamma: "0.5"\n', [], "gamma must be in (0, 1) (the paper uses 0.5); got '0.5'"),
+    ("augment: 5\n", [], "augment must be a mapping of AugmentConfig keys"),
+    ("augment: 5\n", ["--no-augment"], "augment must be a mapping of AugmentConfig keys"),
+    ("augment: null\n", [], "augment must be a mapping of AugmentConfig keys"),
+    ("augment: null\n", ["--augment"], "augment must be a mapping of AugmentConfig keys"),
+    ('augment: {enabled: "no"}\n', [], "augment.enabled must be true or false; got 'no'"),
+    ("train:\n  augment:\n    valid: 1\n", [], "augment.valid must be true or false; got 1"),
+    ("threads: 100000000\n", [], "threads must be at most CPUS, the CPUs this process may use"),
+    ("seed: 18446744073709551616\n", [], "seed must be an integer in 0..9223372036854775807 (2**63 - 1)"),
+])
+def test_train_refuses_a_config_value_of_the_wrong_type(tmp_path, demos, capsys, monkeypatch, text, argv, message):
+    import torch
+
+    from predictor.config import usable_cpus
+
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: pytest.fail(f"torch.set_num_threads({n}) was called"))
+    config = tmp_path / "c.yaml"
+    config.write_text(text)
+    code, stdout, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "m.pt", "--epochs", "1",
+                            "--compile", "off", "--config", config, *argv)
+    assert code == 2 and err.startswith(f"{config}: error: {message.replace('CPUS', str(usable_cpus()))}")
+    assert "training a" not in err and stdout == "" and not (tmp_path / "m.pt").exists()
+
+
+def test_train_refuses_a_config_file_that_is_not_text(tmp_path, demos, capsys):
+    config = tmp_path / "c.yaml"
+    config.write_bytes(b"\xff\xfe\n")
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "m.pt", *TINY,
+                       "--config", config)
+    assert code == 2 and err.startswith(f"{config}: error: not UTF-8 text") and "internal error" not in err
+
+
+def test_train_refuses_an_output_that_is_one_of_its_inputs(tmp_path, demos, capsys):
+    import shutil
+
+    from envs.dataset import load_dataset
+
+    copy = shutil.copytree(demos, tmp_path / "copy")
+    valid = shutil.copytree(demos, tmp_path / "valid")
+    task = shutil.copy(CARD_TASK, tmp_path / "card.aog")
+    config = tmp_path / "c.yaml"
+    config.write_text("epochs: 1\n")
+    files = [copy / "dataset.yaml", valid / "episodes" / "000001.npz", Path(task), config]
+    before = {path: path.read_bytes() for path in files}
+    for out, extra in ((copy / "dataset.yaml", []), (valid / "episodes" / "000001.npz", ["--valid", valid]),
+                       (task, []), (config, ["--config", config])):
+        code, stdout, err = run(capsys, "train", task, "--demos", copy, "--out", out, *TINY, *extra)
+        assert code == 2 and "error: is an input of this command" in err and "give another file name" in err, out
+        assert "training a" not in err and stdout == ""
+    assert {path: path.read_bytes() for path in files} == before
+    assert len(load_dataset(copy)) == len(load_dataset(valid)) == 3
+    # retraining with the config a run saved beside its model replaces both, as any rerun does
+    saved = tmp_path / "m.config.yaml"
+    saved.write_text("epochs: 1\n")
+    code, _, err = run(capsys, "train", task, "--demos", copy, "--out", tmp_path / "m.pt", *TINY, "--config", saved)
+    assert code == 0, err
+    assert (tmp_path / "m.pt").exists() and "epochs: 1" in saved.read_text()
 
 
 @pytest.fixture
@@ -164,7 +236,7 @@ def test_reproduce_checks_its_json_output_first(tmp_path, capsys):
 def test_demo_refuses_bad_input_before_writing(tmp_path, capsys, argv, message):
     out = tmp_path / "X"
     argv = [str(tmp_path / "missing.pkl") if a == "MISSING" else a for a in argv]
-    code, stdout, err = run(capsys, "demo", "--out", out, "--train-episodes", "1", "--test-episodes", "1",
+    code, stdout, err = run(capsys, "demo", "--out", out, "--train-episodes", "2", "--test-episodes", "1",
                             "--epochs", "1", *argv)
     assert code == 2 and message in err
     assert stdout == "" and not out.exists()
@@ -174,6 +246,11 @@ def test_demo_refuses_bad_input_before_writing(tmp_path, capsys, argv, message):
     (["--train-seconds", "-5"], "argument --train-seconds: expected a number of seconds > 0; got '-5'"),
     (["--train-seconds", "nan"], "argument --train-seconds: expected a number of seconds > 0; got 'nan'"),
     (["--seed", "-1"], "argument --seed: expected an integer >= 0; got '-1'"),
+    (["--seed", str(2**70)], ("argument --seed: expected an integer in 0..9223372036854775807 (2**63 - 1); "
+                              "got '1180591620717411303424'")),
+    (["--train-episodes", "1"], ("argument --train-episodes: expected an integer >= 2 (some episodes are held out "
+                                 "for validation); got 1")),
+    (["--train-episodes", "0"], "argument --train-episodes: expected a positive integer; got 0"),
 ])
 def test_demo_refuses_bad_option_values(tmp_path, capsys, argv, message):
     err = refused(capsys, "demo", "--out", tmp_path / "X", *argv)
@@ -182,14 +259,31 @@ def test_demo_refuses_bad_option_values(tmp_path, capsys, argv, message):
 
 def test_demo_refuses_outputs_it_cannot_write_before_writing(tmp_path, capsys):
     (tmp_path / "F").write_text("a file")
-    code, stdout, err = run(capsys, "demo", "--out", tmp_path / "F", "--train-episodes", "1", "--epochs", "1")
+    code, stdout, err = run(capsys, "demo", "--out", tmp_path / "F", "--train-episodes", "2", "--epochs", "1")
     assert code == 2 and "cannot be created" in err and stdout == ""
     out = tmp_path / "X"
     (out / "demos").mkdir(parents=True)
     (out / "demos" / "junk.txt").write_text("")  # not a dataset: the demo cannot record there
-    code, stdout, err = run(capsys, "demo", "--out", out, "--train-episodes", "1", "--epochs", "1")
+    code, stdout, err = run(capsys, "demo", "--out", out, "--train-episodes", "2", "--epochs", "1")
     assert code == 2 and f"{out / 'demos'}: error: the folder is not empty" in err
     assert stdout == "" and sorted(p.name for p in out.iterdir()) == ["demos"]
+
+
+def test_demo_refuses_inputs_that_it_would_overwrite(tmp_path, capsys):
+    import shutil
+
+    out = tmp_path / "X"
+    out.mkdir()
+    (out / "summary.json").write_text("not a pickle, but an input all the same")
+    code, stdout, err = run(capsys, "demo", "--out", out, "--data", out / "summary.json", "--train-episodes", "2",
+                            "--epochs", "1")
+    assert code == 2 and f"{out / 'summary.json'}: error: is an input of this command" in err and stdout == ""
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    demos = _dataset(out / "demos", [])  # the demo replaces this folder: an input inside it would go with it
+    task = shutil.copy(CARD_TASK, demos / "card.aog")
+    code, stdout, err = run(capsys, "demo", "--out", out, "--task", task, "--train-episodes", "2", "--epochs", "1")
+    assert code == 2 and f"aog demo: error: --task {task} is inside {demos}, which the demo replaces" in err
+    assert stdout == "" and sorted(p.name for p in demos.iterdir()) == ["card.aog", "dataset.yaml"]
 
 
 # 7: train's errors about the episodes name the dataset folder

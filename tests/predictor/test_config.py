@@ -110,3 +110,89 @@ def test_compile_reads_yaml_s_on_and_off(tmp_path):
                            ("compile: 'on'\n", "on")):
         path.write_text(text)
         assert load_config(path)[1].compile == expected, text
+
+
+# type confusion: a numeric string is not a number, a bool is not a whole number, a list or null is not a mapping
+@pytest.mark.parametrize("kw, message", [
+    ({"gamma": "0.5"}, r"gamma must be in \(0, 1\) \(the paper uses 0.5\); got '0.5'"),
+    ({"gamma": "abc"}, r"gamma must be in \(0, 1\) \(the paper uses 0.5\); got 'abc'"),
+    ({"gamma": True}, r"gamma must be in \(0, 1\)"),
+    ({"n_features": 6.0}, "n_features must be 6 .*; got 6.0"),
+    ({"n_features": True}, "n_features must be 6 .*; got True"),
+    ({"horizon": True}, "horizon must be an integer >= 1; got True"),
+])
+def test_predictor_config_refuses_values_of_the_wrong_type(kw, message):
+    with pytest.raises(ConfigError, match=message):
+        PredictorConfig(**kw)
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"augment": 5}, r"augment must be a mapping of AugmentConfig keys \(e.g. \{enabled: false\} .*; got 5"),
+    ({"augment": None}, "augment must be a mapping of AugmentConfig keys .*; got None"),
+    ({"augment": []}, r"augment must be a mapping of AugmentConfig keys .*; got \[\]"),
+    ({"augment": {"enabled": "no"}}, "augment.enabled must be true or false; got 'no'"),
+    ({"augment": {"enabled": 0}}, "augment.enabled must be true or false; got 0"),
+    ({"augment": {"valid": 1}}, "augment.valid must be true or false; got 1"),
+    ({"augment": {"up": [1, 2, "3"]}}, "augment.up must be 3 finite numbers"),
+    ({"augment": {"up": "101"}}, "augment.up must be 3 finite numbers"),
+    ({"augment": {"up": [True, 1, 0]}}, "augment.up must be 3 finite numbers"),
+    ({"augment": {"rotate_deg": "5"}}, "augment.rotate_deg must be a number >= 0; got '5'"),
+    ({"patience": True}, "patience must be an integer >= 0; got True"),
+    ({"epochs": 2.0}, "epochs must be an integer >= 1; got 2.0"),
+    ({"lr": "0.01"}, "lr must be a number > 0 .*; got '0.01'"),
+    ({"seed": True}, "seed must be an integer >= 0; got True"),
+    ({"seed": 2**63}, r"seed must be an integer in 0..9223372036854775807 \(2\*\*63 - 1\); got 9223372036854775808"),
+    ({"seed": 2**64}, "seed must be an integer in 0..9223372036854775807"),
+    ({"threads": 10**6}, "threads must be at most .*, the CPUs this process may use .*; got 1000000"),
+    ({"threads": 2.0}, "threads must be an integer >= 0; got 2.0"),
+])
+def test_train_config_refuses_values_of_the_wrong_type(kw, message):
+    with pytest.raises(ConfigError, match=message):
+        TrainConfig(**kw)
+
+
+def test_train_config_bounds_are_inclusive():
+    from predictor.config import MAX_SEED, usable_cpus
+
+    train = TrainConfig(seed=MAX_SEED, threads=usable_cpus(), augment=AugmentConfig(enabled=False, up=[0, 0, 1.5]))
+    assert train.seed == 2**63 - 1 and not train.augment.enabled and train.augment.up == (0.0, 0.0, 1.5)
+    with pytest.raises(ConfigError, match=f"threads must be at most {usable_cpus()}"):
+        TrainConfig(threads=usable_cpus() + 1)
+
+
+def test_usable_cpus_follows_the_affinity_mask(monkeypatch):
+    import os
+
+    from predictor.config import usable_cpus
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 3, 5}, raising=False)
+    assert usable_cpus() == 3
+    monkeypatch.delattr(os, "sched_getaffinity", raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 7)
+    assert usable_cpus() == 7
+
+
+@pytest.mark.parametrize("values, message", [
+    ({"model": 5}, r"model must be a mapping of keys \(e.g. model: \{...\}\); got 5"),
+    ({"model": "abc"}, "model must be a mapping of keys .*; got 'abc'"),
+    ({"train": [1, 2]}, r"train must be a mapping of keys .*; got \[1, 2\]"),
+    ({"model": {1: 2}}, "unknown PredictorConfig key.*model.1"),
+    ({"train": {"augment": {True: 1}}}, "unknown AugmentConfig key.*augment.True"),
+])
+def test_config_from_dict_refuses_sections_that_are_not_mappings(values, message):
+    with pytest.raises(ConfigError, match=message):
+        config_from_dict(values)
+
+
+def test_config_from_dict_reads_an_empty_section_as_the_defaults():
+    # `model:` with every key commented out is YAML null: nothing to override (unlike `augment: null`, which
+    # could mean "no augmentation" and is refused)
+    model, train = config_from_dict({"model": None, "train": None})
+    assert model == PredictorConfig() and train == TrainConfig()
+
+
+def test_load_config_refuses_a_file_that_is_not_utf8(tmp_path):
+    path = tmp_path / "train.yaml"
+    path.write_bytes(b"\xff\xfe\n")
+    with pytest.raises(ConfigError, match=f"{path}: error: not UTF-8 text"):
+        load_config(path)

@@ -102,6 +102,18 @@ def test_the_returned_weights_are_the_moving_average_of_the_steps(episodes, deca
         assert not all(torch.allclose(p, last, atol=1e-6) for p, last in zip(got, weights[-1]))
 
 
+
+def test_training_takes_the_largest_seed_and_the_usable_cpus(episodes):
+    # TrainConfig refuses seeds past MAX_SEED and threads past the CPUs (torch overflows or crashes there);
+    # the bounds themselves must train
+    from predictor.config import MAX_SEED, usable_cpus
+
+    graph, eps = episodes
+    before = torch.get_num_threads()
+    cfg = TrainConfig(epochs=1, seed=MAX_SEED, threads=usable_cpus(), augment={"enabled": False})
+    result = train_model(eps, graph, TINY, cfg, quiet=True)
+    assert len(result.history) == 1 and torch.get_num_threads() == before
+
 def test_training_without_usable_episodes_is_a_data_error(episodes):
     graph, eps = episodes
     with pytest.raises(DataError, match="no training episodes"):
