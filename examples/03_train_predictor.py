@@ -12,17 +12,18 @@ import torch
 
 import taskgraph as tg
 from envs.synthetic import synthesize_episodes
-from predictor.config import PredictorConfig, TrainConfig
+from predictor.config import PredictorConfig, TrainConfig, usable_cpus
 from predictor.evaluate import evaluate_model
 from predictor.io import model_header, save_model
 from predictor.online import action_frames
 
-torch.set_num_threads(2)
+threads = min(2, usable_cpus())  # the 2 cores it was timed on, or fewer
+torch.set_num_threads(threads)
 graph = tg.load(Path(__file__).resolve().parents[1] / "tasks" / "card_making.aog")
 train = synthesize_episodes(graph, subject="steady", episodes=20, seed=0)
 from predictor.train import train_model  # noqa: E402
 
-result = train_model(train, graph, PredictorConfig(), TrainConfig(epochs=8, max_seconds=45, threads=2))
+result = train_model(train, graph, PredictorConfig(), TrainConfig(epochs=8, max_seconds=45, threads=threads))
 out = Path("examples-output")  # in the current folder, as in every example
 out.mkdir(exist_ok=True)
 save_model(out / "card.pt", result.model,
