@@ -138,10 +138,10 @@ def bench_row(model, size: int, k: int, block: str, threads: int, samples: int, 
     torch.set_num_threads(threads)
     rng = np.random.default_rng([seed, size, k, threads])
     warm = 3
-    windows = [random_window(rng) for _ in range(samples + warm)]
+    windows = [random_window(rng) for _ in range(max(samples, reference_samples) + warm)]
     adaptor = NrlsAdaptor(model, params=LAYERS[size], block=block, tile_threads=threads)
-    ms = _time(adaptor.update, windows, k)[warm:]
-    jac = _time(_jacobian_only(adaptor.jacobian), windows[:samples // 2 + warm], k)[warm:]
+    ms = _time(adaptor.update, windows[:samples + warm], k)[warm:]
+    jac = _time(_jacobian_only(adaptor.jacobian), windows[:max(1, samples // 2) + warm], k)[warm:]
     row = {"params": size, "k": k, "block": block, "threads": threads,
            "median_ms": float(np.median(ms)), "p90_ms": float(np.percentile(ms, 90)),
            "P_bytes": int(adaptor.P_bytes), "jacobian_median_ms": float(np.median(jac)),
@@ -162,7 +162,7 @@ def bench_row(model, size: int, k: int, block: str, threads: int, samples: int, 
         blocks = parameter_blocks([(LAYERS[size], tuple(dict(model.named_parameters())[LAYERS[size]].shape))], block)
         dtype = torch.float32 if row["P_dtype"] == "float32" else torch.float64
         ref = ReferenceNrls(model, [LAYERS[size]], blocks, dtype)
-        ref_ms = _time(ref.update, windows[:reference_samples + 1], k)[1:]
+        ref_ms = _time(ref.update, windows[:reference_samples + 1], k)[1:]  # the first one warms up
         row["reference_median_ms"] = float(np.median(ref_ms))
         row["reference_p90_ms"] = float(np.percentile(ref_ms, 90))
         row["reference_P_bytes"] = int(ref.P_bytes)

@@ -40,8 +40,11 @@ def run_bench(frames: int = 600, threads=(1, 2), block: str = "neuron", k: int =
     graph = tg.load(CARD_TASK)
     torch.manual_seed(0)
     model = MultiTaskPredictor(PredictorConfig(), len(graph.actions)).eval()
-    episode = synthesize_episodes(graph, subject="lefty", episodes=1, seed=0)[0]
-    frames = min(frames, episode.frames - warmup)
+    stream, count = [], 0  # whole-task episodes back to back (the person does the task again) until long enough
+    while sum(len(p) for p in stream) < warmup + frames:
+        stream.append(synthesize_episodes(graph, subject="lefty", episodes=1, seed=count)[0].positions[:, 0])
+        count += 1
+    positions = np.concatenate(stream)
     results = []
     for n_threads in threads:
         torch.set_num_threads(n_threads)
@@ -52,7 +55,7 @@ def run_bench(frames: int = 600, threads=(1, 2), block: str = "neuron", k: int =
         _timed(pipe.decoder, "step", parts["decode"])
         total = []
         for t in range(warmup + frames):
-            out = pipe.step(episode.positions[t, 0])
+            out = pipe.step(positions[t])
             if t >= warmup:
                 total.append(out.ms)
         total = np.array(total)

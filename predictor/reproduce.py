@@ -72,7 +72,8 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
     import taskgraph as tg
 
     from .config import PredictorConfig, TrainConfig
-    from .errors import ConfigError
+    from .data import make_windows
+    from .errors import ConfigError, DataError
     from .evaluate import evaluate_model
     from .train import train_model
 
@@ -82,9 +83,19 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
     graph = graph if graph is not None else tg.load(default_task_path())
     config = config or PredictorConfig()
     train = train or TrainConfig()
+    if table2 and config.horizon < max(TABLE2_STEPS):
+        raise ConfigError(f"Table 2 adapts with k = {', '.join(map(str, TABLE2_STEPS))} steps, which needs a horizon "
+                          f"of at least {max(TABLE2_STEPS)}; the config's is {config.horizon} (or skip Table 2)")
     train_eps, valid_eps, test_eps = _import_splits(data_path)
+    for split, eps in (("train", train_eps), ("valid", valid_eps), ("test", test_eps)):
+        if eps is not None and not eps:
+            raise DataError(f"{data_path}: error: the {split!r} split holds no clips")
     evaluated_on = "test" if test_eps else "valid"
     eval_eps = test_eps if test_eps else valid_eps
+    for need, what in ((config.min_history, "Table 1"), (config.n_history, "the full-history table")):
+        if not len(make_windows(eval_eps, graph, config.n_history, config.horizon, min_history=need)):
+            raise DataError(f"{data_path}: error: the {evaluated_on!r} split gives no windows for {what}: a clip "
+                            f"needs at least {need + config.horizon} frames with a position")
     runs = []
     adapted_model = None
     for seed in range(seeds):
@@ -127,6 +138,9 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
     }
 
 
+#: The adaptation steps of Table 2.
+TABLE2_STEPS = (1, 2, 5)
+
 #: The paper's Table 2 (actor B, NRLS-PAA on the encoder's hidden weights).
 PAPER_TABLE2 = {"none": {"accuracy": 0.930, "mse_cm2": 5.508}, "k1": {"accuracy": 0.938, "mse_cm2": 4.919},
                 "k2": {"accuracy": 0.938, "mse_cm2": 4.488}, "k5": {"accuracy": 0.946, "mse_cm2": 3.964}}
@@ -143,7 +157,7 @@ def reproduce_table2(model, episodes, graph, *, exact: bool = False, log=None) -
     base = run_stream(model, episodes, graph, "none", k=1)
     rows = {"none": {"accuracy": base.accuracy, "mse_cm2": base.mse_cm2, "ms_per_sample": base.ms_per_sample,
                      "method": "none", "block": None}}
-    for k in (1, 2, 5):
+    for k in TABLE2_STEPS:
         res = run_stream(model, episodes, graph, "nrls", k=k, block=block)
         rows[f"k{k}"] = {"accuracy": res.accuracy, "mse_cm2": res.mse_cm2, "ms_per_sample": res.ms_per_sample,
                          "method": "nrls", "block": block, "skipped": res.skipped,

@@ -36,6 +36,13 @@ def non_negative_int(text: str) -> int:
     return value
 
 
+def output_file(text: str) -> str:
+    """argparse type of an output file option: a name, or '-' for stdout ('' would be taken for no file)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a file name ('-' for stdout); got an empty one")
+    return text
+
+
 def thread_count(text: str) -> int:
     """argparse type: a whole number in 1..(the CPUs this process may use): torch crashes on far more."""
     value = positive_int(text)

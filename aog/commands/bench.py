@@ -10,9 +10,10 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import json
-import os
 import sys
 from pathlib import Path
+
+from predictor.config import usable_cpus  # light: no torch
 
 HELP = "run a performance benchmark (adapt: the NRLS-PAA update; online: the whole per-frame step)"
 DESCRIPTION = (
@@ -58,11 +59,12 @@ def _int_list(args, text: str, what: str, allowed=None) -> tuple[int, ...]:
 
 
 def _threads(args) -> tuple[int, ...]:
-    """--threads, refused above the CPU count: more threads than CPUs only time the contention."""
+    """--threads, refused above the CPUs this process may use: more threads only time the contention."""
     values = _int_list(args, args.threads, "--threads")
-    cpus = os.cpu_count()
-    if cpus and max(values) > cpus:
-        raise _usage_error(args, f"--threads must be at most {cpus}, the number of CPUs here; got {args.threads!r}")
+    cpus = usable_cpus()
+    if max(values) > cpus:
+        raise _usage_error(args, f"--threads must be at most {cpus}, the CPUs this process may use; got "
+                           f"{args.threads!r}")
     return values
 
 
@@ -72,7 +74,7 @@ def _add_adapt(parser) -> None:
                         help="adapted layers by size: 192 (decoder.out.weight) and/or 12288 (encoder.weight_hh)")
     parser.add_argument("--steps", default="1,2,5", help="k values (stacked steps), default 1,2,5")
     parser.add_argument("--blocks", default="dense,neuron", help="P layouts: dense, tensor, neuron, unit, gate")
-    parser.add_argument("--threads", default="1,2", help="torch thread counts, each at most the CPU count (default 1,2)")
+    parser.add_argument("--threads", default="1,2", help="torch thread counts, each at most the CPUs this process may use (default 1,2)")
     parser.add_argument("--samples", type=int, default=None, help="timed updates per setting (default: by size)")
     parser.add_argument("--reference-samples", type=int, default=None,
                         help="timed reference updates per setting (default: by size; 0 skips the reference)")
@@ -102,7 +104,7 @@ def _adapt_options(args) -> dict:
 def _add_online(parser) -> None:
     parser.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")
     parser.add_argument("--frames", type=int, default=600, help="timed frames per setting (default 600)")
-    parser.add_argument("--threads", default="1,2", help="torch thread counts, each at most the CPU count (default 1,2)")
+    parser.add_argument("--threads", default="1,2", help="torch thread counts, each at most the CPUs this process may use (default 1,2)")
     parser.add_argument("--block", default="neuron", choices=("dense", "tensor", "neuron", "unit", "gate"),
                         help="NRLS-PAA covariance blocks (default neuron)")
     parser.add_argument("--steps", type=int, default=5, help="k (default 5)")

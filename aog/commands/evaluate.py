@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from . import output_file
+
 HELP = "evaluate a trained predictor on demonstrations: accuracy, MSE (cm^2), per-action accuracy, plots"
 DESCRIPTION = (
     "Slide windows over every episode of the dataset (as in training) and report the intention\n"
@@ -22,7 +24,8 @@ EXAMPLES = [
 def add_arguments(parser) -> None:
     parser.add_argument("model", metavar="MODEL", help="model file written by 'aog train'")
     parser.add_argument("--demos", required=True, metavar="DIR", help="dataset folder to evaluate on")
-    parser.add_argument("--json", metavar="OUT", help="also write the results as JSON to OUT ('-' for stdout)")
+    parser.add_argument("--json", metavar="OUT", type=output_file,
+                        help="also write the results as JSON to OUT ('-' for stdout)")
     parser.add_argument("--plots", metavar="DIR", help="folder for the confusion matrix and path plots "
                         "(default: the model's folder)")
     parser.add_argument("--min-history", dest="min_history", type=int,

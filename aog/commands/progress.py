@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import check_adaptation, non_negative_int, positive_int
+from . import check_adaptation, non_negative_int, output_file, positive_int
 
 HELP = "stream whole-task episodes through predictor, adaptor and graph decoder; report progress"
 DESCRIPTION = (
@@ -90,9 +90,9 @@ def add_arguments(parser) -> None:
                         help="with --live: playback speed, 1 = the recording's frame rate (the default on a terminal), "
                         "0 = as fast as possible (the default when stdout is not a terminal: then only each "
                         "episode's last frame is printed)")
-    parser.add_argument("--json", metavar="OUT", help="write the figures as JSON ('-': stdout, the report then "
-                        "going to stderr)")
-    parser.add_argument("--plot", metavar="OUT.png", help="timeline plot (default: progress_timeline.png beside --json, "
+    parser.add_argument("--json", metavar="OUT", type=output_file,
+                        help="write the figures as JSON ('-': stdout, the report then going to stderr)")
+    parser.add_argument("--plot", metavar="OUT.png", type=output_file, help="timeline plot (default: progress_timeline.png beside --json, "
                         "else in the current folder)")
     parser.add_argument("--no-baseline", action="store_true",
                         help="skip the run without adaptation (the plot then shows one error curve)")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from . import positive_int
+from . import output_file, positive_int, thread_count
 
 HELP = "reproduce the paper's Tables 1 and 2 on the public Kinect dataset file (trains three models, adapts one)"
 DESCRIPTION = (
@@ -23,12 +23,14 @@ EXAMPLES = [
 
 def add_arguments(parser) -> None:
     parser.add_argument("--data", required=True, metavar="FILE.pkl", help="the public Kinect dataset file")
-    parser.add_argument("--json", metavar="OUT", help="also write the results as JSON to OUT ('-' for stdout)")
+    parser.add_argument("--json", metavar="OUT", type=output_file,
+                        help="also write the results as JSON to OUT ('-' for stdout)")
     parser.add_argument("--seeds", type=positive_int, default=1, help="train each model with seeds 0..N-1 (default 1)")
     parser.add_argument("--task", metavar="TASK.aog", help="task file (default: the bundled card-making task)")
     parser.add_argument("--config", metavar="YAML", help="config file for all three models (as for 'aog train')")
     parser.add_argument("--epochs", type=positive_int, help="at most this many epochs per model")
-    parser.add_argument("--threads", type=positive_int, help="torch threads (default: torch's choice)")
+    parser.add_argument("--threads", type=thread_count, help="torch threads, at most the CPUs this process may use "
+                        "(default: torch's choice)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars or per-model lines")
     parser.add_argument("--exact", action="store_true", help="Table 2 with the dense P of Algorithm 1 (slow) "
                         "instead of the real-time neuron-decoupled P")
@@ -46,7 +48,7 @@ def run(args) -> int:
     from taskgraph.atomic import check_output, write_text
 
     if args.json and args.json != "-":
-        check_output(args.json)  # before three trainings
+        check_output(args.json, (args.data, args.task, args.config))  # before three trainings
     graph = tg.load(args.task or default_task_path())
     config, train = load_config(args.config) if args.config else (PredictorConfig(), TrainConfig())
     if args.epochs is not None:

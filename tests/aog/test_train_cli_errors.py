@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import shlex
 from pathlib import Path
 
 import pytest
+
+from predictor.config import usable_cpus
 
 from ..conftest import CARD_TASK, refused
 from ..conftest import run_cli as run
@@ -200,11 +201,11 @@ def no_benchmark(monkeypatch):
     (["online", "--steps", "11"], "aog bench online: error: --steps must be in 1..10; got 11\n"),
     (["online", "--threads", "0"], ("aog bench online: error: --threads must be a comma-separated list of integers "
                                     ">= 1; got '0'\n")),
-    (["online", "--threads", f"1,{(os.cpu_count() or 1) + 1}"],
-     (f"aog bench online: error: --threads must be at most {os.cpu_count()}, the number of CPUs here; "
-      f"got '1,{(os.cpu_count() or 1) + 1}'\n")),
-    (["adapt", "--threads", f"{(os.cpu_count() or 1) + 1}"],
-     f"aog bench adapt: error: --threads must be at most {os.cpu_count()}"),
+    (["online", "--threads", f"1,{usable_cpus() + 1}"],
+     (f"aog bench online: error: --threads must be at most {usable_cpus()}, the CPUs this process may use; "
+      f"got '1,{usable_cpus() + 1}'\n")),
+    (["adapt", "--threads", f"{usable_cpus() + 1}"],
+     f"aog bench adapt: error: --threads must be at most {usable_cpus()}"),
     (["adapt", "--samples", "0"], "aog bench adapt: error: --samples must be >= 1; got 0\n"),
 ])
 def test_bench_refuses_bad_options_one_message_each(capsys, no_benchmark, argv, message):

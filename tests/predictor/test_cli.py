@@ -190,6 +190,35 @@ def test_reproduce_on_a_missing_file_exits_2(tmp_path, capsys):
     assert code == 2 and "no such file" in err
 
 
+def test_reproduce_refuses_before_training_what_would_fail_after(tmp_path, capsys, monkeypatch):
+    import joblib
+
+    import predictor.train
+
+    def fail(*args, **kwargs):
+        pytest.fail("reproduce trained a model before refusing")
+
+    monkeypatch.setattr(predictor.train, "train_model", fail)
+    data = _kinect_file(tmp_path / "k.pkl", test=True, clips_per_action=(1, 1, 1))
+    before = data.read_bytes()
+    code, _, err = run(capsys, "reproduce", "--data", data, "--json", data)  # the dataset is an input
+    assert code == 2 and f"{data}: error: is an input of this command" in err and data.read_bytes() == before
+    (tmp_path / "h3.yaml").write_text("horizon: 3\n")
+    code, _, err = run(capsys, "reproduce", "--data", data, "--config", tmp_path / "h3.yaml")
+    assert code == 2 and "Table 2 adapts with k = 1, 2, 5 steps, which needs a horizon of at least 5" in err
+    splits = joblib.load(data)
+    for name, clips in (("empty", 0), ("short", 25)):  # no clips; clips of 25 frames, under 20 + 10 of full history
+        part = {key: [value[:clips] for value in values] if key == "traj" else list(values)
+                for key, values in splits["test"].items()}
+        if clips == 0:
+            part = {key: [] for key in part}
+        joblib.dump({**splits, "test": part}, tmp_path / f"{name}.pkl")
+        code, _, err = run(capsys, "reproduce", "--data", tmp_path / f"{name}.pkl", "--no-table2")
+        message = ("the 'test' split holds no clips" if clips == 0 else
+                   "the 'test' split gives no windows for the full-history table: a clip needs at least 30 frames")
+        assert code == 2 and err.startswith(f"{tmp_path / name}.pkl: error: {message}"), err
+
+
 def test_evaluate_adapt_rows_and_refusals(tmp_path, capsys):
     import taskgraph as tg
     from envs.dataset import open_writer

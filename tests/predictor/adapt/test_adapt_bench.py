@@ -28,6 +28,20 @@ def test_bench_adapt_json(capsys):
     assert rows[2]["P_bytes"] == 3 * 64 * 64 * 4  # one 64 x 64 block per output neuron of W^O, float32
 
 
+def test_bench_adapt_times_every_sample_asked_for(capsys):
+    code = main(["bench", "adapt", "--sizes", "192", "--steps", "1", "--blocks", "dense", "--threads", "1",
+                 "--samples", "1", "--reference-samples", "6", "--json"])
+    assert code == 0
+    row = json.loads(capsys.readouterr().out)["results"][0]  # strict JSON: no NaN with one sample
+    assert row["samples"] == 1 and row["jacobian_median_ms"] > 0 and row["reference_samples"] == 6
+
+
+def test_bench_online_streams_as_many_frames_as_asked(capsys):
+    online = load_benchmark("online_bench")
+    result = online.run_bench(frames=900, threads=(1,), warmup=5)  # longer than one synthetic episode
+    assert result["results"][0]["frames"] == 900
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--sizes", "100"], "--sizes must be a comma-separated list from 192, 12288; got '100'"),
     (["--steps", "1,x"], "--steps must be a comma-separated list from 1, 2"),
