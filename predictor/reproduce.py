@@ -123,7 +123,7 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
     return {
         "table1": table,
         "spread": spread,
-        **({"table2": table2_rows, "paper_table2": PAPER_TABLE2} if table2_rows else {}),
+        **({"table2": table2_rows, "paper_table2": PAPER_TABLE2, "table2_seed": 0} if table2_rows else {}),
         "table1_full_history": table_full,
         "spread_full_history": spread_full,
         "windows": {"padded": runs[0]["windows"], "full_history": runs[0]["full_history_windows"],
@@ -167,10 +167,11 @@ def reproduce_table2(model, episodes, graph, *, exact: bool = False, log=None) -
     return rows
 
 
-def format_table2(rows: dict) -> str:
+def format_table2(rows: dict, seeds: int = 1) -> str:
+    """Table 2 as text; with several seeds it says that it streams seed 0's multi-task model."""
     names = {"none": "No adaptation", "k1": "1-step NRLS-PAA", "k2": "2-step NRLS-PAA", "k5": "5-step NRLS-PAA"}
     head = f"{'Table 2':<18} | {'Accuracy':>8} {'paper':>6} | {'MSE (cm^2)':>10} {'paper':>6} | {'ms/sample':>9}"
-    out = [head, "-" * len(head)]
+    out = ([f"(the multi-task model of seed 0 of {seeds}, streamed once)"] if seeds > 1 else []) + [head, "-" * len(head)]
     for key, row in rows.items():
         paper = PAPER_TABLE2[key]
         out.append(f"{names[key]:<18} | {row['accuracy']:>8.3f} {paper['accuracy']:>6.3f} | {row['mse_cm2']:>10.3f} "

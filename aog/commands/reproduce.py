@@ -65,7 +65,7 @@ def run(args) -> int:
     print(format_table1(result))
     if result.get("table2"):
         print()
-        print(format_table2(result["table2"]))
+        print(format_table2(result["table2"], result["seeds"]))
     if args.json:
         write_text(args.json, text + "\n")
     return 0

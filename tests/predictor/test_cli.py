@@ -284,3 +284,11 @@ def test_train_chain_trains_on_whole_task_episodes_chained_from_clips(tmp_path, 
     code, _, err = run(capsys, "train", CARD_TASK, "--demos", card_demos / "train", "--chain", 4, "--out",
                        tmp_path / "x.pt", *TINY_FLAGS)
     assert code == 2 and "--chain needs action clips to chain" in err and not (tmp_path / "x.pt").exists()
+
+
+def test_table2_says_which_model_it_streams_when_there_are_several_seeds():
+    from predictor.reproduce import PAPER_TABLE2, format_table2
+
+    rows = {key: {**row, "ms_per_sample": 1.0} for key, row in PAPER_TABLE2.items()}
+    assert format_table2(rows).startswith("Table 2")
+    assert format_table2(rows, seeds=3).splitlines()[0] == "(the multi-task model of seed 0 of 3, streamed once)"
