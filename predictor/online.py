@@ -10,7 +10,8 @@ Each frame :meth:`OnlinePipeline.step`
    each newly decoded action to a streaming :class:`taskgraph.ProgressTracker`.
 
 The order predict-then-update matches :func:`predictor.adapt.stream.run_stream`, so the two give
-the same errors on the same stream.
+the same errors on the same stream. (Only the pipeline, which faces a live tracker, treats jumps
+and positions out of reach as lost frames; a recorded dataset has been checked when it was made.)
 """
 
 from __future__ import annotations
@@ -116,6 +117,16 @@ class OnlinePipeline:
         (lefty, 8 episodes, neuron-block NRLS-PAA at k=5: 0.783 against 0.795 unadapted; without
         the variance bound 0.700), while the trajectory is the same either way. A built ``adapt``
         keeps its own setting.
+    max_jump_m : float > 0 or None
+        A position further than this from the last accepted one (default 0.3 m: 6 m/s at 20 Hz;
+        the public recordings move at most 4.5 cm a frame, the synthetic subjects 5.8 cm) is a
+        tracker's jump (a joint swap, a reflection) and is treated as a lost frame; fitted, a single
+        1 m jump raised NRLS-PAA's later error by a third. After ``relock`` such frames in a row
+        that agree with each other (within ``max_jump_m`` of the one before), the wrist has truly
+        moved (after a long loss of tracking, or the first frame was the glitch): the stream takes
+        up from there. None accepts every finite frame.
+    relock : int >= 1
+        Consecutive frames that move the track.
 
     Attributes
     ----------
@@ -123,10 +134,13 @@ class OnlinePipeline:
         Frames refused so far because a coordinate lay beyond ``MAX_POSITION_M`` (10 m): a
         tracker's glitch or "no reading" value (say 3.4e38), or a stream in centimetres. They are
         treated as lost frames, and the first one of a pipeline raises a ``UserWarning``.
+    jumps : int
+        Frames refused so far as jumps (``max_jump_m``).
     """
 
     def __init__(self, model, graph, *, adapt="nrls", k: int = 5, adapt_options: dict | None = None,
-                 decoder_options: dict | None = None, intention: str = "trained"):
+                 decoder_options: dict | None = None, intention: str = "trained", max_jump_m: float | None = 0.3,
+                 relock: int = 3):
         import taskgraph as tg
 
         from .adapt import Adaptor, make_adaptor
@@ -159,7 +173,14 @@ class OnlinePipeline:
                             "for the options)") from None
         self.tracker = tg.ProgressTracker(graph, strict=False)
         self._uniform = np.full(len(graph.actions), 1.0 / len(graph.actions))
+        if max_jump_m is not None and not (isinstance(max_jump_m, (int, float)) and not isinstance(max_jump_m, bool)
+                                           and 0 < max_jump_m < np.inf):
+            raise DataError(f"max_jump_m must be a number of metres > 0, or None; got {max_jump_m!r}")
+        if isinstance(relock, bool) or not isinstance(relock, (int, np.integer)) or relock < 1:
+            raise DataError(f"relock must be an integer >= 1; got {relock!r}")
+        self.max_jump_m, self.relock = max_jump_m, int(relock)
         self.out_of_reach = 0
+        self.jumps = 0
         self.reset()
 
     def reset(self, *, adaptor: bool = False) -> None:
@@ -174,6 +195,8 @@ class OnlinePipeline:
         self._t = -1
         self._predictions: dict[int, np.ndarray] = {}
         self._decoded: int | None = None
+        self._anchor: np.ndarray | None = None  # the position of the last accepted frame
+        self._suspects: list[np.ndarray] = []  # the jumps in a row since it
         self.decoder.reset()
         self.tracker.reset()
         if adaptor:
@@ -220,6 +243,8 @@ class OnlinePipeline:
                 warnings.warn(f"frame {t}: wrist position {np.array2string(position, precision=3)} lies more than "
                               f"{MAX_POSITION_M:g} m from the sensor on an axis; it is treated as a lost frame, as "
                               "are any later ones (positions are in metres: is the stream in cm?)", stacklevel=2)
+        if valid and self.max_jump_m is not None:
+            valid = self._no_jump(position)
         keep = self._pos.shape[0]
         self._pos[t % keep] = position if valid else self._pos[(t - 1) % keep]
         self._ok[t % keep] = valid
@@ -265,6 +290,18 @@ class OnlinePipeline:
             intention=decoded.intention, progress=decoded.progress, error_cm2=error, updated=updated,
             ms=(time.perf_counter() - start) * 1e3,
         )
+
+    def _no_jump(self, position: np.ndarray) -> bool:
+        """Whether a valid frame continues the track (see ``max_jump_m``); moves the anchor if so."""
+        if self._anchor is not None and np.linalg.norm(position - self._anchor) > self.max_jump_m:
+            agrees = self._suspects and np.linalg.norm(position - self._suspects[-1]) <= self.max_jump_m
+            self._suspects = [*self._suspects, position] if agrees else [position]
+            if len(self._suspects) < self.relock:
+                self.jumps += 1
+                return False
+        self._suspects = []
+        self._anchor = position
+        return True
 
     # ------------------------------------------------------------------ a whole episode
     def run_episode(self, episode, *, joint: int = 0, on_frame=None) -> EpisodeTrace:

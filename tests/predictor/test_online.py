@@ -141,6 +141,53 @@ def test_a_frame_beyond_reach_is_a_lost_frame(card_graph, tiny_model, episode, m
     assert far.adaptor.skipped == 0
 
 
+def _stream(model, graph, positions, **options):
+    pipe = OnlinePipeline(model, graph, adapt="nrls", k=2, adapt_options={"block": "neuron"}, **options)
+    return pipe, [pipe.step(p) for p in positions]
+
+
+def _same(outs_a, outs_b):
+    for a, b in zip(outs_a, outs_b, strict=True):
+        assert (a.trajectory is None) == (b.trajectory is None) and a.error_cm2 == b.error_cm2
+        assert a.updated == b.updated and a.intention == b.intention
+
+
+def test_a_tracker_jump_is_a_lost_frame_and_a_true_move_is_taken_up(card_graph, tiny_model, episode):
+    positions = short(episode, 90).positions[:, 0].astype(np.float64)
+    lost = np.array([np.nan, np.nan, np.nan])
+
+    jumped = positions.copy()
+    jumped[40] += [0.0, 1.0, 0.0]  # one frame 1 m off: a joint swap
+    with_nan = positions.copy()
+    with_nan[40] = lost
+    pipe, outs = _stream(tiny_model, card_graph, jumped)
+    _same(outs, _stream(tiny_model, card_graph, with_nan, max_jump_m=None)[1])
+    assert pipe.jumps == 1 and pipe.adaptor.skipped == 0
+
+    moved = positions.copy()
+    moved[50:] += [0.5, 0.0, 0.0]  # the wrist is truly elsewhere from frame 50 on (say, the sensor was moved)
+    expected = moved.copy()
+    expected[50:52] = lost  # refused until 3 frames in a row agree
+    pipe, outs = _stream(tiny_model, card_graph, moved)
+    _same(outs, _stream(tiny_model, card_graph, expected, max_jump_m=None)[1])  # the same frames lost, ungated
+    assert pipe.jumps == 2 and outs[-1].trajectory is not None
+
+    first = positions.copy()
+    first[0] += [0.0, 0.0, 1.0]  # the glitch is the first frame: the track moves to the wrist after 3 frames
+    expected = first.copy()
+    expected[1:3] = lost
+    pipe, outs = _stream(tiny_model, card_graph, first)
+    _same(outs, _stream(tiny_model, card_graph, expected, max_jump_m=None)[1])
+    assert pipe.jumps == 2
+
+    ungated, outs = _stream(tiny_model, card_graph, jumped, max_jump_m=None)
+    assert ungated.jumps == 0 and outs[41].trajectory is not None  # taken as it came
+    for bad, match in (({"max_jump_m": 0}, "max_jump_m must be a number of metres > 0, or None"),
+                       ({"relock": 0}, "relock must be an integer >= 1")):
+        with pytest.raises(DataError, match=match):
+            OnlinePipeline(tiny_model, card_graph, adapt="none", **bad)
+
+
 def test_the_graph_model_and_joint_are_checked(card_graph, tiny_model, episode):
     with pytest.raises(DataError, match=r"graph must be a task graph \(taskgraph.load"):
         OnlinePipeline(tiny_model, "tasks/card_making.aog")
