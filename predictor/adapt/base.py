@@ -106,7 +106,8 @@ MAX_POSITION_M = 10.0
 def out_of_reach(x, y) -> bool:
     """True when the window ``x`` (1, T, F; positions first) or the observed ``y`` (k, 3) holds a
     position beyond :data:`MAX_POSITION_M` (NaN is left to the non-finite guards)."""
-    return bool((x[..., :3].abs() > MAX_POSITION_M).any() or (y.abs() > MAX_POSITION_M).any())
+    xn, yn = x.detach().numpy(), y.detach().numpy()  # batch-1 tensors: numpy's ops cost a fifth of torch's
+    return bool(np.abs(xn[..., :3]).max(initial=0.0) > MAX_POSITION_M or np.abs(yn).max(initial=0.0) > MAX_POSITION_M)
 
 
 def _window_arrays(x, mask):
