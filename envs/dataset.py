@@ -197,7 +197,7 @@ def _check_entry(manifest_path: Path, number: int, entry) -> None:
 def _check_graph(root: Path, manifest: dict, graph) -> None:
     if graph is None:
         return
-    if manifest["graph_hash"] == graph.canonical_hash:
+    if manifest["graph_hash"] in graph.accepted_hashes:
         if manifest["labels"] != dict(graph.labels):  # the hash matches: the manifest was edited by hand
             raise _fail(root / MANIFEST_NAME, f"labels {manifest['labels']} contradict task {graph.name!r}'s "
                         f"{dict(graph.labels)} although the graph hash matches; restore the manifest's labels")
@@ -311,7 +311,8 @@ def load_dataset(path: str | os.PathLike, graph=None) -> Dataset:
     version, a missing or corrupt episode file (named), an episode breaking a recording rule
     (non-finite valid positions, unordered timestamps), and, with ``graph``, labels the graph
     lacks or a manifest whose labels contradict it; :class:`GraphMismatchError` for a graph
-    hash other than ``graph.canonical_hash``.
+    hash not in ``graph.accepted_hashes`` (its canonical hash, or the one before recur triggers
+    were sorted).
     """
     root = Path(path)
     manifest = read_manifest(root)

@@ -15,7 +15,6 @@ from __future__ import annotations
 import csv
 import math
 import os
-import re
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +46,6 @@ UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 CSV_COLUMNS = ("t", "x", "y", "z", "label")
 _CSV_OPTIONAL = ("episode", "valid")
 MAX_CSV_SECONDS = 1e10  # ~317 years: room for Unix times in seconds; past it, t is not seconds
-_LABEL_DIGITS = re.compile(r"[0-9]+")  # an integer label: ASCII digits only
 _TRUE = {"1", "true", "yes", "y", "t"}
 _FALSE = {"0", "false", "no", "n", "f"}
 
@@ -269,16 +267,10 @@ def import_csv(
                     xyz.append(value)
                 text = cell["label"]
                 if text not in resolved:
-                    try:
-                        label = graph.labels[graph.resolve(text)]
+                    try:  # a name, or an integer label in ASCII digits
+                        resolved[text] = graph.labels[graph.resolve(text)]
                     except KeyError as exc:  # taskgraph.UnknownActionError
                         raise DatasetError(f"{where}: label {text!r}: {exc}") from None
-                    except ValueError:  # int() of a digit that is not ASCII, such as '²'
-                        label = None
-                    if label is None or (text not in graph.labels and not _LABEL_DIGITS.fullmatch(text)):
-                        raise DatasetError(f"{where}: label {text!r} is neither an action's name nor an integer "
-                                           "label written in the digits 0-9")
-                    resolved[text] = label
                 key = cell.get("episode", "")
                 group = groups.setdefault(key, {"t": [], "xyz": [], "label": [], "valid": [], "line": []})
                 if group["t"] and t <= group["t"][-1]:

@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError
 
-__all__ = ["MAX_SEED", "AugmentConfig", "PredictorConfig", "TrainConfig", "config_from_dict", "config_to_dict",
-           "load_config", "load_yaml", "usable_cpus"]
+__all__ = ["MAX_SEED", "AugmentConfig", "PredictorConfig", "TrainConfig", "check_threads", "config_from_dict",
+           "config_to_dict", "load_config", "load_yaml", "usable_cpus"]
 
 SCORES = ("dot", "general", "cosine")
 MODES = ("multi", "intention", "trajectory")
@@ -26,6 +27,16 @@ L2_UNITS = ("relative", "cm2")
 SCHEDULES = ("none", "plateau", "cosine")
 COMPILE_MODES = ("auto", "on", "off")
 MAX_SEED = 2**63 - 1  # torch.manual_seed takes a 64-bit integer; the CLI's --seed has the same bound
+
+
+def check_threads(threads: int) -> None:
+    """Refuse more torch threads than the CPUs this process may use: torch crashes or stalls the machine on
+    far more. Checked where the threads are set, not in :class:`TrainConfig`, so that a config saved on a
+    bigger machine still loads (and a --threads flag can override it)."""
+    cpus = usable_cpus()
+    if threads > cpus:
+        raise ConfigError(f"threads must be at most {cpus}, the CPUs this process may use (0: torch's default); "
+                          f"got {threads}")
 
 
 def usable_cpus() -> int:
@@ -65,8 +76,9 @@ class PredictorConfig:
             _check_positive_int(name, getattr(self, name))
         if self.min_history > self.n_history:
             raise ConfigError(f"min_history must be <= n_history ({self.n_history}); got {self.min_history}")
-        if not (_is_number(self.gamma) and 0.0 < self.gamma < 1.0):
+        if not (_is_real(self.gamma) and 0.0 < self.gamma < 1.0):
             raise ConfigError(f"gamma must be in (0, 1) (the paper uses 0.5); got {self.gamma!r}")
+        self.gamma = float(self.gamma)  # a numpy scalar too: the header is JSON
         if not _is_int(self.n_features) or self.n_features != 6:
             raise ConfigError(f"n_features must be 6 (position and velocity of one joint); got {self.n_features!r}")
 
@@ -130,7 +142,8 @@ class AugmentConfig:
         if not _is_number(self.noise_correlation) or not 0 <= self.noise_correlation < 1:
             raise ConfigError(f"augment.noise_correlation must be a number in [0, 1); got {self.noise_correlation!r}")
         up = self.up
-        if not (isinstance(up, (list, tuple)) and len(up) == 3 and all(_is_number(v) for v in up) and any(up)):
+        sequence = hasattr(up, "__len__") and not isinstance(up, (str, bytes, dict))  # a list, tuple or array
+        if not (sequence and len(up) == 3 and all(_is_real(v) for v in up) and any(up)):
             raise ConfigError(f"augment.up must be 3 finite numbers, not all 0 (e.g. [0, 1, 0]); got {self.up!r}")
         self.up = tuple(float(v) for v in up)
         if self.scale >= 1 or self.time_warp >= 1 or self.arc_scale >= 1:
@@ -204,15 +217,16 @@ class TrainConfig:
                 raise ConfigError(f"{name} must be an integer >= 0; got {value!r}")
         if self.seed > MAX_SEED:
             raise ConfigError(f"seed must be an integer in 0..{MAX_SEED} (2**63 - 1); got {self.seed}")
-        cpus = usable_cpus()
-        if self.threads > cpus:  # torch crashes or stalls the machine on far more threads than CPUs
-            raise ConfigError(f"threads must be at most {cpus}, the CPUs this process may use (0: torch's "
-                              f"default); got {self.threads}")
 
 
 def _is_number(value: Any) -> bool:
     """A finite int or float (not a bool, which YAML gives for yes/no)."""
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _is_real(value: Any) -> bool:
+    """A finite real number, numpy's scalars included (for the fields that took them before; store float())."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _is_int(value: Any) -> bool:

@@ -167,7 +167,7 @@ def load_model(path, graph=None):
     if tensor_digest(tensors) != header.get("tensor_digest"):
         raise ModelFileError(f"{path}: error: the weights do not match the digest in the header; the file is "
                              "corrupted. Retrain it with 'aog train' or copy it again.")
-    if graph is not None and header.get("graph_hash") != graph.canonical_hash:
+    if graph is not None and header.get("graph_hash") not in graph.accepted_hashes:
         raise ModelFileError(
             f"{path}: error: this model was trained for task {header.get('task')!r} (graph "
             f"{str(header.get('graph_hash'))[:19]}...), not for task {graph.name!r} (graph "

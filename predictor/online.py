@@ -10,8 +10,9 @@ Each frame :meth:`OnlinePipeline.step`
    each newly decoded action to a streaming :class:`taskgraph.ProgressTracker`.
 
 The order predict-then-update matches :func:`predictor.adapt.stream.run_stream`, so the two give
-the same errors on the same stream. (Only the pipeline, which faces a live tracker, treats jumps
-and positions out of reach as lost frames; a recorded dataset has been checked when it was made.)
+the same errors on the same stream, as long as it has no frame the pipeline takes for a tracker's
+fault: only the pipeline, which faces a live tracker, treats a jump (``max_jump_m``) or a position
+beyond ``MAX_REACH_M`` as a lost frame (both adaptors skip an update on a window with the latter).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .adapt.base import MAX_POSITION_M
+from .adapt.base import MAX_REACH_M
 from .errors import DataError
 
 __all__ = ["OnlinePipeline", "FrameOutput", "EpisodeTrace", "action_frames"]
@@ -35,8 +36,9 @@ class FrameOutput:
     """What the pipeline knows after one frame. Class indices are in ``graph.actions`` order.
 
     ``trajectory`` is None until the history holds ``min_history`` valid frames: at the start, and
-    after a frame without a position (``valid=False``, a non-finite one, or one further than
-    :data:`~predictor.adapt.base.MAX_POSITION_M` from the sensor on an axis), where the next frames
+    after a frame without a position (``valid=False``, a non-finite one, one further than
+    :data:`~predictor.adapt.base.MAX_REACH_M` from the sensor on an axis, or a jump: see
+    ``max_jump_m``), where the next frames
     start again like a new stream (:mod:`predictor.data`; the windows
     :func:`~predictor.adapt.stream.run_stream` scores). When it is set, ``raw`` is the classifier's
     distribution, otherwise uniform. ``error_cm2`` scores the prediction made
@@ -131,7 +133,7 @@ class OnlinePipeline:
     Attributes
     ----------
     out_of_reach : int
-        Frames refused so far because a coordinate lay beyond ``MAX_POSITION_M`` (10 m): a
+        Frames refused so far because a coordinate lay beyond ``MAX_REACH_M`` (10 m): a
         tracker's glitch or "no reading" value (say 3.4e38), or a stream in centimetres. They are
         treated as lost frames, and the first one of a pipeline raises a ``UserWarning``.
     jumps : int
@@ -236,12 +238,12 @@ class OnlinePipeline:
             raise DataError(f"a frame is one wrist position (3,) in metres; got shape {position.shape}")
         valid = bool(valid) and bool(np.isfinite(position).all())
         t = self._t = self._t + 1
-        if valid and np.abs(position).max() > MAX_POSITION_M:
+        if valid and np.abs(position).max() > MAX_REACH_M:
             valid = False
             self.out_of_reach += 1
             if self.out_of_reach == 1:
                 warnings.warn(f"frame {t}: wrist position {np.array2string(position, precision=3)} lies more than "
-                              f"{MAX_POSITION_M:g} m from the sensor on an axis; it is treated as a lost frame, as "
+                              f"{MAX_REACH_M:g} m from the sensor on an axis; it is treated as a lost frame, as "
                               "are any later ones (positions are in metres: is the stream in cm?)", stacklevel=2)
         if valid and self.max_jump_m is not None:
             valid = self._no_jump(position)

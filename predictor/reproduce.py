@@ -171,7 +171,8 @@ def format_table2(rows: dict, seeds: int = 1) -> str:
     """Table 2 as text; with several seeds it says that it streams seed 0's multi-task model."""
     names = {"none": "No adaptation", "k1": "1-step NRLS-PAA", "k2": "2-step NRLS-PAA", "k5": "5-step NRLS-PAA"}
     head = f"{'Table 2':<18} | {'Accuracy':>8} {'paper':>6} | {'MSE (cm^2)':>10} {'paper':>6} | {'ms/sample':>9}"
-    out = ([f"(the multi-task model of seed 0 of {seeds}, streamed once)"] if seeds > 1 else []) + [head, "-" * len(head)]
+    out = [f"(the multi-task model of seed 0 of {seeds}, streamed once)"] if seeds > 1 else []
+    out += [head, "-" * len(head)]
     for key, row in rows.items():
         paper = PAPER_TABLE2[key]
         out.append(f"{names[key]:<18} | {row['accuracy']:>8.3f} {paper['accuracy']:>6.3f} | {row['mse_cm2']:>10.3f} "

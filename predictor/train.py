@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import PredictorConfig, TrainConfig
+from .config import PredictorConfig, TrainConfig, check_threads
 from .data import Windows, augment_episode, make_windows, split_episodes
 from .errors import DataError
 
@@ -223,6 +223,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
     if not valid_episodes:
         raise DataError(f"{_where(valid_source)}no validation episodes for early stopping")
 
+    check_threads(train.threads)
     threads_before = torch.get_num_threads()
     if train.threads:
         torch.set_num_threads(train.threads)

@@ -56,8 +56,9 @@ class _Analysis:
         self.bit = {a: 1 << i for i, a in enumerate(self.steps)}
         self.full = (1 << len(self.steps)) - 1
         self._dnf_memo: dict[str, tuple[int, ...]] = {}
-        for name in graph.actions_by_dependency:  # each precondition's actions first: _dnf never recurses into them
-            if name in self.bit:
+        needed = graph.goal_requires  # each precondition's actions first, so _dnf never recurses into them
+        for name in graph.actions_by_dependency:
+            if name in self.bit and name in needed:
                 self._dnf(("act", name))
         self.plans = _minimal(self._dnf(graph.expression(GOAL)))
         self.plan_sizes = [p.bit_count() for p in self.plans]

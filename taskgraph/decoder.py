@@ -310,7 +310,9 @@ class DecodeTrace:
 
 def _vector(value, k: int, what: str, *, low: float, high: float, closed_high: bool = False) -> np.ndarray:
     """A scalar or a (K,) vector of numbers in [low, high) (or [low, high]), as a float64 (K,) array."""
-    arr = real_array(value, f"{what} must be a number or a vector of {k} numbers; got {value!r:.80}")
+    arr = real_array(value)
+    if arr is None:
+        raise TaskGraphError(f"{what} must be a number or a vector of {k} numbers; got {value!r:.80}")
     if arr.ndim == 0:
         arr = np.full(k, float(arr))
     if arr.shape != (k,):
@@ -458,7 +460,9 @@ class GraphDecoder:
 
     def _check(self, probs) -> np.ndarray:
         k = self.num_actions
-        p = real_array(probs, f"probabilities must be a numeric vector of shape ({k},); got {probs!r:.80}")
+        p = real_array(probs)
+        if p is None:
+            raise TaskGraphError(f"probabilities must be a numeric vector of shape ({k},); got {probs!r:.80}")
         if p.shape != (k,):
             raise TaskGraphError(
                 f"probabilities must have shape ({k},), one per action of task {self.graph.name!r} in label "
@@ -575,8 +579,10 @@ class GraphDecoder:
 
     def decode(self, probs_seq, *, reset: bool = True) -> DecodeTrace:
         """Run :meth:`step` over a (T, K) sequence (from a fresh stream unless ``reset=False``)."""
-        seq = real_array(probs_seq, f"a probability sequence must be (T, {self.num_actions}) numbers; got "
-                         f"{probs_seq!r:.60}")
+        seq = real_array(probs_seq)
+        if seq is None:
+            raise TaskGraphError(f"a probability sequence must be (T, {self.num_actions}) numbers; got "
+                                 f"{probs_seq!r:.60}")
         if seq.ndim != 2 or seq.shape[1] != self.num_actions:
             raise TaskGraphError(f"a probability sequence must have shape (T, {self.num_actions}); got {seq.shape}")
         if reset:

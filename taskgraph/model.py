@@ -165,6 +165,11 @@ class AndOrGraph:
         return preds[0] if preds else None
 
     @cached_property
+    def goal_requires(self) -> frozenset[str]:
+        """The nodes the goal depends on, directly or through preconditions and subtasks."""
+        return frozenset(nx.ancestors(self.graph, GOAL))
+
+    @cached_property
     def actions_by_dependency(self) -> tuple[str, ...]:
         """The actions, each after every action its precondition names (a topological order)."""
         return tuple(n for n in nx.topological_sort(self.graph) if self.graph.nodes[n]["kind"] is NodeKind.ACTION)
@@ -231,6 +236,15 @@ class AndOrGraph:
     def canonical_hash(self) -> str:
         """``sha256:`` of :attr:`canonical_text`: identifies the task a dataset or model belongs to."""
         return "sha256:" + hashlib.sha256(self.canonical_text.encode()).hexdigest()
+
+    @cached_property
+    def accepted_hashes(self) -> frozenset[str]:
+        """The hashes a dataset or model of this graph may carry: :attr:`canonical_hash`, and the one
+        the graph had before ``recur`` triggers were sorted (when their order in the file differs)."""
+        from .render import to_aog
+
+        legacy = "sha256:" + hashlib.sha256(to_aog(self, triggers_as_declared=True).encode()).hexdigest()
+        return frozenset({self.canonical_hash, legacy})
 
     def __repr__(self) -> str:
         return f"AndOrGraph({self.name!r}, actions={len(self.actions)}, subtasks={len(self.subtasks)})"

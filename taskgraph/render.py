@@ -28,11 +28,13 @@ def expression_text(graph: AndOrGraph, node_id: str, inside_and: bool = False) -
     return f"({text})" if inside_and and not is_and else text
 
 
-def to_aog(graph: AndOrGraph) -> str:
+def to_aog(graph: AndOrGraph, *, triggers_as_declared: bool = False) -> str:
     """Canonical ``.aog`` text: explicit labels, a fixed statement order, no comments.
 
     ``parse(to_aog(g))`` gives a graph equal to ``g``; two sources that differ only in
     comments, layout, statement order or operand order give the same text.
+    ``triggers_as_declared`` writes each ``recur`` statement's triggers in the source's order, as
+    the canonical text did before they were sorted by label (the hash of old datasets and models).
     """
     head = f"task {graph.name}" + (f" {_quote(graph.description)}" if graph.description else "")
     lines = [head]
@@ -49,7 +51,9 @@ def to_aog(graph: AndOrGraph) -> str:
         lines.append(f"subtask {s}{desc} <- {expression_text(graph, graph.requirement(s))}")
     lines.append(f"goal <- {expression_text(graph, graph.requirement(GOAL))}")
     for r in graph.recurring:
-        triggers = sorted(graph.node(r).triggers, key=graph.labels.__getitem__)  # their order has no meaning
+        triggers = graph.node(r).triggers
+        if not triggers_as_declared:
+            triggers = sorted(triggers, key=graph.labels.__getitem__)  # their order has no meaning
         lines.append(f"recur {r} after {', '.join(triggers)}")
     return "\n".join(lines) + "\n"
 

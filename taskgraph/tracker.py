@@ -119,15 +119,14 @@ class ProgressTracker:
         return [v for v in (self.observe(a) for a in actions) if v is not None]
 
 
-def real_array(values, error: str) -> np.ndarray:
-    """``values`` as a float64 array, or :class:`TaskGraphError` (``error``) for complex numbers, text and the like."""
+def real_array(values) -> np.ndarray | None:
+    """``values`` as a float64 array, or None for complex numbers, text and the like (the caller words the error:
+    formatting it on every call would cost more than the frame's whole check)."""
     try:
         p = np.asarray(values)
-        if p.dtype.kind not in "biuf":
-            raise TypeError(p.dtype)
-        return p.astype(np.float64)
-    except (TypeError, ValueError) as exc:
-        raise TaskGraphError(error) from exc
+    except (TypeError, ValueError):
+        return None
+    return p.astype(np.float64) if p.dtype.kind in "biuf" else None
 
 
 def restrict_distribution(
@@ -147,9 +146,13 @@ def restrict_distribution(
                              f"got {type(tracker).__name__}")
     if isinstance(keep, (str, bytes)):
         keep = (keep,)
-    if not isinstance(keep, (tuple, list, set, frozenset)):
-        raise TaskGraphError(f"keep must be a collection of actions (names or labels); got {keep!r}")
-    p = real_array(probs, f"probabilities must be numbers; got {probs!r:.60}")
+    try:
+        keep = tuple(keep)
+    except TypeError:
+        raise TaskGraphError(f"keep must be a collection of actions (names or labels); got {keep!r}") from None
+    p = real_array(probs)
+    if p is None:
+        raise TaskGraphError(f"probabilities must be numbers; got {probs!r:.60}")
     k = len(tracker.graph.actions)
     if p.shape != (k,):
         raise TaskGraphError(f"probabilities must have shape ({k},) for task {tracker.graph.name!r}; got {p.shape}")

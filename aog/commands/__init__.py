@@ -37,9 +37,9 @@ def non_negative_int(text: str) -> int:
 
 
 def output_file(text: str) -> str:
-    """argparse type of an output file option: a name, or '-' for stdout ('' would be taken for no file)."""
+    """argparse type of an output file option: a name ('' would be taken for no file)."""
     if not text.strip():
-        raise argparse.ArgumentTypeError("expected a file name ('-' for stdout); got an empty one")
+        raise argparse.ArgumentTypeError("expected a file name; got an empty one")
     return text
 
 

@@ -74,7 +74,8 @@ def _add_adapt(parser) -> None:
                         help="adapted layers by size: 192 (decoder.out.weight) and/or 12288 (encoder.weight_hh)")
     parser.add_argument("--steps", default="1,2,5", help="k values (stacked steps), default 1,2,5")
     parser.add_argument("--blocks", default="dense,neuron", help="P layouts: dense, tensor, neuron, unit, gate")
-    parser.add_argument("--threads", default="1,2", help="torch thread counts, each at most the CPUs this process may use (default 1,2)")
+    parser.add_argument("--threads", default="1,2",
+                        help="torch thread counts, each at most the CPUs this process may use (default 1,2)")
     parser.add_argument("--samples", type=int, default=None, help="timed updates per setting (default: by size)")
     parser.add_argument("--reference-samples", type=int, default=None,
                         help="timed reference updates per setting (default: by size; 0 skips the reference)")
@@ -104,7 +105,8 @@ def _adapt_options(args) -> dict:
 def _add_online(parser) -> None:
     parser.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")
     parser.add_argument("--frames", type=int, default=600, help="timed frames per setting (default 600)")
-    parser.add_argument("--threads", default="1,2", help="torch thread counts, each at most the CPUs this process may use (default 1,2)")
+    parser.add_argument("--threads", default="1,2",
+                        help="torch thread counts, each at most the CPUs this process may use (default 1,2)")
     parser.add_argument("--block", default="neuron", choices=("dense", "tensor", "neuron", "unit", "gate"),
                         help="NRLS-PAA covariance blocks (default neuron)")
     parser.add_argument("--steps", type=int, default=5, help="k (default 5)")

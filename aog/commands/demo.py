@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -36,15 +35,6 @@ class DemoError(Exception):
     exit_code = 2
 
 
-def _train_episodes(text: str) -> int:
-    """argparse type of --train-episodes: at least 2, since early stopping holds some of them out."""
-    value = positive_int(text)
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 2 (some episodes are held out for validation); "
-                                         f"got {value}")
-    return value
-
-
 def add_arguments(parser) -> None:
     parser.add_argument("--task", default=str(DEFAULT_TASK), help="task file (default: the bundled card task)")
     parser.add_argument("--out", default="demo-output", help="output folder (default: demo-output); a rerun replaces "
@@ -52,7 +42,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--data", metavar="FILE.pkl", help="use the public Kinect dataset file instead of synthetic subjects")
     parser.add_argument("--train-subject", default="steady", help="synthetic subject to learn from (default steady)")
     parser.add_argument("--test-subject", default="lefty", help="the new person streamed online (default lefty)")
-    parser.add_argument("--train-episodes", type=_train_episodes, default=40,
+    parser.add_argument("--train-episodes", type=positive_int, default=40,
                         help="synthetic demos recorded, or with --data whole-task episodes chained (default 40)")
     parser.add_argument("--test-episodes", type=positive_int, default=3, help="whole-task episodes streamed (default 3)")
     parser.add_argument("--epochs", type=positive_int, default=15,
@@ -134,6 +124,9 @@ def run(args) -> int:
         test_eps = synthesize_episodes(graph, subject=args.test_subject, episodes=args.test_episodes,
                                        seed=args.seed + 1000)
         source = f"synthetic: learn from {args.train_subject!r}, stream the new person {args.test_subject!r}"
+    if valid_eps is None and args.train_episodes < 2:  # early stopping holds some of them out
+        raise DemoError(f"aog demo: error: --train-episodes must be at least 2 when validation episodes are held "
+                        f"out of them{' (the file has no test split)' if args.data else ''}; got {args.train_episodes}")
 
     out.mkdir(parents=True, exist_ok=True)
     info = summary(graph)
@@ -209,6 +202,9 @@ def _replace_dataset(folder: Path, graph, episodes) -> None:
 
     folder.parent.mkdir(parents=True, exist_ok=True)
     fresh = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(fresh, 0o777 & ~umask)  # mkdtemp's 0700 would become the dataset folder's mode
     try:
         with open_writer(fresh, graph) as writer:
             for ep in episodes:

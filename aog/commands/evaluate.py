@@ -41,7 +41,7 @@ def add_arguments(parser) -> None:
                        "encoder.weight_hh; rls adapts the last linear layer)")
     group.add_argument("--block", choices=("dense", "tensor", "neuron", "unit", "gate"),
                        help="NRLS-PAA covariance blocks (default neuron, real time; dense is exact)")
-    group.add_argument("--variance-bound", type=_variance_bound, default=1.0, metavar="B",
+    group.add_argument("--variance-bound", type=_variance_bound, default=None, metavar="B",
                        help="NRLS-PAA: bound on P's mean variance as a multiple of p0 (default 1; 'none' is the "
                        "paper's algorithm, whose P winds up on long streams)")
     group.add_argument("--intention", choices=("adapted", "trained"),
@@ -62,12 +62,16 @@ def _steps(text: str) -> list[int]:
     return steps
 
 
+#: --variance-bound none: the paper's algorithm, with no bound (None is "not given": the default, 1).
+UNBOUNDED = "none"
+
+
 def _variance_bound(text: str):
-    """--variance-bound: a number > 0, or 'none'."""
+    """--variance-bound: a number > 0, or 'none' (:data:`UNBOUNDED`)."""
     import argparse
 
     if text.strip().lower() == "none":
-        return None
+        return UNBOUNDED
     try:
         value = float(text)
     except ValueError:
@@ -147,7 +151,7 @@ def run(args) -> int:
     if args.adapt is not None:
         return run_adaptation(args)
     ignored = [f"--{name}" for name in ("params", "block", "intention", "steps") if getattr(args, name) is not None]
-    if args.variance_bound != 1.0:
+    if args.variance_bound is not None:
         ignored.append("--variance-bound")
     if ignored:
         print(f"aog evaluate: warning: {', '.join(ignored)} appl{'ies' if len(ignored) == 1 else 'y'} only with "
@@ -224,7 +228,7 @@ def run_adaptation(args) -> int:
         raise ConfigError(f"aog evaluate: error: --params applies to nrls, sgd and adam (rls adapts the last "
                           f"linear layer); got --adapt {args.adapt}")
     nrls_only = [name for name, given in (("--block", args.block is not None),
-                                          ("--variance-bound", args.variance_bound != 1.0)) if given]
+                                          ("--variance-bound", args.variance_bound is not None)) if given]
     if nrls_only and "nrls" not in methods:
         raise ConfigError(f"aog evaluate: error: {' and '.join(nrls_only)} appl{'ies' if len(nrls_only) == 1 else 'y'} "
                           f"to nrls only; got --adapt {args.adapt}")
@@ -234,10 +238,11 @@ def run_adaptation(args) -> int:
     _check_outputs(args, plot)
     graph, model, dataset = _load(args)
     check_adaptation("evaluate", model, steps if set(methods) - {"none"} else [], args.params)
+    bound = {None: 1.0, UNBOUNDED: None}.get(args.variance_bound, args.variance_bound)
     try:
         rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, steps,
                                         block=args.block or "neuron", params=args.params, progress=not args.quiet,
-                                        intention=args.intention or "adapted", variance_bound=args.variance_bound,
+                                        intention=args.intention or "adapted", variance_bound=bound,
                                         min_history=args.min_history)
     except DataError as exc:
         raise DataError(f"{args.demos}: error: {exc}") from exc

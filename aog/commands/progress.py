@@ -92,7 +92,8 @@ def add_arguments(parser) -> None:
                         "episode's last frame is printed)")
     parser.add_argument("--json", metavar="OUT", type=output_file,
                         help="write the figures as JSON ('-': stdout, the report then going to stderr)")
-    parser.add_argument("--plot", metavar="OUT.png", type=output_file, help="timeline plot (default: progress_timeline.png beside --json, "
+    parser.add_argument("--plot", metavar="OUT.png", type=output_file,
+                        help="timeline plot (default: progress_timeline.png beside --json, "
                         "else in the current folder)")
     parser.add_argument("--no-baseline", action="store_true",
                         help="skip the run without adaptation (the plot then shows one error curve)")

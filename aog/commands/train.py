@@ -89,7 +89,7 @@ def add_arguments(parser) -> None:
 
 def resolve_config(args):
     """PredictorConfig and TrainConfig from defaults, then --config, then the flags."""
-    from predictor.config import config_from_dict, config_to_dict, load_config
+    from predictor.config import check_threads, config_from_dict, config_to_dict, load_config
     from predictor.errors import ConfigError
 
     if args.config:
@@ -106,9 +106,14 @@ def resolve_config(args):
         augment["enabled"] = bool(args.augment)
         values["train"]["augment"] = augment
     try:
-        return config_from_dict(values)
+        model, train = config_from_dict(values)
     except ConfigError as exc:  # a file's own values were checked by load_config: this is a flag's
         raise ConfigError(f"aog train: error: {exc}") from exc
+    try:
+        check_threads(train.threads)  # after the flags: --threads overrides a config saved on a bigger machine
+    except ConfigError as exc:  # --threads itself is bounded when parsed: this is the file's
+        raise ConfigError(f"{args.config}: error: {exc}") from exc
+    return model, train
 
 
 def sidecar(model_path, suffix: str):

@@ -6,7 +6,7 @@ An adaptor owns a private copy of a trained predictor and changes some of its we
 * :meth:`Adaptor.update` ``(history_window, observed_future_k) -> bool``: the window whose
   prediction was made k frames ago and the k positions observed since then (metres); returns
   False when the update was skipped because it would have produced a non-finite value, or because
-  a position lies more than :data:`MAX_POSITION_M` from the origin (a glitch, or a stream in cm);
+  a position lies more than :data:`MAX_REACH_M` from the origin on an axis (a glitch, or a stream in cm);
 * :meth:`Adaptor.reset` restores the trained weights (and the adaptor's state);
 * :attr:`Adaptor.skipped` counts skipped updates, :attr:`Adaptor.updates` accepted ones.
 
@@ -27,7 +27,7 @@ from ..errors import PredictorError, ShapeError
 __all__ = [
     "ADAPTORS",
     "CM_PER_M",
-    "MAX_POSITION_M",
+    "MAX_REACH_M",
     "Adaptor",
     "AdaptorError",
     "NoAdaptor",
@@ -99,15 +99,17 @@ def as_observed(observed, *, dtype=None):
 
 #: A wrist position (metres) further than this from the sensor on any axis is not a wrist: a
 #: tracker's glitch or "no reading" value, or a stream in centimetres. Fitted, one such frame
-#: throws the adapted weights far off, so an update that sees one is skipped.
-MAX_POSITION_M = 10.0
+#: throws the adapted weights far off, so an update that sees one is skipped. (Online, the data's
+#: frame is the sensor's. A dataset may be recorded in a frame whose origin is further away, up to
+#: envs.validate.MAX_POSITION_M; adapting on it then skips every update, and says so in ``skipped``.)
+MAX_REACH_M = 10.0
 
 
 def out_of_reach(x, y) -> bool:
     """True when the window ``x`` (1, T, F; positions first) or the observed ``y`` (k, 3) holds a
-    position beyond :data:`MAX_POSITION_M` (NaN is left to the non-finite guards)."""
+    position beyond :data:`MAX_REACH_M` (NaN is left to the non-finite guards)."""
     xn, yn = x.detach().numpy(), y.detach().numpy()  # batch-1 tensors: numpy's ops cost a fifth of torch's
-    return bool(np.abs(xn[..., :3]).max(initial=0.0) > MAX_POSITION_M or np.abs(yn).max(initial=0.0) > MAX_POSITION_M)
+    return bool(np.abs(xn[..., :3]).max(initial=0.0) > MAX_REACH_M or np.abs(yn).max(initial=0.0) > MAX_REACH_M)
 
 
 def _window_arrays(x, mask):
@@ -255,7 +257,7 @@ class Adaptor:
 
         Returns False (and counts it in :attr:`skipped`) when the update was skipped because it
         would have produced a non-finite value, or because a position in the window or the observed
-        future lies beyond :data:`MAX_POSITION_M` (:func:`out_of_reach`); the weights are then unchanged.
+        future lies beyond :data:`MAX_REACH_M` (:func:`out_of_reach`); the weights are then unchanged.
         """
         raise NotImplementedError
 

@@ -294,7 +294,8 @@ def _stream(adaptor, episodes, n, H, min_history, k, reset, joint, lookup, graph
                 bar.update(1)
     if bar is not None:
         bar.close()
-    settings = {**adaptor.describe(), "k": k, "reset": reset, "mode": getattr(getattr(adaptor.model, "config", None), "mode", "multi")}
+    mode = getattr(getattr(adaptor.model, "config", None), "mode", "multi")
+    settings = {**adaptor.describe(), "k": k, "reset": reset, "mode": mode}
     return StreamResult(
         settings=settings,
         episode=np.asarray(rec["episode"], dtype=np.int64),

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import stat
 
 import pytest
 
@@ -36,11 +38,12 @@ def test_demo_on_a_kinect_file_trains_on_chained_whole_task_episodes(tmp_path, c
 
     data = _kinect_file(tmp_path / "kinect.pkl", test=with_test)
     out = tmp_path / "demo"
-    code = main(["demo", "--data", str(data), "--out", str(out), "--train-episodes", "3", "--test-episodes", "1",
-                 "--train-seconds", "4", "--epochs", "1"])
+    train = 1 if with_test else 3  # with a test split, validation comes from the valid split: 1 is enough
+    code = main(["demo", "--data", str(data), "--out", str(out), "--train-episodes", str(train), "--test-episodes",
+                 "1", "--train-seconds", "4", "--epochs", "1"])
     assert code == 0, capsys.readouterr().err
     demos = load_dataset(out / "demos")  # what it trained on: whole-task episodes, not the single clips
-    assert len(demos) == 3 and {e.kind for e in demos} == {"task"}
+    assert len(demos) == train and {e.kind for e in demos} == {"task"}
     source = json.loads((out / "summary.json").read_text())["source"]
     assert "train clips chained into whole-task episodes" in source
     assert ("test (actor B" if with_test else "valid (actor A: the file has no test split)") in source
@@ -174,6 +177,9 @@ def test_demo_rerun_saves_the_episodes_it_trains_on(tmp_path, capsys, monkeypatc
     assert {e.subject for e in saved} == {"brisk"}
     assert all((a.positions == b.positions).all() for a, b in zip(saved, trained))
     assert sorted(p.name for p in out.iterdir()) == ["card_making_graph.png", "demos"]  # no temporary folder left
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE((out / "demos").stat().st_mode) == 0o777 & ~umask  # as mkdir makes it, not mkdtemp's 0700
 
 
 def test_progress_refuses_a_seed_past_the_bound_of_train_and_demo(capsys):

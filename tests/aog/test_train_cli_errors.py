@@ -149,6 +149,17 @@ def test_train_refuses_a_config_value_of_the_wrong_type(tmp_path, demos, capsys,
     assert "training a" not in err and stdout == "" and not (tmp_path / "m.pt").exists()
 
 
+def test_threads_flag_overrides_a_config_saved_on_a_bigger_machine(tmp_path, demos, capsys):
+    from predictor.io import read_header
+
+    config = tmp_path / "big.yaml"
+    config.write_text(f"threads: {usable_cpus() + 62}\n")  # saved where there were more CPUs
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "m.pt", *TINY,
+                       "--config", config, "--threads", "1")
+    assert code == 0, err
+    assert read_header(tmp_path / "m.pt")["config"]["train"]["threads"] == 1
+
+
 def test_train_refuses_a_config_file_that_is_not_text(tmp_path, demos, capsys):
     config = tmp_path / "c.yaml"
     config.write_bytes(b"\xff\xfe\n")
@@ -233,6 +244,8 @@ def test_reproduce_checks_its_json_output_first(tmp_path, capsys):
                                      "shaky; got 'nobody'")),
     (["--test-subject", "nobody"], "aog demo: error: --test-subject must be one of"),
     (["--data", "MISSING"], "missing.pkl: error: no such file"),
+    (["--train-episodes", "1"], ("aog demo: error: --train-episodes must be at least 2 when validation episodes "
+                                 "are held out of them; got 1")),
 ])
 def test_demo_refuses_bad_input_before_writing(tmp_path, capsys, argv, message):
     out = tmp_path / "X"
@@ -249,8 +262,6 @@ def test_demo_refuses_bad_input_before_writing(tmp_path, capsys, argv, message):
     (["--seed", "-1"], "argument --seed: expected an integer >= 0; got '-1'"),
     (["--seed", str(2**70)], ("argument --seed: expected an integer in 0..9223372036854775807 (2**63 - 1); "
                               "got '1180591620717411303424'")),
-    (["--train-episodes", "1"], ("argument --train-episodes: expected an integer >= 2 (some episodes are held out "
-                                 "for validation); got 1")),
     (["--train-episodes", "0"], "argument --train-episodes: expected a positive integer; got 0"),
 ])
 def test_demo_refuses_bad_option_values(tmp_path, capsys, argv, message):

@@ -594,3 +594,19 @@ def test_execution_ending_before_its_recurring_action():
                                               r"follow it$"):
         validate_episode(graph, task_episode(graph, ["a"]))
     validate_episode(graph, task_episode(graph, ["a"]), allow_partial=True)
+
+
+def test_a_dataset_stamped_before_recur_triggers_were_sorted_still_loads(tmp_path, card_graph):
+    text = Path(card_graph.source).read_text()
+    line = next(x for x in text.splitlines() if x.startswith("recur bring_back after"))
+    triggers = line.split(" after ")[1].split(", ")
+    graph = tg.parse(text.replace(line, "recur bring_back after " + ", ".join(reversed(triggers))))
+    (old_hash,) = graph.accepted_hashes - {graph.canonical_hash}  # what to_aog gave before the sort
+    with open_writer(tmp_path / "ds", graph) as writer:
+        writer.append(action_episode(0))
+    manifest = tmp_path / "ds" / "dataset.yaml"
+    manifest.write_text(manifest.read_text().replace(graph.canonical_hash, old_hash))
+    assert len(load_dataset(tmp_path / "ds", graph)) == 1
+    with open_writer(tmp_path / "ds", graph) as writer:  # and takes new episodes, keeping its stamp
+        writer.append(action_episode(1))
+    assert load_dataset(tmp_path / "ds", graph).graph_hash == old_hash

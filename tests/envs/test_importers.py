@@ -216,28 +216,15 @@ def test_csv_separated_by_semicolons_or_tabs(tmp_path, card_graph, sep):
         ("t,x,y,z,label\n0,0,1_000.5,0,0\n", r"demo\.csv:2: error: column 'y': '1_000.5' is not a number"),
         ("t,x,y,z,label\n0,\u0663,0,0,0\n", r"demo\.csv:2: error: column 'x': '\u0663' is not a number"),
         ("t,x,y,z,label\n0,0,0,0,\u00b2\n",
-         r"demo\.csv:2: error: label '\u00b2'(: '\u00b2' is not an action| is neither an action's name nor an integer)"),
+         r"demo\.csv:2: error: label '\u00b2': '\u00b2' is not an action of task 'card_making'"),
         ("t,x,y,z,label\n0,0,0,0,\u0661\n",
-         r"demo\.csv:2: error: label '\u0661'(: '\u0661' is not an action| is neither an action's name nor an integer)"),
+         r"demo\.csv:2: error: label '\u0661': '\u0661' is not an action of task 'card_making'"),
         ("t,x,y,z,label\n0,0,0,0,-1\n", r"demo\.csv:2: error: label '-1': '-1' is not an action of task"),
     ],
 )
 def test_bad_csv(tmp_path, card_graph, text, message):
     with pytest.raises(DatasetError, match=message):
         import_csv(write_csv(tmp_path, text), card_graph)
-
-
-def test_csv_label_that_resolve_cannot_parse_is_a_located_error(tmp_path, card_graph, monkeypatch):
-    """However AndOrGraph.resolve parses a label, a ValueError from it becomes a located CSV error."""
-    def resolve(text):  # a resolve that reads labels with int(), as one did: int('²') raises ValueError
-        return text if text in card_graph.labels else card_graph.actions[int(text)]
-
-    monkeypatch.setattr(card_graph, "resolve", resolve)
-    for text in ("\u00b2", "\u0661"):  # int('١') is 1: refused all the same, labels are ASCII digits
-        path = write_csv(tmp_path, f"t,x,y,z,label\n0,0,0,0,take_card\n0.05,0,0,0,{text}\n")
-        with pytest.raises(DatasetError, match=rf"demo\.csv:3: error: label '{text}' is neither an action's name nor "
-                           r"an integer label written in the digits 0-9"):
-            import_csv(path, card_graph)
 
 
 @pytest.mark.filterwarnings("error")  # no numpy overflow warning either

@@ -255,9 +255,13 @@ def test_evaluate_adapt_rows_and_refusals(tmp_path, capsys):
         code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "rls,sgd",
                            *extra)
         assert code == 2 and f"appl{'ies' if len(extra) == 2 else 'y'} to nrls only; got --adapt rls,sgd" in err
-    code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--steps", "1,2",
-                       "--variance-bound", "none", "--json", out_json, "--quiet")
-    assert code == 0 and "--steps, --variance-bound apply only with --adapt; ignored" in err
+    for bound in ("none", "1"):  # given, even as the default's value
+        code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--steps", "1,2",
+                           "--variance-bound", bound, "--json", out_json, "--quiet")
+        assert code == 0 and "--steps, --variance-bound apply only with --adapt; ignored" in err
+    code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "rls",
+                       "--variance-bound", "1")
+    assert code == 2 and "--variance-bound applies to nrls only; got --adapt rls" in err
     for bad in ("0", "1,-2", "five", ","):  # refused with or without --adapt
         for extra in ((), ("--adapt", "nrls")):
             with pytest.raises(SystemExit) as stop:

@@ -143,7 +143,6 @@ def test_predictor_config_refuses_values_of_the_wrong_type(kw, message):
     ({"seed": True}, "seed must be an integer >= 0; got True"),
     ({"seed": 2**63}, r"seed must be an integer in 0..9223372036854775807 \(2\*\*63 - 1\); got 9223372036854775808"),
     ({"seed": 2**64}, "seed must be an integer in 0..9223372036854775807"),
-    ({"threads": 10**6}, "threads must be at most .*, the CPUs this process may use .*; got 1000000"),
     ({"threads": 2.0}, "threads must be an integer >= 0; got 2.0"),
 ])
 def test_train_config_refuses_values_of_the_wrong_type(kw, message):
@@ -156,8 +155,13 @@ def test_train_config_bounds_are_inclusive():
 
     train = TrainConfig(seed=MAX_SEED, threads=usable_cpus(), augment=AugmentConfig(enabled=False, up=[0, 0, 1.5]))
     assert train.seed == 2**63 - 1 and not train.augment.enabled and train.augment.up == (0.0, 0.0, 1.5)
-    with pytest.raises(ConfigError, match=f"threads must be at most {usable_cpus()}"):
-        TrainConfig(threads=usable_cpus() + 1)
+    # the CPU bound is the machine's, checked where the threads are set: a config saved elsewhere still loads
+    assert TrainConfig(threads=usable_cpus() + 1).threads == usable_cpus() + 1
+    from predictor.config import check_threads
+
+    check_threads(usable_cpus())
+    with pytest.raises(ConfigError, match=f"threads must be at most {usable_cpus()}, the CPUs this process may use"):
+        check_threads(usable_cpus() + 1)
 
 
 def test_usable_cpus_follows_the_affinity_mask(monkeypatch):
@@ -196,3 +200,12 @@ def test_load_config_refuses_a_file_that_is_not_utf8(tmp_path):
     path.write_bytes(b"\xff\xfe\n")
     with pytest.raises(ConfigError, match=f"{path}: error: not UTF-8 text"):
         load_config(path)
+
+
+def test_numpy_numbers_are_taken_where_they_were_and_stored_as_python_floats():
+    import numpy as np
+
+    config = PredictorConfig(gamma=np.float32(0.25))
+    assert config.gamma == 0.25 and type(config.gamma) is float  # the model header is JSON
+    for up in (np.array([0, 1, 0]), [np.float32(0), np.int64(1), 0]):
+        assert AugmentConfig(up=up).up == (0.0, 1.0, 0.0)

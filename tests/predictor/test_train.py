@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from predictor.config import PredictorConfig, TrainConfig
-from predictor.errors import DataError, ShapeError
+from predictor.errors import ConfigError, DataError, ShapeError
 from predictor.train import has_cpp_compiler, train_model
 
 TINY = PredictorConfig(n_history=8, horizon=4, hidden=8, classifier_hidden=8, min_history=4)
@@ -102,10 +102,9 @@ def test_the_returned_weights_are_the_moving_average_of_the_steps(episodes, deca
         assert not all(torch.allclose(p, last, atol=1e-6) for p, last in zip(got, weights[-1]))
 
 
-
-def test_training_takes_the_largest_seed_and_the_usable_cpus(episodes):
-    # TrainConfig refuses seeds past MAX_SEED and threads past the CPUs (torch overflows or crashes there);
-    # the bounds themselves must train
+def test_training_takes_the_largest_seed_and_the_usable_cpus_and_no_more(episodes, monkeypatch):
+    # TrainConfig refuses seeds past MAX_SEED, train_model threads past the CPUs (torch overflows or crashes
+    # there); the bounds themselves must train
     from predictor.config import MAX_SEED, usable_cpus
 
     graph, eps = episodes
@@ -113,6 +112,10 @@ def test_training_takes_the_largest_seed_and_the_usable_cpus(episodes):
     cfg = TrainConfig(epochs=1, seed=MAX_SEED, threads=usable_cpus(), augment={"enabled": False})
     result = train_model(eps, graph, TINY, cfg, quiet=True)
     assert len(result.history) == 1 and torch.get_num_threads() == before
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: pytest.fail(f"torch.set_num_threads({n}) was called"))
+    with pytest.raises(ConfigError, match=f"threads must be at most {usable_cpus()}, the CPUs this process may use"):
+        train_model(eps, graph, TINY, TrainConfig(epochs=1, threads=usable_cpus() + 1), quiet=True)
+
 
 def test_training_without_usable_episodes_is_a_data_error(episodes):
     graph, eps = episodes

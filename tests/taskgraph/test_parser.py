@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -348,13 +349,31 @@ def test_canonical_text_ignores_comments_layout_and_operand_order():
 
 
 def test_canonical_text_ignores_the_order_of_recur_triggers(card_graph):
-    text = (card_graph.source and open(card_graph.source).read()) or ""
+    text = Path(card_graph.source).read_text()
     line = next(x for x in text.splitlines() if x.startswith("recur bring_back after"))
     triggers = line.split(" after ")[1].split(", ")
     swapped = text.replace(line, "recur bring_back after " + ", ".join(reversed(triggers)))
     other = tg.parse(swapped)
     assert other.node("bring_back").triggers != card_graph.node("bring_back").triggers
     assert other.canonical_hash == card_graph.canonical_hash
+    # a dataset or model stamped before the triggers were sorted still belongs to the file it came from
+    old_text = other.canonical_text.replace(line.replace(", ".join(triggers), ", ".join(sorted(
+        triggers, key=card_graph.labels.__getitem__))), "recur bring_back after " + ", ".join(reversed(triggers)))
+    import hashlib
+
+    old_hash = "sha256:" + hashlib.sha256(old_text.encode()).hexdigest()
+    assert old_hash != other.canonical_hash and other.accepted_hashes == {other.canonical_hash, old_hash}
+    assert card_graph.accepted_hashes == {card_graph.canonical_hash}  # declared in label order: one hash
+
+
+def test_an_unneeded_action_with_many_alternatives_is_only_a_warning():
+    n = 13  # x's precondition alone has 2^13 ways, but no plan needs x
+    src = ("task t\naction c\naction x\n" + "".join(f"action a{i}\naction b{i}\n" for i in range(n))
+           + "x <- " + " & ".join(f"(a{i} | b{i})" for i in range(n)) + "\n"
+           + "goal <- c & (" + " | ".join(f"a{i}" for i in range(n)) + ")\n")
+    g = tg.parse(src)
+    assert len(tg.plans(g)) == n and tg.count_executions(g) == 2 * n
+    assert any("'x' is not needed by any plan" in w.message for w in g.graph.graph["warnings"])
 
 
 def chain(n: int) -> str:

@@ -93,6 +93,10 @@ def test_restrict_distribution_of_huge_values_is_still_a_distribution(small_grap
                                tg.restrict_distribution([1.0, 0.3, 1.0, 0], t, soft=0.1))
     with pytest.raises(tg.TaskGraphError, match="keep must be a collection of actions"):
         tg.restrict_distribution([0.25] * 4, t, keep=3)
+    last = small_graph.actions[-1]
+    expected = tg.restrict_distribution([0.25] * 4, t, keep=[last])
+    for keep in (np.array([last]), {last: 1}.keys(), (a for a in [last])):  # any collection of names
+        np.testing.assert_array_equal(tg.restrict_distribution([0.25] * 4, t, keep=keep), expected)
 
 
 def test_public_functions_refuse_what_is_not_theirs_by_name(small_graph):
