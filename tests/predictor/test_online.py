@@ -188,6 +188,27 @@ def test_a_tracker_jump_is_a_lost_frame_and_a_true_move_is_taken_up(card_graph, 
             OnlinePipeline(tiny_model, card_graph, adapt="none", **bad)
 
 
+def test_jumps_apart_never_move_the_track_and_a_moving_wrist_is_followed(card_graph, tiny_model, episode):
+    positions = short(episode, 90).positions[:, 0].astype(np.float64)
+    apart = positions.copy()
+    apart[[40, 42, 44]] = positions[39] + [0.0, 1.0, 0.0]  # the same wrong place, with real frames between
+    expected = positions.copy()
+    expected[[40, 42, 44]] = np.nan
+    pipe, outs = _stream(tiny_model, card_graph, apart)
+    _same(outs, _stream(tiny_model, card_graph, expected, max_jump_m=None)[1])
+    assert pipe.jumps == 3
+
+    moving = positions.copy()
+    moving[50:] += [0.5, 0.0, 0.0]
+    moving[51:] += [0.2, 0.0, 0.0]
+    moving[52:] += [0.2, 0.0, 0.0]  # each jumped frame within 0.3 m of the one before, not of the first
+    expected = moving.copy()
+    expected[50:52] = np.nan
+    pipe, outs = _stream(tiny_model, card_graph, moving)
+    _same(outs, _stream(tiny_model, card_graph, expected, max_jump_m=None)[1])
+    assert pipe.jumps == 2
+
+
 def test_the_graph_model_and_joint_are_checked(card_graph, tiny_model, episode):
     with pytest.raises(DataError, match=r"graph must be a task graph \(taskgraph.load"):
         OnlinePipeline(tiny_model, "tasks/card_making.aog")

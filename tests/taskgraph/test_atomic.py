@@ -105,3 +105,20 @@ def test_check_output_refuses_to_overwrite_an_input_file_or_a_datasets_files(tmp
     check_output(tmp_path / "other.pt", (model, data))  # new files, even inside the dataset's folder, destroy nothing
     check_output(data / "card.pt", (model, data))
     assert model.read_bytes() == b"weights" and (data / "dataset.yaml").read_text() == "manifest"
+
+
+def test_the_temp_file_is_beside_the_target_and_synced_before_the_rename(tmp_path, monkeypatch):
+    import os
+
+    from taskgraph import atomic
+
+    calls = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(atomic.os, "fsync", lambda fd: (calls.append(("fsync", fd)), real_fsync(fd))[1])
+    monkeypatch.setattr(atomic.os, "replace", lambda a, b: (calls.append(("replace", a, b)), real_replace(a, b))[1])
+    target = tmp_path / "sub" / "x.json"
+    write_text(target, "y")
+    assert [c[0] for c in calls] == ["fsync", "replace"]  # the data is on disk before the name points at it
+    _, source, dest = calls[1]
+    assert os.path.dirname(source) == str(target.parent) and dest == target  # a rename within one folder
+    assert target.read_text() == "y"

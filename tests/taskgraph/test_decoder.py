@@ -498,3 +498,18 @@ def test_simulated_classifier_bad_options(card_graph, options, message):
     labels = options.pop("labels", np.zeros(5, dtype=int))
     with pytest.raises(tg.TaskGraphError, match=message):
         simulate_classifier(card_graph, labels, 0, **options)
+
+
+def test_a_frame_no_state_explains_counts_as_a_frame_without_evidence(small_graph):
+    """With escape 0 and floor 0 a one-hot frame on a forbidden action has zero likelihood everywhere: the
+    filter keeps its prediction, as after a uniform (uninformative) frame."""
+    k = len(small_graph.actions)
+    forbidden = np.eye(k)[small_graph.index["c"]]  # c needs a and b first
+    later = np.random.default_rng(0).dirichlet(np.ones(k), size=4)
+    bad = GraphDecoder(small_graph, escape=0.0, floor=0.0)
+    blind = GraphDecoder(small_graph, escape=0.0, floor=0.0)
+    got = bad.decode(np.vstack([forbidden, later]))
+    expected = blind.decode(np.vstack([np.full(k, 1.0 / k), later]))
+    assert bad.skipped == 1 and blind.skipped == 0
+    np.testing.assert_allclose(got.posterior[1:], expected.posterior[1:], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(got.progress, expected.progress, rtol=1e-12, atol=1e-15)

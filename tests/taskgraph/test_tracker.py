@@ -130,3 +130,22 @@ def test_sample_execution_takes_a_numpy_generator_and_refuses_junk(card_graph):
     assert tg.sample_execution(card_graph, 7) == tg.sample_execution(card_graph, random.Random(7))
     with pytest.raises(tg.TaskGraphError, match="rng must be"):
         tg.sample_execution(card_graph, "a")
+
+
+def test_a_repeated_trigger_does_not_owe_its_recurring_action_again(small_graph):
+    t = tg.ProgressTracker(small_graph, strict=False)
+    t.observe("a")
+    t.observe("back")
+    violation = t.observe("a")
+    assert violation is not None and "already done" in violation.reason
+    assert t.pending_recurring is None and t.allowed_next() == ["b"]
+
+
+def test_a_misplaced_recurring_action_leaves_the_owed_one_owed():
+    g = tg.parse("task t\naction a\naction b\naction ra\naction rb\ngoal <- a & b\n"
+                 "recur ra after a\nrecur rb after b\n")
+    t = tg.ProgressTracker(g, strict=False)
+    t.observe("a")
+    assert t.observe("rb") is not None  # the wrong recurring action: a violation, and ra is still owed
+    assert t.pending_recurring == "ra" and t.allowed_next() == ["ra"]
+    assert t.observe("ra") is None and t.pending_recurring is None

@@ -121,3 +121,11 @@ def test_gradient_adaptation_lowers_error(tiny_predictor, cls, lr):
 def test_adam_refuses_bad_settings(tiny_net, kwargs, match):
     with pytest.raises(AdaptorError, match=match):
         AdamAdaptor(tiny_net, params=NAMES, **kwargs)
+
+
+def test_a_step_that_overflows_the_weights_is_skipped(tiny_net):
+    ad = SgdAdaptor(tiny_net, params=NAMES, lr=1e308)  # a finite gradient, a step past the float64 range
+    X, Y = _sample(3)
+    before = _flat(ad.model).clone()
+    assert ad.update(X, Y + 5.0) is False and ad.skipped == 1 and ad.updates == 0
+    assert torch.equal(_flat(ad.model), before)

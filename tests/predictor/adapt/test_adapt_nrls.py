@@ -410,3 +410,32 @@ def test_variance_bound_above_the_reach_of_the_stream_changes_nothing(tiny_net):
     high = _run(NrlsAdaptor(tiny_net, params=NAMES, variance_bound=100.0), samples)
     for (t_a, P_a), (t_b, P_b) in zip(plain, high):
         assert torch.equal(t_a, t_b) and torch.equal(P_a, P_b)
+
+
+def test_symmetrisation_removes_an_asymmetry_of_the_batched_p(tiny_net):
+    # P - Z Z^T comes out bitwise symmetric from a symmetric P: only an injected asymmetry shows the step works
+    ad = NrlsAdaptor(tiny_net, params=NAMES, block="dense")
+    ad.parts[0].P[0, 0, 1] += 1e-7
+    assert ad.update(*_samples(1, 2)[0])
+    P = ad.covariance()
+    assert torch.equal(P, P.T)
+
+
+def test_symmetrisation_of_the_tiled_diagonal_every_16_steps(tiny_net, monkeypatch):
+    monkeypatch.setattr(nrls_module, "TILED_ABOVE", 16)
+    ad = NrlsAdaptor(tiny_net, params=NAMES, tile=16, dtype="float32")
+    for i, j, B in ad.parts[0].tiles:
+        if i == j:
+            B[0, 1] += 1e-4
+    for X, Y in _samples(16, 2, seed=6):
+        assert ad.update(X, Y)
+    P = ad.covariance()
+    assert torch.equal(P, P.T)
+
+
+def test_an_indefinite_innovation_covariance_is_skipped(tiny_net):
+    ad = NrlsAdaptor(tiny_net, params=NAMES, block="dense")
+    ad.parts[0].P.neg_().mul_(1e6)  # a corrupted P: S = H P H^T + r I is indefinite, yet finite
+    before = ad.covariance()
+    assert ad.update(*_samples(1, 2)[0]) is False and ad.skipped == 1
+    assert torch.equal(ad.covariance(), before)

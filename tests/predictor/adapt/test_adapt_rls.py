@@ -116,3 +116,27 @@ def test_rls_refuses_bad_settings(tiny_predictor):
         RlsAdaptor(tiny_predictor, forgetting_factor=0.0)
     with pytest.raises(AdaptorError, match="p0 must be a finite number > 0"):
         RlsAdaptor(tiny_predictor, p0=-1)
+
+
+def test_rls_update_with_forgetting_and_epsilon_is_the_formula():
+    rng = np.random.default_rng(2)
+    D, k, lam, r, eps = 4, 2, 0.9, 0.5, 1e-3
+    P = torch.from_numpy(np.diag(rng.uniform(0.1, 1, D)))
+    phi = torch.from_numpy(rng.normal(size=(k, D)))
+    y = torch.from_numpy(rng.normal(size=(k, 3)))
+    theta = torch.from_numpy(rng.normal(size=(D, 3)))
+    eye_k, eye_d = torch.eye(k, dtype=torch.float64), torch.eye(D, dtype=torch.float64)
+    K = P @ phi.T @ torch.linalg.inv(phi @ P @ phi.T + r * eye_k)  # the textbook step
+    theta_got, P_got = rls_update(theta, P, phi, y, lam=lam, r=r, eps=eps)
+    torch.testing.assert_close(P_got, (P - K @ phi @ P + eps * eye_d) / lam, rtol=0, atol=1e-12)
+    torch.testing.assert_close(theta_got, theta + K @ (y - phi @ theta), rtol=0, atol=1e-12)
+
+
+def test_rls_velocity_targets_start_from_the_last_observed_position(tiny_predictor):
+    ad = RlsAdaptor(tiny_predictor)
+    assert tiny_predictor.config.output == "velocity"
+    x = torch.zeros(1, tiny_predictor.config.n_history, 6)
+    x[0, -1, :3] = torch.tensor([0.1, 0.2, 0.3])
+    y = torch.tensor([[0.11, 0.2, 0.3], [0.13, 0.2, 0.3]])  # +1 cm, then +2 cm along x
+    expected = torch.tensor([[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]], dtype=torch.float64)
+    torch.testing.assert_close(ad._targets(x, y).double(), expected, rtol=0, atol=1e-5)

@@ -178,3 +178,11 @@ def test_stream_threads_are_restored(tiny_predictor, small_graph):
     assert torch.get_num_threads() == 1
     with pytest.raises(AdaptorError, match="threads must be an integer >= 1 or None; got 0"):
         run_stream(tiny_predictor, [_episode()], small_graph, "none", 1, threads=0)
+
+
+def test_max_updates_caps_the_updates_not_the_scoring(tiny_predictor, small_graph):
+    free = run_stream(tiny_predictor, [_episode()], small_graph, Recorder(tiny_predictor), 1)
+    rec = Recorder(tiny_predictor)
+    capped = run_stream(tiny_predictor, [_episode()], small_graph, rec, 1, max_updates=3)
+    assert [e[0] for e in rec.log].count("update") == 3 and capped.updates == 3 < free.updates
+    assert capped.frame.tolist() == free.frame.tolist()  # every window is still predicted and scored
