@@ -123,7 +123,7 @@ class OnlinePipeline:
         A position further than this from the last accepted one (default 0.3 m: 6 m/s at 20 Hz;
         the public recordings move at most 4.5 cm a frame, the synthetic subjects 5.8 cm) is a
         tracker's jump (a joint swap, a reflection) and is treated as a lost frame; fitted, a single
-        1 m jump raised NRLS-PAA's later error by a third. After ``relock`` such frames in a row
+        1 m jump raised NRLS-PAA's later error by 15-40 %. After ``relock`` such frames in a row
         that agree with each other (within ``max_jump_m`` of the one before), the wrist has truly
         moved (after a long loss of tracking, or the first frame was the glitch): the stream takes
         up from there. None accepts every finite frame.

@@ -14,7 +14,7 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "check_output", "write_text", "write_bytes", "save_figure"]
+__all__ = ["atomic_path", "check_output", "current_umask", "write_text", "write_bytes", "save_figure"]
 
 
 def check_output(path: str | os.PathLike, inputs: tuple = ()) -> None:
@@ -86,14 +86,19 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
             os.unlink(tmp)
 
 
+def current_umask() -> int:
+    """The process's umask (reading it means setting it, so it is set straight back)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
+
+
 def _mode_for(target: Path) -> int:
     """The permissions a plain ``open(target, "w")`` would give: the old file's, else 0666 less the umask."""
     try:
         return target.stat().st_mode & 0o7777
     except FileNotFoundError:
-        umask = os.umask(0)
-        os.umask(umask)
-        return 0o666 & ~umask
+        return 0o666 & ~current_umask()
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> None:

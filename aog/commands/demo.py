@@ -199,12 +199,11 @@ def _replace_dataset(folder: Path, graph, episodes) -> None:
     import tempfile
 
     from envs.dataset import open_writer
+    from taskgraph.atomic import current_umask
 
     folder.parent.mkdir(parents=True, exist_ok=True)
     fresh = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(fresh, 0o777 & ~umask)  # mkdtemp's 0700 would become the dataset folder's mode
+    os.chmod(fresh, 0o777 & ~current_umask())  # mkdtemp's 0700 would become the dataset folder's mode
     try:
         with open_writer(fresh, graph) as writer:
             for ep in episodes:

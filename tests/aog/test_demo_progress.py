@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import stat
 
 import pytest
@@ -177,9 +176,9 @@ def test_demo_rerun_saves_the_episodes_it_trains_on(tmp_path, capsys, monkeypatc
     assert {e.subject for e in saved} == {"brisk"}
     assert all((a.positions == b.positions).all() for a, b in zip(saved, trained))
     assert sorted(p.name for p in out.iterdir()) == ["card_making_graph.png", "demos"]  # no temporary folder left
-    umask = os.umask(0)
-    os.umask(umask)
-    assert stat.S_IMODE((out / "demos").stat().st_mode) == 0o777 & ~umask  # as mkdir makes it, not mkdtemp's 0700
+    probe = tmp_path / "probe"
+    probe.mkdir()  # the mode mkdir gives here, not mkdtemp's 0700
+    assert stat.S_IMODE((out / "demos").stat().st_mode) == stat.S_IMODE(probe.stat().st_mode)
 
 
 def test_progress_refuses_a_seed_past_the_bound_of_train_and_demo(capsys):
