@@ -306,6 +306,22 @@ def sensor_noise(shape, rng: np.random.Generator, sigma: float, rho: float) -> n
     return sigma * n
 
 
+def _filled(pos: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``pos`` (T, J, 3) with each frame that is not valid (or not finite) interpolated from the valid frames
+    around it, so that no perturbation mixes a lost frame's NaN into valid ones (they stay marked lost)."""
+    good = np.flatnonzero(valid & np.isfinite(pos).all(axis=(1, 2)))
+    if good.size == len(pos):
+        return pos
+    if good.size == 0:
+        return np.zeros_like(pos)
+    frames = np.arange(len(pos))
+    out = np.empty_like(pos)
+    for j in range(pos.shape[1]):
+        for c in range(3):
+            out[:, j, c] = np.interp(frames, good, pos[good, j, c])
+    return out
+
+
 def augment_episode(episode, rng: np.random.Generator, aug):
     """A randomly perturbed copy of an episode: time warping, bent arcs, rigid motion and scaling.
 
@@ -315,13 +331,17 @@ def augment_episode(episode, rng: np.random.Generator, aug):
     speed factor in ``1 +- aug.time_warp`` by linear interpolation (labels and validity by the
     nearest frame). With ``aug.arc_mirror`` / ``aug.arc_rotate_deg`` / ``aug.arc_scale`` each
     action's path first mirrors, turns and bends about its own start-to-end chord (see
-    :func:`_bend_arcs`). ``aug`` is an :class:`predictor.config.AugmentConfig`.
+    :func:`_bend_arcs`). ``aug`` is an :class:`predictor.config.AugmentConfig`. Lost frames are
+    first filled in from their valid neighbours (:func:`_filled`) and stay marked lost; an episode
+    without frames is returned as it is.
     """
     from envs.episode import Episode
 
-    pos = episode.positions.astype(np.float64)  # (T, J, 3)
-    T = pos.shape[0]
+    if episode.frames == 0:
+        return episode
     valid = np.asarray(episode.valid, bool)
+    pos = _filled(episode.positions.astype(np.float64), valid)  # (T, J, 3); lost frames stay marked lost
+    T = pos.shape[0]
     labels = np.asarray(episode.labels)
     if aug.time_warp > 0 and T > 1:
         speed = rng.uniform(1 - aug.time_warp, 1 + aug.time_warp)

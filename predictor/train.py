@@ -269,11 +269,13 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
         steps = 0
         start = time.perf_counter()
         for epoch in bar:
+            windows = base
             if train.augment.enabled:
-                windows = _windows([augment_episode(ep, rng, train.augment) for ep in episodes], graph, config,
-                                   "augmented training", source)
-            else:
-                windows = base
+                augmented = [augment_episode(ep, rng, train.augment) for ep in episodes]
+                windows = make_windows(augmented, graph, config.n_history, config.horizon,
+                                       min_history=config.min_history)
+                if len(windows) == 0:  # clips so short that a fast time warp left no window: this epoch, as recorded
+                    windows = base
             history, future, labels, mask = windows.tensors()
             # an epoch is as many windows as the unperturbed set: time warping must not lengthen it
             order = torch.from_numpy(rng.permutation(len(windows))[: len(base)])

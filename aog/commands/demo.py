@@ -102,14 +102,17 @@ def run(args) -> int:
         # rest position, so a chained clip is moved by some 20 cm and a model of unmoved clips
         # reads it wrongly (actor A's valid clips chained: accuracy 0.30 against 0.92).
         train_clips, valid_clips = import_kinect(args.data, "train"), import_kinect(args.data, "valid")
-        train_eps = chain_episodes(train_clips, graph, args.train_episodes, args.seed + 1)
+        train_eps = chain_episodes(train_clips, graph, args.train_episodes, args.seed + 1,
+                                   where=f"{args.data} (split 'train')")
         try:
             test_clips, test_from = import_kinect(args.data, "test"), "test (actor B, a new person)"
-            valid_eps = chain_episodes(valid_clips, graph, max(args.test_episodes, 5), args.seed + 2)
+            valid_eps = chain_episodes(valid_clips, graph, max(args.test_episodes, 5), args.seed + 2,
+                                       where=f"{args.data} (split 'valid')")
         except MissingSplitError:  # stream actor A's validation clips instead, and say so
             test_clips, test_from = valid_clips, "valid (actor A: the file has no test split)"
             valid_eps = None  # early stopping then holds out some of the chained training episodes
-        test_eps = chain_episodes(test_clips, graph, args.test_episodes, args.seed)
+        test_eps = chain_episodes(test_clips, graph, args.test_episodes, args.seed,
+                                  where=f"{args.data} (split {'test' if test_from.startswith('test') else 'valid'!r})")
         source = (f"Kinect file {args.data}: {len(train_clips)} train clips chained into whole-task episodes; "
                   f"streaming {test_from}")
     else:

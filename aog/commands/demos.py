@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from . import output_file
+
 HELP = "summarise a demonstration dataset (subjects, actions, durations) and plot its trajectories"
 DESCRIPTION = (
     "Load the dataset folder DIR and print its episodes per subject and per action, with each action's\n"
@@ -21,7 +23,8 @@ EXAMPLES = [
 def add_arguments(parser) -> None:
     parser.add_argument("dataset", metavar="DIR", help="dataset folder (holds dataset.yaml)")
     parser.add_argument("--task", metavar="TASK.aog", help="check the dataset against this task graph")
-    parser.add_argument("--plot", metavar="OUT.png", help="draw the trajectories coloured by action (.png/.svg/.pdf)")
+    parser.add_argument("--plot", metavar="OUT.png", type=output_file,
+                        help="draw the trajectories coloured by action (.png/.svg/.pdf)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 

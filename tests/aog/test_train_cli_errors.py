@@ -359,3 +359,19 @@ def test_train_chain_help_and_behaviour_agree(tmp_path, demos, capsys):
                        *TINY)
     assert code == 2 and f"{demos}: error: --chain needs action clips to chain" in err
     assert not (tmp_path / "m.pt").exists()
+
+
+def test_demo_data_names_the_file_and_split_that_lack_an_action(tmp_path, capsys):
+    import joblib
+
+    from ..predictor.test_cli import _kinect_file
+
+    data = _kinect_file(tmp_path / "k.pkl", test=True, clips_per_action=(1, 1, 1))
+    splits = joblib.load(data)
+    keep = [i for i, a in enumerate(splits["test"]["action"]) if a != 5]  # no cut_baymax to stream
+    splits["test"] = {key: [values[i] for i in keep] for key, values in splits["test"].items()}
+    joblib.dump(splits, data)
+    code, _, err = run(capsys, "demo", "--data", data, "--out", tmp_path / "out", "--train-episodes", "1",
+                       "--test-episodes", "1", "--epochs", "1")
+    assert code == 2 and err.startswith(f"{data} (split 'test'): error: the dataset has no usable clip"), err
+    assert "cut_baymax" in err

@@ -288,6 +288,9 @@ def test_demos_plot(small_dataset, tmp_path, capsys):
     assert b"<svg" in (tmp_path / "gaps.svg").read_bytes()[:1000]
     assert main(["demos", str(small_dataset), "--plot", str(tmp_path / "demos.gif")]) == 2
     assert "the plot must end in .png, .svg or .pdf" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:  # an empty name drew nothing and said nothing
+        main(["demos", str(small_dataset), "--plot", ""])
+    assert stop.value.code == 2 and "argument --plot: expected a file name; got an empty one" in capsys.readouterr().err
 
 
 def test_demos_bad_input(small_dataset, small_graph, tmp_path, capsys):

@@ -248,3 +248,18 @@ def test_moved_places_shift_each_action_s_end_and_keep_the_start():
     assert np.linalg.norm(shift[9]) > 1e-3 and np.linalg.norm(shift[19]) > 1e-3
     # linear in time within an action: frame 5 has 5/9 of the displacement of the action's last frame, 9
     np.testing.assert_allclose(shift[5], shift[9] * 5 / 9, atol=1e-6)
+
+
+@pytest.mark.parametrize("lost", [19, 20, 0, 39])  # the last / first frame of an action, the episode's ends
+def test_a_lost_frame_never_spreads_nan_into_valid_frames(lost):
+    valid = np.ones(40, bool)
+    valid[lost] = False
+    ep = make_episode([0] * 20 + [1] * 20, seed=4, valid=valid)
+    ep.positions[lost] = np.nan  # a tracker's lost frame, as the Kinect importer keeps it
+    for seed in range(20):  # default augmentation: bent arcs, rotation about the first valid frame, warps
+        out = augment_episode(ep, np.random.default_rng(seed), AugmentConfig())
+        assert np.isfinite(out.positions[out.valid]).all()
+        assert out.valid.sum() >= out.frames - 4  # a warp at half speed spreads the lost frame over 4
+    flat = augment_episode(ep, np.random.default_rng(0), AugmentConfig(**NO_AUG))  # no perturbation
+    np.testing.assert_array_equal(flat.positions[valid], ep.positions[valid])
+    assert flat.valid.tolist() == valid.tolist()

@@ -255,3 +255,16 @@ def test_the_compiled_training_step_matches_eager(episodes):
     torch.testing.assert_close(compiled_loss, eager_loss, rtol=1e-4, atol=1e-5)
     for (name, _), a, b in zip(model.named_parameters(), eager_grads, compiled_grads):
         torch.testing.assert_close(b, a, rtol=1e-3, atol=1e-5, msg=lambda m, name=name: f"{name}: {m}")
+
+
+def test_clips_as_short_as_a_window_train_whatever_the_time_warp(episodes):
+    """A clip of min_history + horizon frames has one window; sped up by the time warp it has none. Such an
+    epoch trains on the clips as recorded instead of stopping the run (it did, for some seeds)."""
+    from .conftest import make_episode
+
+    graph, _ = episodes
+    clips = [make_episode([0] * 8, seed=s) for s in range(6)]  # TINY: min_history 4 + horizon 4 = 8 frames
+    for seed in range(5):
+        cfg = TrainConfig(epochs=4, seed=seed, batch_size=4, augment={"time_warp": 0.5})
+        result = train_model(clips[:4], graph, TINY, cfg, valid_episodes=clips[4:], quiet=True)
+        assert len(result.history) == 4
