@@ -64,6 +64,14 @@ def save_model(path, model, header: dict) -> None:
 
     from taskgraph.atomic import atomic_path
 
+    if not isinstance(header, dict):
+        raise ModelFileError(f"a model header is a dict (build it with predictor.io.model_header); got {header!r:.60}")
+    if not hasattr(model, "config") or not hasattr(model, "num_actions"):
+        raise ModelFileError(f"save_model writes a MultiTaskPredictor; got {type(model).__name__}")
+    odd = sorted({str(p.dtype) for p in model.parameters()} - {"torch.float32"})
+    if odd:  # load_model builds float32 models: a float64 one would come back rounded, and refuse float64 input
+        raise ModelFileError(f"save_model writes float32 models; this one holds {', '.join(odd)} weights: save "
+                             "model.float() (or a copy of it)")
     missing = [k for k in _REQUIRED if k not in header]
     if missing:
         raise ModelFileError(f"a model header needs {', '.join(_REQUIRED)}; missing {', '.join(missing)} "
@@ -177,7 +185,7 @@ def load_model(path, graph=None):
         config, _ = config_from_dict({"model": header["config"]["model"]})
         model = MultiTaskPredictor(config, int(header["num_actions"]))
         model.load_state_dict(tensors, strict=True)
-    except (KeyError, TypeError, RuntimeError, PredictorError) as exc:
+    except (KeyError, TypeError, ValueError, RuntimeError, PredictorError) as exc:
         raise ModelFileError(f"{path}: error: the header's config does not match its tensors ({exc})") from exc
     model.eval()
     return model, header

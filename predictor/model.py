@@ -130,8 +130,9 @@ class MultiTaskPredictor(nn.Module):
                              f"(m per frame); got {tuple(history.shape)}. Build windows with predictor.data.make_windows.")
         dtype = self.input_mean.dtype
         if history.dtype != dtype:
+            fix = f", or the model with model.to({history.dtype})" if history.dtype.is_floating_point else ""
             raise ShapeError(f"history must be {dtype} like the model's weights; got {history.dtype} "
-                             f"(convert it with history.to({dtype}), or the model with model.to({history.dtype}))")
+                             f"(convert it with history.to({dtype}){fix})")
         B, T, F_ = history.shape
         if mask is not None and (not isinstance(mask, Tensor) or mask.shape != (B, T) or mask.dtype != torch.bool):
             found = tuple(mask.shape) if isinstance(mask, Tensor) else type(mask).__name__
@@ -147,6 +148,9 @@ class MultiTaskPredictor(nn.Module):
         if not isinstance(labels, Tensor) or tuple(labels.shape) != (B,) or labels.dtype != torch.int64:
             found = (tuple(labels.shape), labels.dtype) if isinstance(labels, Tensor) else type(labels).__name__
             raise ShapeError(f"labels must be an int64 tensor (B,) = ({B},) of class indices; got {found}")
+        if B and (int(labels.min()) < 0 or int(labels.max()) >= self.num_actions):
+            raise ShapeError(f"labels must be class indices in 0..{self.num_actions - 1}; got values in "
+                             f"{int(labels.min())}..{int(labels.max())}")
 
     # ----------------------------------------------------------- normalisation
     @torch.no_grad()
@@ -156,8 +160,13 @@ class MultiTaskPredictor(nn.Module):
         history (N, T, 6), future (N, H, 3), mask (N, T) True where a frame is real (padding is ignored).
         """
         N, T, _ = self.check_inputs(history, mask)
+        if not isinstance(future, Tensor) or future.ndim != 3 or future.shape[0] != N or future.shape[2] != 3:
+            found = tuple(future.shape) if isinstance(future, Tensor) else type(future).__name__
+            raise ShapeError(f"future must be (N, H, 3) = ({N}, H, 3) metres, one per window; got {found}")
         feats = self._features(history)  # (N, T, 6)
         rows = feats[mask] if mask is not None else feats.reshape(N * T, -1)  # (M, 6)
+        if rows.shape[0] < 2:  # a mean and a spread need two real frames
+            raise ShapeError(f"the normalisation needs at least 2 real frames in the windows; got {rows.shape[0]}")
         self.input_mean.copy_(rows.mean(0))
         self.input_std.copy_(rows.std(0).clamp_min(1e-6))
         hold = ((future - history[:, -1:, :3]) ** 2).sum(-1).mean()  # MSE of predicting no motion, m^2

@@ -19,7 +19,7 @@ import numpy as np
 
 from .config import PredictorConfig, TrainConfig, check_threads
 from .data import Windows, augment_episode, make_windows, split_episodes
-from .errors import DataError
+from .errors import ConfigError, DataError
 
 __all__ = ["TrainResult", "has_cpp_compiler", "plot_training_curve", "predict_windows", "score_windows", "seed_everything",
            "train_model"]
@@ -56,6 +56,9 @@ def seed_everything(seed: int) -> None:
 def predict_windows(model, windows: Windows, batch_size: int = 2048):
     """Run the model on every window: returns probs (N, K) and trajectory (N, H, 3) as numpy arrays."""
     import torch
+
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ConfigError(f"batch_size must be an integer >= 1; got {batch_size!r}")
 
     history, _, _, mask = windows.tensors()
     probs, trajs = [], []

@@ -119,3 +119,27 @@ def test_save_refuses_an_incomplete_header(tmp_path, tiny_model):
         save_model(tmp_path / "m.pt", tiny_model, {"task": "x"})
     with pytest.raises(ModelFileError, match="names 2 actions but the model has 4 outputs"):
         save_model(tmp_path / "m.pt", tiny_model, {"task": "x", "graph_hash": "h", "actions": ["a", "b"], "labels": {}})
+
+
+def test_save_model_refuses_what_it_could_not_load_back(tmp_path, small_graph, tiny_config):
+    from predictor.model import MultiTaskPredictor
+
+    model = MultiTaskPredictor(tiny_config, len(small_graph.actions))
+    header = model_header(small_graph, model)
+    with pytest.raises(ModelFileError, match="save_model writes float32 models; this one holds torch.float64"):
+        save_model(tmp_path / "m.pt", model.double(), header)  # load_model would round it to float32
+    with pytest.raises(ModelFileError, match="a model header is a dict"):
+        save_model(tmp_path / "m.pt", model.float(), None)
+    with pytest.raises(ModelFileError, match="save_model writes a MultiTaskPredictor; got Linear"):
+        save_model(tmp_path / "m.pt", torch.nn.Linear(2, 2), header)
+    assert not (tmp_path / "m.pt").exists()
+
+
+def test_a_header_number_that_is_not_a_number_is_refused(tmp_path, saved):
+    path, _ = saved
+    blob = torch.load(path, weights_only=True)
+    header = json.loads(blob["header"])
+    header["num_actions"] = "four"
+    torch.save({"header": json.dumps(header), "tensors": blob["tensors"]}, tmp_path / "bad.pt")
+    with pytest.raises(ModelFileError, match=r"bad\.pt: error: the header's config does not match its tensors"):
+        load_model(tmp_path / "bad.pt")

@@ -184,3 +184,19 @@ def test_a_tiny_model_overfits_a_tiny_dataset(tiny_config, mode, seed):
         terms.total.backward()
         opt.step()
     assert terms.total.item() < first / 10, (first, terms.total.item())
+
+
+def test_misuse_gives_the_project_errors_not_torchs(tiny_model):
+    history = _history(B=2)
+    out = tiny_model(history)
+    future = history[:, -3:, :3]
+    for labels in (torch.tensor([0, 4]), torch.tensor([-1, 0])):  # 4 actions: 0..3
+        with pytest.raises(ShapeError, match=r"labels must be class indices in 0\.\.3"):
+            tiny_model.loss(out, future, labels)
+    for bad in (history[:, -3:, :2], history[:1, -3:, :3]):  # 2 coordinates; one future for two windows
+        with pytest.raises(ShapeError, match=r"future must be \(N, H, 3\) = \(2, H, 3\)"):
+            tiny_model.fit_normalisation(history, bad)
+    with pytest.raises(ShapeError, match="the normalisation needs at least 2 real frames in the windows; got 0"):
+        tiny_model.fit_normalisation(history, future, torch.zeros(2, 5, dtype=torch.bool))
+    with pytest.raises(ShapeError, match=r"got torch.int64 \(convert it with history.to\(torch.float32\)\)$"):
+        tiny_model(history.long())

@@ -268,3 +268,16 @@ def test_clips_as_short_as_a_window_train_whatever_the_time_warp(episodes):
         cfg = TrainConfig(epochs=4, seed=seed, batch_size=4, augment={"time_warp": 0.5})
         result = train_model(clips[:4], graph, TINY, cfg, valid_episodes=clips[4:], quiet=True)
         assert len(result.history) == 4
+
+
+def test_predict_windows_refuses_a_batch_size_below_one(episodes):
+    from predictor.data import make_windows
+    from predictor.model import MultiTaskPredictor
+    from predictor.train import predict_windows
+
+    graph, eps = episodes
+    windows = make_windows(eps[:1], graph, TINY.n_history, TINY.horizon, min_history=TINY.min_history)
+    model = MultiTaskPredictor(TINY, len(graph.actions))
+    for bad in (0, -1, 2.0):
+        with pytest.raises(ConfigError, match=f"batch_size must be an integer >= 1; got {bad!r}"):
+            predict_windows(model, windows, bad)
