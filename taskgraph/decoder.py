@@ -472,9 +472,10 @@ class GraphDecoder:
             raise TaskGraphError(f"probabilities must be finite; got NaN or inf at frame {self.frames}: {p}")
         if np.any(p < 0.0):
             raise TaskGraphError(f"probabilities must be non-negative; got {p.min():g} at frame {self.frames}")
-        if not p.max() > 0.0:
+        top = p.max()
+        if not top > 0.0:
             raise TaskGraphError(f"probabilities must not all be zero (frame {self.frames})")
-        p = p / p.max()  # first: a sum of huge values would overflow
+        p = p / top  # first: a sum of huge values would overflow
         return p / p.sum()
 
     def _predict(self, alpha: np.ndarray) -> np.ndarray:

@@ -404,6 +404,12 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
     if rep.errors:  # escapes
         raise AogValidationError(rep.errors)
 
+    def name_token(node: str):
+        """Where an action's precondition or a subtask is declared (its name in that statement)."""
+        if node in preconds:
+            return preconds[node].name
+        return next(s.name for s in stmts if s.kind == "subtask" and s.name.value == node)
+
     # Cycles: report each strongly connected group once, naming its actions and subtasks.
     for comp in nx.strongly_connected_components(g):
         if len(comp) == 1 and not g.has_edge(next(iter(comp)), next(iter(comp))):
@@ -412,8 +418,7 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
         named = [n for n in cycle if g.nodes[n]["kind"] in (NodeKind.ACTION, NodeKind.SUBTASK)]
         named = named[named.index(min(named)):] + named[: named.index(min(named))]
         head = named[0]
-        tok = preconds[head].name if head in preconds else next(s.name for s in stmts if s.kind == "subtask"
-                                                                 and s.name.value == head)
+        tok = name_token(head)
         what = "a subtask" if g.nodes[head]["kind"] == NodeKind.SUBTASK else "an action"
         rep.token(tok, "cycle: " + " <- ".join(named + [head]), hint=f"{what} cannot (indirectly) require itself")
     if rep.errors:
@@ -427,9 +432,7 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
     try:
         needed = set().union(*plans(graph))
     except ExpressionTooDeepError as exc:
-        node = exc.node
-        tok = (goals[0].keyword if node == GOAL else preconds[node].name if node in preconds
-               else next(s.name for s in stmts if s.kind == "subtask" and s.name.value == node))
+        tok = goals[0].keyword if exc.node == GOAL else name_token(exc.node)
         rep.token(tok, f"this requirement nests more than {MAX_DEPTH} levels of alternating '&' and '|' once its "
                   "subtasks are expanded", hint="each '(s | b) & c' step of a chain of subtasks adds two levels: "
                   "write the chain with fewer nested alternatives")

@@ -158,7 +158,8 @@ def restrict_distribution(
         raise TaskGraphError(f"probabilities must have shape ({k},) for task {tracker.graph.name!r}; got {p.shape}")
     if not np.all(np.isfinite(p)) or np.any(p < 0):
         raise TaskGraphError("probabilities must be finite and non-negative")
-    p = p / p.max() if p.max() > 1.0 else p  # scale (a ratio) is kept; sums of huge values would overflow
+    top = p.max()
+    p = p / top if top > 1.0 else p  # scale (a ratio) is kept; sums of huge values would overflow
     if isinstance(soft, bool) or not isinstance(soft, (int, float, np.floating)) or not 0.0 <= soft < 1.0:
         raise TaskGraphError(f"soft must be a number in [0, 1); got {soft!r}")
     mask = tracker.allowed_mask()

@@ -57,8 +57,8 @@ from __future__ import annotations
 import concurrent.futures
 import functools
 import itertools
-import os
 
+from ..config import usable_cpus
 from .base import Adaptor, AdaptorError, _check_positive, as_observed, as_window, out_of_reach
 from .select import BLOCKS, DEFAULT_PARAMS, parameter_blocks
 
@@ -92,14 +92,6 @@ def _finite(t) -> bool:
     import torch
 
     return bool(torch.isfinite(t.sum()))
-
-
-def _cpus() -> int:
-    """The CPUs this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 @functools.cache
@@ -265,7 +257,7 @@ class _TiledBlock:
         if self.pending is not None:
             Z, lam, eps, every = self.pending
             pend = (Z, Z.T.contiguous(), lam, eps)
-        workers = min(self.threads or _cpus(), len(self.tiles))
+        workers = min(self.threads or usable_cpus(), len(self.tiles))
         if workers > 1:
             # Each tile product is too thin (16 columns) for torch's own threads to share it;
             # whole tiles handed to one thread each run ~1.7x faster on 2 cores.
