@@ -10,9 +10,19 @@ from pathlib import Path
 
 from .episode import Episode, EpisodeError
 
-__all__ = ["CARD_TASK", "ENV_IDS", "Episode", "EpisodeError"]
+__all__ = ["CARD_TASK", "ENV_IDS", "TASKS_DIR", "Episode", "EpisodeError"]
 
-CARD_TASK = Path(__file__).resolve().parents[1] / "tasks" / "card_making.aog"
+
+def _tasks_dir() -> Path:
+    """The bundled task files: the checkout's top-level ``tasks/``, which a wheel installs as ``envs/tasks/``."""
+    here = Path(__file__).resolve().parent
+    installed = here / "tasks"
+    return installed if installed.is_dir() else here.parent / "tasks"
+
+
+#: The folder of the bundled tasks (``card_making.aog`` and its synthetic layout).
+TASKS_DIR = _tasks_dir()
+CARD_TASK = TASKS_DIR / "card_making.aog"
 ENV_IDS = ("aog/TaskStream-v0", "aog/CardMaking-v0")
 
 

@@ -135,13 +135,15 @@ class Layout:
 def default_layout_path(graph) -> Path:
     """``<task file without .aog>.layout.yaml`` next to the task file.
 
-    A graph parsed from text (no source file) falls back to the bundled ``tasks/`` folder:
-    ``tasks/<graph.name>.layout.yaml``.
+    A graph parsed from text (no source file) falls back to the bundled tasks' folder
+    (:data:`envs.TASKS_DIR`): ``<graph.name>.layout.yaml`` there.
     """
+    from . import TASKS_DIR
+
     source = graph.source
     if source and source not in ("<string>", "<text>") and Path(source).suffix == ".aog":
         return Path(source).with_suffix("").with_suffix(".layout.yaml")
-    return Path(__file__).resolve().parents[1] / "tasks" / f"{graph.name}.layout.yaml"
+    return TASKS_DIR / f"{graph.name}.layout.yaml"
 
 
 def _vector(where: str, what: str, value, scale: float) -> np.ndarray:

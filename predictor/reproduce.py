@@ -30,7 +30,9 @@ MODELS = {
 
 def default_task_path() -> Path:
     """The bundled card-making task, whose labels are the public dataset's."""
-    return Path(__file__).resolve().parents[1] / "tasks" / "card_making.aog"
+    from envs import CARD_TASK
+
+    return CARD_TASK
 
 
 def _import_splits(path):

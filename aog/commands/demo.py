@@ -26,7 +26,6 @@ EXAMPLES = [
     "aog demo --data ../shared/data/human_kinect_actorA.pkl --out demo-kinect",
 ]
 
-DEFAULT_TASK = Path(__file__).resolve().parents[2] / "tasks" / "card_making.aog"
 
 
 class DemoError(Exception):
@@ -36,7 +35,7 @@ class DemoError(Exception):
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--task", default=str(DEFAULT_TASK), help="task file (default: the bundled card task)")
+    parser.add_argument("--task", help="task file (default: the bundled card task)")
     parser.add_argument("--out", default="demo-output", help="output folder (default: demo-output); a rerun replaces "
                         "what an earlier one wrote there, its demos/ dataset included")
     parser.add_argument("--data", metavar="FILE.pkl", help="use the public Kinect dataset file instead of synthetic subjects")
@@ -82,6 +81,10 @@ def run(args) -> int:
     torch.set_num_threads(threads)
     # every input and option is checked, and the demonstrations made, before anything is written
     out = Path(args.out)
+    if args.task is None:
+        from envs import CARD_TASK
+
+        args.task = str(CARD_TASK)
     graph = tg.load(args.task)
     outputs = {name: out / name for name in (f"{graph.name}_graph.png", "model.pt", "training_curve.png",
                                              "timeline.png", "adaptation_error.png", "summary.json")}
