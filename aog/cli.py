@@ -31,6 +31,13 @@ COMMANDS = {
 }
 
 
+def _version() -> str:
+    from predictor.io import software_versions
+
+    versions = software_versions()
+    return f"aog (aog-hrc {versions['aog-hrc']}, torch {versions['torch']}, Python {sys.version.split()[0]})"
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="aog",
@@ -41,6 +48,8 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--traceback", action="store_true", help="show the full traceback of an error")
+    parser.add_argument("--version", action="version", version=_version(),
+                        help="show the versions of aog-hrc and torch, and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, module_name in COMMANDS.items():
         module = importlib.import_module(f"aog.commands.{module_name}")

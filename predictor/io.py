@@ -3,7 +3,8 @@
 Layout: ``{"header": str (JSON), "tensors": {name: Tensor}}``, loaded with ``weights_only=True``
 (the restricted unpickler that only builds tensors and plain containers). The header holds the
 task name, the graph's canonical hash and text, the label vocabulary, the normalisation, the full
-config and a SHA-256 digest of the tensors, so a corrupted or foreign file is refused by name.
+config and a SHA-256 digest of the tensors, so a corrupted or foreign file is refused by name,
+and the versions of aog-hrc and torch that wrote it (``written_by``, for the record: not checked).
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from pathlib import Path
 
 from .errors import ModelFileError
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "load_model", "model_header", "read_header", "save_model", "tensor_digest"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "load_model", "model_header", "read_header", "save_model", "software_versions",
+           "tensor_digest"]
 
 FORMAT = "aog-hrc-predictor"
 FORMAT_VERSION = 1
@@ -33,6 +35,19 @@ def tensor_digest(tensors: dict) -> str:
         h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
         h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
     return "sha256:" + h.hexdigest()
+
+
+def software_versions() -> dict:
+    """``{"aog-hrc": ..., "torch": ...}``: the installed versions, read from the packages' metadata (no import)."""
+    from importlib import metadata
+
+    versions = {}
+    for name in ("aog-hrc", "torch"):
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:  # run from a checkout that was never installed
+            versions[name] = "unknown"
+    return versions
 
 
 def model_header(graph, model, train_config=None, **extra) -> dict:
@@ -86,7 +101,7 @@ def save_model(path, model, header: dict) -> None:
     full.setdefault("config", {})
     full["config"] = dict(full["config"], model=dataclasses.asdict(model.config))
     full.update(format=FORMAT, format_version=FORMAT_VERSION, num_actions=model.num_actions,
-                normalisation=model.normalisation(), tensor_digest=tensor_digest(tensors))
+                normalisation=model.normalisation(), tensor_digest=tensor_digest(tensors), written_by=software_versions())
     try:
         text = json.dumps(full, sort_keys=True)
     except (TypeError, ValueError) as exc:

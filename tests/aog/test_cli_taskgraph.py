@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -124,6 +125,15 @@ def test_help_ends_with_examples(capsys):
     assert info.value.code == 0
     out = capsys.readouterr().out
     assert out.rstrip().endswith("aog check --json tasks/card_making.aog")
+
+
+def test_version_names_the_package_torch_and_python(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert re.fullmatch(r"aog \(aog-hrc \S+, torch \S+, Python \d+\.\d+\.\d+\)\n", out), out
+    assert "unknown" not in out  # the test environment has both installed
 
 
 def test_console_script_runs_without_importing_torch():

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from predictor.errors import ModelFileError
-from predictor.io import load_model, model_header, read_header, save_model
+from predictor.io import load_model, model_header, read_header, save_model, software_versions
 
 
 @pytest.fixture
@@ -41,6 +41,8 @@ def test_header_holds_task_hash_labels_normalisation_and_config(saved, small_gra
     assert header["normalisation"]["input_std"] == [0.5] * 6
     assert header["config"]["model"]["hidden"] == 8 and header["training"] == {"epochs": 3}
     assert header["graph_text"] == small_graph.canonical_text
+    assert header["written_by"] == software_versions() and header["written_by"]["torch"].startswith(
+        torch.__version__.split("+")[0])
 
 
 def test_the_file_is_plain_tensors_and_a_json_string(saved):
