@@ -148,7 +148,9 @@ class MultiTaskPredictor(nn.Module):
         if not isinstance(labels, Tensor) or tuple(labels.shape) != (B,) or labels.dtype != torch.int64:
             found = (tuple(labels.shape), labels.dtype) if isinstance(labels, Tensor) else type(labels).__name__
             raise ShapeError(f"labels must be an int64 tensor (B,) = ({B},) of class indices; got {found}")
-        if B and (int(labels.min()) < 0 or int(labels.max()) >= self.num_actions):
+        if not B or torch.compiler.is_compiling():  # reading values breaks the compiled graph; windows come checked
+            return
+        if int(labels.min()) < 0 or int(labels.max()) >= self.num_actions:
             raise ShapeError(f"labels must be class indices in 0..{self.num_actions - 1}; got values in "
                              f"{int(labels.min())}..{int(labels.max())}")
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -186,6 +188,22 @@ def test_compile_auto_is_for_long_runs_with_a_compiler(monkeypatch):
         T._compile_wanted(TrainConfig(compile="on", batch_size=100), 99)
     monkeypatch.setattr("shutil.which", lambda name: None)
     assert not T._compile_wanted(auto, 10**7)
+
+
+@pytest.mark.parametrize("mode", ["multi", "intention", "trajectory"])
+def test_the_compiled_training_step_is_one_graph(mode):
+    # a graph break (a tensor read in Python, such as a value check) splits the step that torch.compile
+    # compiles, runs the rest eagerly and prints a wall of warnings during aog train
+    from predictor.model import MultiTaskPredictor
+    from predictor.train import _batch_loss
+
+    model = MultiTaskPredictor(dataclasses.replace(TINY, mode=mode), 4)
+    B, T = 4, TINY.n_history
+    batch = (torch.randn(B, T, 6), torch.ones(B, T, dtype=torch.bool), torch.randn(B, TINY.horizon, 3),
+             torch.tensor([0, 1, 2, 3]))
+    found = torch._dynamo.explain(_batch_loss(model))(*batch)
+    where = [f"{r.user_stack[-1].filename}:{r.user_stack[-1].lineno}" for r in found.break_reasons]
+    assert found.graph_break_count == 0, where
 
 
 def test_a_failing_compile_falls_back_to_eager_unless_asked_for(episodes, monkeypatch, capsys):
