@@ -129,6 +129,12 @@ class OnlinePipeline:
         up from there. None accepts every finite frame.
     relock : int >= 1
         Consecutive frames that move the track.
+    repeat : bool
+        Whether the person does the task again once it is complete, with no :meth:`reset` between
+        (a live stream at a workstation where the task is done over and over): the decoder starts a
+        new execution when the last action of a complete one ends (``GraphDecoder(repeat=True)``),
+        and the tracker starts again when the decoder's most probable state does. Off
+        (default), a stream is one execution; a second one would be decoded against a finished task.
 
     Attributes
     ----------
@@ -138,11 +144,14 @@ class OnlinePipeline:
         treated as lost frames, and the first one of a pipeline raises a ``UserWarning``.
     jumps : int
         Frames refused so far as jumps (``max_jump_m``).
+    executions : int
+        Executions completed and left since the last :meth:`reset` (``repeat``; the decoder's
+        ``executions``).
     """
 
     def __init__(self, model, graph, *, adapt="nrls", k: int = 5, adapt_options: dict | None = None,
                  decoder_options: dict | None = None, intention: str = "trained", max_jump_m: float | None = 0.3,
-                 relock: int = 3):
+                 relock: int = 3, repeat: bool = False):
         import taskgraph as tg
 
         from .adapt import Adaptor, make_adaptor
@@ -166,8 +175,13 @@ class OnlinePipeline:
             self.adaptor = adapt
         else:
             self.adaptor = make_adaptor(adapt or "none", model, **{"intention": intention, **(adapt_options or {})})
+        if not isinstance(repeat, (bool, np.bool_)):
+            raise DataError(f"repeat must be True or False; got {repeat!r}")
+        self.repeat = bool(repeat)
+        if "repeat" in (decoder_options or {}):
+            raise DataError("give repeat to OnlinePipeline, not in decoder_options: the tracker follows it too")
         try:
-            self.decoder = tg.GraphDecoder(graph, **(decoder_options or {}))
+            self.decoder = tg.GraphDecoder(graph, repeat=self.repeat, **(decoder_options or {}))
         except TypeError as exc:  # an option GraphDecoder does not take
             if "unexpected keyword argument" not in str(exc):
                 raise
@@ -199,6 +213,7 @@ class OnlinePipeline:
         self._decoded: int | None = None
         self._anchor: np.ndarray | None = None  # the position of the last accepted frame
         self._suspects: list[np.ndarray] = []  # the jumps in a row since it
+        self.executions = 0
         self.decoder.reset()
         self.tracker.reset()
         if adaptor:
@@ -283,6 +298,9 @@ class OnlinePipeline:
 
         # 4. decode against the graph, track the decoded actions
         decoded = self.decoder.step(raw)
+        if self.decoder.executions > self.executions:  # the decoder has begun a new execution (repeat)
+            self.tracker.reset()
+            self.executions, self._decoded = self.decoder.executions, None
         if decoded.intention != self._decoded:
             self._decoded = decoded.intention
             self.tracker.observe(self.graph.actions[decoded.intention])

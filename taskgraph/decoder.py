@@ -42,7 +42,10 @@ with :math:`\varepsilon` the ``escape`` probability: a move the graph does not a
 uniformly), so that the filter recovers when the person deviates or the classifier misled it.
 With ``escape=0`` no state the graph forbids ever gets probability mass. When :math:`A(h)` is
 empty (the task is complete after :math:`c`) the graph's share :math:`1-\varepsilon` of the move
-stays in :math:`c`. The first frame is drawn from the hand-off :math:`(\emptyset, \text{none})`.
+stays in :math:`c`, unless the person does the task again (``repeat``): then leaving a complete
+execution's last action is the hand-off :math:`(\emptyset, \text{none})`, the start of the next
+execution, and the done set and the progress start again from nothing. The first frame is drawn
+from the hand-off :math:`(\emptyset, \text{none})`.
 
 Emissions
 ---------
@@ -372,8 +375,20 @@ class GraphDecoder:
         filter's most probable state at the previous frame.
     confirm : int >= 1
         Frames of agreement before the ``"own"`` mask's tracker takes a new action.
+    repeat : bool
+        Whether the person starts the task again once it is complete (a stream of executions with
+        no reset between them, as at a workstation where the task is done over and over): leaving
+        the last action of a complete execution starts a new one from nothing done. Off (default),
+        the task ends there: only an escape leaves its last action, and the done set stays
+        complete, so a second execution would be decoded against a finished task.
     max_states : int
         Refuse a task whose number of (done set, action) pairs is larger than this.
+
+    Attributes
+    ----------
+    executions : int
+        With ``repeat``: how many times the most probable state has gone from the last action of a
+        complete execution to the start of a new one since :meth:`reset`.
 
     Notes
     -----
@@ -384,7 +399,7 @@ class GraphDecoder:
 
     def __init__(self, graph: AndOrGraph, *, escape: float = 1e-5, duration=None, stay=None, phases: int = 8,
                  weight: float = 0.3, decision_weight: float | None = 2.0, prior=None, floor: float = 1e-6,
-                 mask: str = "own", confirm: int = 5, max_states: int = MAX_STATES):
+                 mask: str = "own", confirm: int = 5, repeat: bool = False, max_states: int = MAX_STATES):
         if not isinstance(graph, AndOrGraph):
             raise TaskGraphError(f"GraphDecoder needs a task graph (taskgraph.load('task.aog')); got {graph!r:.60}")
         self.graph = graph
@@ -402,6 +417,9 @@ class GraphDecoder:
         if mask not in ("own", "filter"):
             raise TaskGraphError(f"mask must be 'own' or 'filter'; got {mask!r}")
         self.mask = mask
+        if not isinstance(repeat, (bool, np.bool_)):
+            raise TaskGraphError(f"repeat must be True or False; got {repeat!r}")
+        self.repeat = bool(repeat)
         if stay is not None and duration is not None:
             raise TaskGraphError("give either stay or duration, not both (stay = 1 - phases / duration)")
         if stay is None:
@@ -428,8 +446,13 @@ class GraphDecoder:
         self._move = (1.0 - self.escape) * graph_share + self.escape / k  # (O, L, K)
         self._advance = 1.0 - self.stay  # (K,): leave the phase (the action, from the last phase)
         state_empty = empty.ravel()[t.handoff].reshape(n_done, k)  # (L, K)
-        # The graph's share of a move that has nowhere to go stays in the last phase.
-        self._stay_back = self._advance[None, :] * (1.0 - self.escape) * state_empty  # (L, K)
+        self._completes = state_empty.ravel()  # (L*K,): leaving this state completes the task
+        if self.repeat:  # leaving a complete execution is the start of the next: hand-off 0, (empty set, none)
+            self._handoff = np.where(self._completes, 0, t.handoff)
+            self._stay_back = np.zeros((n_done, k))
+        else:  # the graph's share of a move that has nowhere to go stays in the last phase
+            self._handoff = t.handoff
+            self._stay_back = self._advance[None, :] * (1.0 - self.escape) * state_empty  # (L, K)
         self._n_handoffs = t.allowed.shape[0] * n_done
         self._initial = np.zeros((self.phases, n_done, k))  # (n, L, K)
         self._initial[0, 0] = self._move[0, 0]  # hand-off (empty set, nothing owed), first phase
@@ -449,6 +472,7 @@ class GraphDecoder:
         self._masked_candidate, self._masked_votes = -1, 0  # a new masked argmax, and for how many frames
         self.frames = 0
         self.skipped = 0
+        self.executions = 0
 
     @property
     def state_posterior(self) -> np.ndarray | None:
@@ -482,7 +506,7 @@ class GraphDecoder:
         """One transition :math:`T(\\alpha)`: (n, L, K) -> (n, L, K), summing to 1 when alpha does."""
         n_done = alpha.shape[1]
         last = alpha[-1]  # (L, K): only the last phase can leave the action
-        leaving = np.bincount(self.tables.handoff, weights=(last * self._advance).ravel(),
+        leaving = np.bincount(self._handoff, weights=(last * self._advance).ravel(),
                               minlength=self._n_handoffs)  # (O*L,) mass arriving at each hand-off
         leaving = leaving.reshape(-1, n_done)  # (O, L)
         pred = alpha * self.stay  # (n, L, K)
@@ -497,7 +521,8 @@ class GraphDecoder:
         if state is None:
             return t.allowed[0, 0].copy()
         l, c = state
-        allow = t.allowed[t.owed[c], t.next_done[l, c]].copy()
+        h = self._handoff[l * self.num_actions + c]  # flat hand-off (kind, done set) after leaving c
+        allow = t.allowed.reshape(-1, self.num_actions)[h].copy()
         allow[c] = True  # the action being performed stays possible
         return allow
 
@@ -520,10 +545,16 @@ class GraphDecoder:
                 self._masked_votes = self._masked_votes + 1 if m == self._masked_candidate else 1
                 self._masked_candidate = m
                 if self._masked_votes >= self.confirm:  # the mask's tracker observes the new action
-                    done = 0 if state is None else int(self.tables.next_done[state])
+                    done = 0 if state is None else self._done_after(state)
                     self._masked_state = (done, m)
                     self._masked_votes = 0
         return masked, m
+
+    def _done_after(self, state: tuple[int, int]) -> int:
+        """Index of the done set after leaving ``state`` = (done-set index, action): empty again when
+        ``repeat`` and the execution is complete."""
+        l, c = state
+        return int(self._handoff[l * self.num_actions + c] % len(self.tables.done_sets))
 
     def step(self, probs) -> DecodeResult:
         """Consume one frame's classifier output (K,) and return the decoded state.
@@ -549,6 +580,8 @@ class GraphDecoder:
         decision = self._decision(pred, likelihood, posterior)
         intention = int(np.argmax(decision))
         best = int(np.argmax(joint))
+        if self.repeat and self._best is not None and best < self.num_actions:  # now in the empty done set
+            self.executions += bool(self._completes[self._best[0] * self.num_actions + self._best[1]])
         self._best = divmod(best, self.num_actions)
         progress = float(np.clip(joint.sum(axis=1) @ self.tables.progress, 0.0, 1.0))
         with_current = float(np.clip(np.vdot(joint, self._progress_next), 0.0, 1.0))

@@ -277,3 +277,50 @@ def test_whole_task_metrics_keys(card_graph, tiny_model, episode):
     assert set(m["intention_accuracy"]) == {"raw", "masked", "filtered"}
     assert 0 <= m["progress_mae_actions"] <= 11 and m["frames"] == 200
     assert m["switch_latency_frames"] == m["switch_latency_by_output"]["filtered"]
+
+
+def _oracle(pipe, graph, episode):
+    """Make the pipeline's classifier name the true action of each window's last frame."""
+    lookup = {graph.labels[a]: i for i, a in enumerate(graph.actions)}
+    labels = [lookup[int(label)] for label in episode.labels]
+    inner = pipe.adaptor.predict_window
+
+    def predict_window(hist, mask):
+        trajectory, _ = inner(hist, mask)
+        return trajectory, np.eye(len(graph.actions), dtype=np.float32)[labels[pipe._t]] * 0.9 + 0.1 / 12
+
+    pipe.adaptor.predict_window = predict_window
+
+
+@pytest.mark.parametrize("repeat", [False, True])
+def test_a_stream_of_executions_starts_the_task_again_with_repeat(card_graph, tiny_model, repeat):
+    from envs.episode import Episode
+
+    first, second = synthesize_episodes(card_graph, subject="lefty", episodes=2, seed=4)
+    both = Episode(np.concatenate([first.positions, second.positions]), np.concatenate([first.labels, second.labels]),
+                   np.concatenate([first.valid, second.valid]),
+                   np.arange(first.frames + second.frames) / 20.0, subject="lefty", kind="task")
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none", repeat=repeat)
+    _oracle(pipe, card_graph, both)
+    outs = [pipe.step(both.positions[t, 0]) for t in range(both.frames)]
+    second_actions = [card_graph.resolve(label) for label, *_ in second.segments()]
+    later = np.array([o.progress for o in outs[first.frames + 30:]])  # 30 frames into the second execution
+    decoded = np.array([o.intention for o in outs[first.frames:]])
+    truth = np.array([card_graph.index[card_graph.resolve(int(label))] for label in second.labels])
+    if repeat:
+        assert pipe.executions == pipe.decoder.executions == 1
+        assert pipe.tracker.history == second_actions and pipe.tracker.complete
+        assert later[0] < 0.1 and later.max() > 0.85  # progress starts again and reaches the end again
+        assert np.mean(decoded == truth) > 0.95, np.mean(decoded == truth)
+    else:  # the second execution is decoded against a finished task
+        assert pipe.executions == pipe.decoder.executions == 0
+        assert later.min() > 0.85
+    pipe.reset()
+    assert pipe.executions == pipe.decoder.executions == 0
+
+
+def test_repeat_is_given_to_the_pipeline(card_graph, tiny_model):
+    with pytest.raises(DataError, match="repeat must be True or False; got 'yes'"):
+        OnlinePipeline(tiny_model, card_graph, adapt="none", repeat="yes")
+    with pytest.raises(DataError, match="give repeat to OnlinePipeline, not in decoder_options"):
+        OnlinePipeline(tiny_model, card_graph, adapt="none", decoder_options={"repeat": True})

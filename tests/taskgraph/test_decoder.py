@@ -36,14 +36,16 @@ goal <- c
 # ---------------------------------------------------------------------------------------------
 # A slow, obvious reference: every path of hidden states, never merged
 # ---------------------------------------------------------------------------------------------
-def brute_force(graph, probs, *, stay, phases, escape, weight=1.0, floor=0.0, prior=None, decision_weight=None):
+def brute_force(graph, probs, *, stay, phases, escape, weight=1.0, floor=0.0, prior=None, decision_weight=None,
+                repeat=False):
     """Per frame: posterior over actions, expected progress (without / with the current action),
     the joint posterior {(done set, action): p} and the decision distribution, by enumerating every
     state path of the model described in taskgraph.decoder, with taskgraph's public semantics only.
 
     Each frame first extends every path by one transition (the prediction), then multiplies in the
     frame's emission; the decision is the prediction's action marginal times the scaled likelihood
-    raised to ``decision_weight``."""
+    raised to ``decision_weight``. With ``repeat``, leaving the last action of a complete execution
+    starts the next one from nothing done."""
     acts = graph.actions
     k = len(acts)
     sigma = np.broadcast_to(np.asarray(stay, dtype=float), (k,))
@@ -77,6 +79,8 @@ def brute_force(graph, probs, *, stay, phases, escape, weight=1.0, floor=0.0, pr
                     predicted.append((w * (1 - s), done, c, j + 1))
                     continue
                 after, allowed = handoff(done, c)
+                if repeat and not allowed:  # the task is complete: the person starts it again
+                    after, allowed = frozenset(), tg.allowed_next(graph, [])
                 if not allowed:
                     predicted.append((w * (1 - s) * (1 - escape), done, c, j))
                 for a, q in enumerate(move(allowed)):
@@ -111,14 +115,21 @@ def brute_force(graph, probs, *, stay, phases, escape, weight=1.0, floor=0.0, pr
         {"escape": 0.05, "stay": 0.5, "phases": 2, "weight": 0.3, "decision_weight": 2.0, "floor": 1e-3},
         {"escape": 0.0, "stay": [0.3, 0.6, 0.5], "phases": 1, "weight": 0.5, "decision_weight": 1.5,
          "prior": [0.2, 0.5, 0.3]},
+        {"escape": 0.0, "stay": 0.3, "phases": 1, "repeat": True},
+        {"escape": 0.05, "stay": [0.2, 0.4, 0.3], "phases": 2, "weight": 0.5, "decision_weight": 2.0,
+         "floor": 1e-3, "repeat": True},
     ],
-    ids=["geometric", "escape", "phases-weight-prior", "phases-no-escape", "decision", "decision-no-escape"],
+    ids=["geometric", "escape", "phases-weight-prior", "phases-no-escape", "decision", "decision-no-escape",
+         "repeat", "repeat-phases-decision"],
 )
 def test_filter_matches_brute_force_enumeration(source, options):
     graph = tg.parse(source, "three.aog")
     rng = np.random.default_rng(7)
     probs = rng.dirichlet(np.ones(3), size=6)  # (T=6, K=3): a few frames, every path enumerated
     reference = brute_force(graph, probs, **options)
+    if options.get("repeat"):  # the frames reach a second execution, so repeating changes the posterior
+        once = brute_force(graph, probs, **{**options, "repeat": False})
+        assert any(np.abs(a[0] - b[0]).max() > 1e-3 for a, b in zip(reference, once))
     decoder = GraphDecoder(graph, **{"floor": 0.0, "weight": 1.0, "decision_weight": None, **options})
     done_sets = decoder.tables.done_sets
     for t, (posterior, progress, with_current, joint, decision) in enumerate(reference):
@@ -311,6 +322,30 @@ def test_filtered_beats_raw_on_simulated_card_episodes(card_graph):
     assert filtered <= 0.7 * raw  # measured 0.52 on these seeds (0.54 deciding with the posterior)
 
 
+def test_repeat_decodes_executions_back_to_back(card_graph):
+    rng = np.random.default_rng(3)
+    executions = [tg.sample_execution(card_graph, seed) for seed in range(3)]  # one stream, no reset between
+    parts = [frame_labels(card_graph, e, list(rng.integers(20, 50, len(e)))) for e in executions]
+    labels = np.concatenate(parts)
+    starts = np.cumsum([0] + [len(p) for p in parts])
+    clean = np.eye(12)[labels]
+    once, again = GraphDecoder(card_graph).decode(clean), GraphDecoder(card_graph, repeat=True).decode(clean)
+    np.testing.assert_array_equal(again.filtered, labels)
+    np.testing.assert_allclose(again.progress[starts[1:-1] + 5], 0.0, atol=1e-6)  # the progress starts again
+    np.testing.assert_allclose(again.progress_with_current[starts[1:] - 1], 1.0, atol=0.01)  # and reaches the end
+    np.testing.assert_allclose(once.progress[starts[1:-1] + 5], 1.0, atol=1e-4)  # without: a finished task
+    decoder = GraphDecoder(card_graph, repeat=True)
+    decoder.decode(clean)
+    assert decoder.executions == 2
+    noisy = simulate_classifier(card_graph, labels, rng)
+    errors = {}
+    for repeat in (False, True):
+        trace = GraphDecoder(card_graph, repeat=repeat).decode(noisy)
+        errors[repeat] = np.sum(trace.filtered[starts[1]:] != labels[starts[1]:])
+    # measured: 478 filtered errors without repeat, 239 with, in the 1193 frames of the 2nd and 3rd executions
+    assert errors[True] < 0.7 * errors[False]
+
+
 def test_reset_forgets_the_stream(card_graph):
     probs = np.random.default_rng(1).dirichlet(np.ones(12), size=20)
     decoder = GraphDecoder(card_graph)
@@ -413,6 +448,8 @@ def test_what_is_not_a_graph_or_a_number_is_refused(card_graph):
         ({"phases": True}, r"phases must be a whole number"),
         ({"confirm": 0}, r"confirm must be a whole number of frames >= 1"),
         ({"mask": "soft"}, r"mask must be 'own' or 'filter'; got 'soft'"),
+        ({"repeat": "yes"}, r"repeat must be True or False; got 'yes'"),
+        ({"repeat": 1}, r"repeat must be True or False; got 1"),
         ({"stay": 1.0}, r"stay must be in \[0, 1\)"),
         ({"stay": [0.9] * 3}, r"stay must be a number or a vector of shape \(12,\); got shape \(3,\)"),
         ({"stay": 0.9, "duration": 20}, r"give either stay or duration, not both"),
