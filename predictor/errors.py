@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "DataError", "ModelFileError", "PredictorError", "ShapeError"]
+__all__ = ["ConfigError", "DataError", "ModelFileError", "PredictorError", "ShapeError", "check_predictor",
+           "load_model_pair_hint"]
 
 
 class PredictorError(Exception):
@@ -25,3 +26,20 @@ class ModelFileError(PredictorError):
 
 class DataError(PredictorError, ValueError):
     """Episodes cannot be turned into training windows (unknown label, too short, NaN...)."""
+
+
+def load_model_pair_hint(model) -> str:
+    """The usual slip behind a model that is not one: ``load_model`` returns a (model, header) pair."""
+    if isinstance(model, tuple) and len(model) == 2 and isinstance(model[1], dict) and hasattr(model[0], "config"):
+        return (": that is the (model, header) pair load_model returns; pass the model "
+                "(model, header = load_model(path, graph))")
+    return ""
+
+
+def check_predictor(model, where: str, error: type[PredictorError] | None = None) -> None:
+    """Raise ``error`` (default :class:`DataError`) unless ``model`` is a trained predictor."""
+    cfg = getattr(model, "config", None)
+    if hasattr(cfg, "n_history") and hasattr(model, "num_actions"):
+        return
+    raise (error or DataError)(f"{where}: model must be a trained predictor (predictor.io.load_model(path, "
+                               f"graph)); got {type(model).__name__}{load_model_pair_hint(model)}")

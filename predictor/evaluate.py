@@ -9,7 +9,7 @@ import numpy as np
 
 from taskgraph.atomic import save_figure
 
-from .errors import DataError, ShapeError
+from .errors import DataError, ShapeError, check_predictor
 
 __all__ = ["evaluate_model", "finite_or_none", "format_report", "plot_confusion", "plot_paths", "plot_running_errors",
            "public_result", "to_json"]
@@ -43,6 +43,7 @@ def evaluate_model(model, episodes, graph, *, min_history: int | None = None, ke
     from .metrics import accuracy, confusion_matrix, per_class_accuracy, per_window_sq_error_cm2
     from .train import predict_windows
 
+    check_predictor(model, "evaluate_model")
     if model.num_actions != len(graph.actions):
         raise ShapeError(f"the model predicts {model.num_actions} actions but task {graph.name!r} has "
                          f"{len(graph.actions)}; evaluate it on data of its own task")

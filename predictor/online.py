@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .adapt.base import MAX_REACH_M
-from .errors import DataError
+from .errors import DataError, check_predictor
 
 __all__ = ["OnlinePipeline", "FrameOutput", "EpisodeTrace", "action_frames"]
 
@@ -158,10 +158,8 @@ class OnlinePipeline:
 
         if not isinstance(graph, tg.AndOrGraph):
             raise DataError(f"graph must be a task graph (taskgraph.load('task.aog')); got {graph!r:.60}")
-        cfg = getattr(model, "config", None)
-        if not hasattr(cfg, "n_history"):
-            raise DataError(f"model must be a trained predictor (predictor.io.load_model(path, graph)); got "
-                            f"{model!r:.60}")
+        check_predictor(model, "OnlinePipeline")
+        cfg = model.config
         if getattr(model, "num_actions", len(graph.actions)) != len(graph.actions):
             raise DataError(f"the model predicts {model.num_actions} actions but task {graph.name!r} has "
                             f"{len(graph.actions)}: load the model with the graph it was trained for "

@@ -22,7 +22,7 @@ import dataclasses
 
 import numpy as np
 
-from ..errors import PredictorError, ShapeError
+from ..errors import PredictorError, ShapeError, load_model_pair_hint
 
 __all__ = [
     "ADAPTORS",
@@ -182,7 +182,8 @@ class Adaptor:
         import torch
 
         if not isinstance(model, torch.nn.Module):
-            raise AdaptorError(f"model must be a torch.nn.Module (a trained predictor); got {type(model).__name__}")
+            raise AdaptorError(f"model must be a torch.nn.Module (a trained predictor); got {type(model).__name__}"
+                               f"{load_model_pair_hint(model)}")
         if intention not in INTENTIONS:
             raise AdaptorError(f"intention must be one of {', '.join(INTENTIONS)}; got {intention!r}")
         self.output_scale = _check_positive("output_scale", output_scale)

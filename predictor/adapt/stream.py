@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import check_predictor
 from .base import Adaptor, AdaptorError, make_adaptor
 
 __all__ = ["RESETS", "StreamResult", "run_stream"]
@@ -185,9 +186,8 @@ def run_stream(model, episodes, graph, adaptor, k: int = 1, *, reset: str = "nev
     """
     import torch
 
-    cfg = getattr(model, "config", None)
-    if cfg is None:
-        raise AdaptorError("run_stream needs a predictor with a config (n_history, horizon, min_history)")
+    check_predictor(model, "run_stream", AdaptorError)
+    cfg = model.config
     n, H = int(cfg.n_history), int(cfg.horizon)
     min_history = int(cfg.min_history if min_history is None else min_history)
     if not isinstance(k, int) or isinstance(k, bool) or not 1 <= k <= H:

@@ -324,3 +324,22 @@ def test_repeat_is_given_to_the_pipeline(card_graph, tiny_model):
         OnlinePipeline(tiny_model, card_graph, adapt="none", repeat="yes")
     with pytest.raises(DataError, match="give repeat to OnlinePipeline, not in decoder_options"):
         OnlinePipeline(tiny_model, card_graph, adapt="none", decoder_options={"repeat": True})
+
+
+def test_the_pair_load_model_returns_is_named_where_a_model_is_expected(card_graph, tiny_model, episode, tmp_path):
+    from predictor.adapt import make_adaptor, run_stream
+    from predictor.adapt.base import AdaptorError
+    from predictor.evaluate import evaluate_model
+    from predictor.io import load_model, model_header, save_model
+
+    save_model(tmp_path / "card.pt", tiny_model, model_header(card_graph, tiny_model))
+    pair = load_model(tmp_path / "card.pt", card_graph)
+    hint = r"got tuple: that is the \(model, header\) pair load_model returns; pass the model"
+    for call, error in [(lambda: OnlinePipeline(pair, card_graph), DataError),
+                        (lambda: evaluate_model(pair, [episode], card_graph), DataError),
+                        (lambda: run_stream(pair, [episode], card_graph, "none"), AdaptorError),
+                        (lambda: make_adaptor("nrls", pair), AdaptorError)]:
+        with pytest.raises(error, match=hint):
+            call()
+    with pytest.raises(DataError, match=r"evaluate_model: model must be a trained predictor .*; got str$"):
+        evaluate_model("card.pt", [episode], card_graph)
