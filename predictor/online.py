@@ -133,7 +133,8 @@ class OnlinePipeline:
         Whether the person does the task again once it is complete, with no :meth:`reset` between
         (a live stream at a workstation where the task is done over and over): the decoder starts a
         new execution when the last action of a complete one ends (``GraphDecoder(repeat=True)``),
-        and the tracker starts again when the decoder's most probable state does. Off
+        and a new tracker starts when the decoder's most probable state does (read ``pipe.tracker``
+        each frame: it is replaced, and given back if the decoder revises the start). Off
         (default), a stream is one execution; a second one would be decoded against a finished task.
 
     Attributes
@@ -212,6 +213,7 @@ class OnlinePipeline:
         self._anchor: np.ndarray | None = None  # the position of the last accepted frame
         self._suspects: list[np.ndarray] = []  # the jumps in a row since it
         self.executions = 0
+        self._previous_tracker = self.tracker  # the tracker of the execution before the current one (repeat)
         self.decoder.reset()
         self.tracker.reset()
         if adaptor:
@@ -296,9 +298,8 @@ class OnlinePipeline:
 
         # 4. decode against the graph, track the decoded actions
         decoded = self.decoder.step(raw)
-        if self.decoder.executions > self.executions:  # the decoder has begun a new execution (repeat)
-            self.tracker.reset()
-            self.executions, self._decoded = self.decoder.executions, None
+        if self.decoder.executions != self.executions:  # (repeat) the decoder began a new execution, or went back
+            self._next_execution(self.decoder.executions > self.executions)
         if decoded.intention != self._decoded:
             self._decoded = decoded.intention
             self.tracker.observe(self.graph.actions[decoded.intention])
@@ -308,6 +309,19 @@ class OnlinePipeline:
             intention=decoded.intention, progress=decoded.progress, error_cm2=error, updated=updated,
             ms=(time.perf_counter() - start) * 1e3,
         )
+
+    def _next_execution(self, forward: bool) -> None:
+        """Start the tracker again for a new execution, or give back the one it left (the decoder went back)."""
+        import taskgraph as tg
+
+        if forward:
+            self._previous_tracker = self.tracker
+            self.tracker = tg.ProgressTracker(self.graph, strict=False)
+            self._decoded = None
+        else:
+            self.tracker = self._previous_tracker
+            self._decoded = self.graph.index[self.tracker.history[-1]] if self.tracker.history else None
+        self.executions = self.decoder.executions
 
     def _no_jump(self, position: np.ndarray) -> bool:
         """Whether a valid frame continues the track (see ``max_jump_m``); moves the anchor if so."""

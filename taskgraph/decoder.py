@@ -388,7 +388,8 @@ class GraphDecoder:
     ----------
     executions : int
         With ``repeat``: how many times the most probable state has gone from the last action of a
-        complete execution to the start of a new one since :meth:`reset`.
+        complete execution to the start of a new one since :meth:`reset`, less the times it went
+        back (the filter revised a start it had taken too early).
 
     Notes
     -----
@@ -550,6 +551,16 @@ class GraphDecoder:
                     self._masked_votes = 0
         return masked, m
 
+    def _count_executions(self, before: int, now: int) -> None:
+        """Follow the most probable state (flat indices) across the hand-off between executions, both ways."""
+        k = self.num_actions
+        if now == before:
+            return
+        if now < k and self._completes[before]:  # from a last action to a new start
+            self.executions += 1
+        elif before < k and self._completes[now] and self.executions and now // k != self._done_after(divmod(before, k)):
+            self.executions -= 1  # from a start back to a last action: not a move of this execution, a revision
+
     def _done_after(self, state: tuple[int, int]) -> int:
         """Index of the done set after leaving ``state`` = (done-set index, action): empty again when
         ``repeat`` and the execution is complete."""
@@ -580,8 +591,8 @@ class GraphDecoder:
         decision = self._decision(pred, likelihood, posterior)
         intention = int(np.argmax(decision))
         best = int(np.argmax(joint))
-        if self.repeat and self._best is not None and best < self.num_actions:  # now in the empty done set
-            self.executions += bool(self._completes[self._best[0] * self.num_actions + self._best[1]])
+        if self.repeat and self._best is not None:
+            self._count_executions(self._best[0] * self.num_actions + self._best[1], best)
         self._best = divmod(best, self.num_actions)
         progress = float(np.clip(joint.sum(axis=1) @ self.tables.progress, 0.0, 1.0))
         with_current = float(np.clip(np.vdot(joint, self._progress_next), 0.0, 1.0))

@@ -343,3 +343,29 @@ def test_the_pair_load_model_returns_is_named_where_a_model_is_expected(card_gra
             call()
     with pytest.raises(DataError, match=r"evaluate_model: model must be a trained predictor .*; got str$"):
         evaluate_model("card.pt", [episode], card_graph)
+
+
+def test_a_revised_start_gives_the_tracker_of_the_execution_back(card_graph, tiny_model):
+    from envs.episode import Episode
+
+    first, second = synthesize_episodes(card_graph, subject="lefty", episodes=2, seed=4)
+    blip = [int(second.labels[0])] * 2 + [int(first.labels[-1])] * 6  # a start taken too early, then revised
+    labels = np.concatenate([first.labels, blip, second.labels])
+    positions = np.concatenate([first.positions, second.positions[:len(blip)], second.positions])
+    both = Episode(positions, labels, np.ones(len(labels), dtype=bool), np.arange(len(labels)) / 20.0,
+                   subject="lefty", kind="task")
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none", repeat=True,
+                          decoder_options={"weight": 1.0, "phases": 2})
+    _oracle(pipe, card_graph, both)
+    counts = []
+    for t in range(both.frames):
+        pipe.step(both.positions[t, 0])
+        counts.append(pipe.executions)
+        if t == first.frames - 1:
+            finished = pipe.tracker
+            assert finished.complete
+        if t == first.frames + len(blip) - 1:  # the first execution's tracker is back, as it was
+            assert pipe.tracker is finished and finished.complete
+    assert max(counts[first.frames:first.frames + len(blip)]) == 1  # the start was taken, then revised
+    assert counts[first.frames + len(blip) - 1] == 0
+    assert pipe.executions == 1 and pipe.tracker.history == [card_graph.resolve(label) for label, *_ in second.segments()]

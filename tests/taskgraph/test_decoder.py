@@ -346,6 +346,43 @@ def test_repeat_decodes_executions_back_to_back(card_graph):
     assert errors[True] < 0.7 * errors[False]
 
 
+CHAIN_AOG = """
+task chain "three in a row"
+action a "A"
+action b "B"
+action c "C"
+b <- a
+c <- b
+goal <- c
+"""
+
+
+@pytest.mark.parametrize(
+    "source, frames, counts",
+    [
+        # a new start for one frame, then the last action again: the filter revises the start, the count too
+        (CHAIN_AOG, [0] * 4 + [1] * 4 + [2] * 4 + [0] + [2] * 3 + [0] * 4,
+         [0] * 12 + [1, 1, 0, 0] + [1] * 4),
+        # from the first action of a new execution to its last (a choice, then c): a move, not a revision
+        (CHOICE_AOG, [0] * 4 + [2] * 4 + [1] * 4 + [2] * 4, [0] * 8 + [1] * 8),
+    ],
+    ids=["revised-start", "short-execution"],
+)
+def test_executions_follow_the_most_probable_state_both_ways(source, frames, counts):
+    graph = tg.parse(source, "three.aog")
+    probs = np.full((len(frames), 3), 0.02)
+    probs[np.arange(len(frames)), frames] = 0.96
+    decoder = GraphDecoder(graph, repeat=True, phases=2, stay=0.5, weight=1.0)
+    seen = []
+    for p in probs:
+        decoder.step(p)
+        seen.append(decoder.executions)
+    assert seen == counts
+    once = GraphDecoder(graph, phases=2, stay=0.5, weight=1.0)
+    once.decode(probs)
+    assert once.executions == 0  # without repeat there is one execution
+
+
 def test_reset_forgets_the_stream(card_graph):
     probs = np.random.default_rng(1).dirichlet(np.ones(12), size=20)
     decoder = GraphDecoder(card_graph)
