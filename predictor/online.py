@@ -336,14 +336,19 @@ class OnlinePipeline:
         return True
 
     # ------------------------------------------------------------------ a whole episode
-    def run_episode(self, episode, *, joint: int = 0, on_frame=None) -> EpisodeTrace:
-        """Stream one episode (the adaptation carries over from earlier ones); ``on_frame(out, t)`` sees each frame."""
+    def run_episode(self, episode, *, joint: int = 0, on_frame=None, reset: bool = True) -> EpisodeTrace:
+        """Stream one episode (the adaptation carries over from earlier ones); ``on_frame(out, t)`` sees each frame.
+
+        ``reset=False`` continues the stream instead of starting a new one (the history, the decoder
+        and the tracker carry over): with ``repeat``, a person doing the task again and again.
+        """
         from taskgraph.algorithms import progress
 
         joints = episode.positions.shape[1]
         if isinstance(joint, bool) or not isinstance(joint, (int, np.integer)) or not 0 <= joint < joints:
             raise DataError(f"joint must be an index in 0..{joints - 1} (the episode's joints); got {joint!r}")
-        self.reset()
+        if reset:
+            self.reset()
         lookup = {self.graph.labels[a]: i for i, a in enumerate(self.graph.actions)}
         unknown = sorted(set(np.unique(episode.labels).tolist()) - set(lookup))
         if unknown:

@@ -22,6 +22,7 @@ EXAMPLES = [
     "aog progress tasks/card_making.aog --model kinect.pt --episodes data/kinect_valid --chain 20 --json progress.json",
     "aog progress tasks/card_making.aog --model card.pt --synthetic brisk --off-graph --adapt none",
     "aog progress tasks/card_making.aog --model card.pt --synthetic careful --decoder weight=0.1 --decoder floor=1e-3",
+    "aog progress tasks/card_making.aog --model card.pt --synthetic lefty --chain 20 --repeat",
 ]
 
 #: GraphDecoder options that ``--decoder KEY=VALUE`` may set (phases is a whole number, the rest numbers).
@@ -85,6 +86,10 @@ def add_arguments(parser) -> None:
                         "floor=1e-3 raised the filtered accuracy by up to 2.4 points and cut the progress error for 3 "
                         "of them (0.37 -> 0.11 actions at best) but raised it for the fastest (0.13 -> 0.31); without "
                         "durations, or with actions much shorter than recorded, it loses actions from the done set")
+    parser.add_argument("--repeat", action="store_true",
+                        help="play the episodes as one stream, the person doing the task again and again with no "
+                        "reset between (the pipeline's repeat=True: a new execution starts when the last action of "
+                        "a complete one ends); the report adds the executions the decoder counted")
     parser.add_argument("--live", action="store_true", help="a terminal view that updates as the stream plays")
     parser.add_argument("--speed", type=playback_speed, default=None,
                         help="with --live: playback speed, 1 = the recording's frame rate (the default on a terminal), "
@@ -168,13 +173,17 @@ def run(args) -> int:
     def stream(adapt, live):
         pipe = OnlinePipeline(model, graph, adapt=adapt, k=args.steps if adapt != "none" else 1,
                               adapt_options=adapt_options if adapt != "none" else {},
-                              decoder_options=decoder_options, intention=args.intention)
+                              decoder_options=decoder_options, intention=args.intention, repeat=args.repeat)
         if live:
-            return _live(pipe, episodes, graph, speed)
-        return [pipe.run_episode(ep) for ep in _bar(episodes, f"adapt={adapt}")]
+            return _live(pipe, episodes, graph, speed, args.repeat), pipe
+        return [pipe.run_episode(ep, reset=not (args.repeat and i)) for i, ep in
+                enumerate(_bar(episodes, f"adapt={adapt}"))], pipe
 
-    traces = stream(args.adapt, args.live)
+    traces, pipe = stream(args.adapt, args.live)
     result = whole_task_metrics(traces, graph)
+    if args.repeat:  # one stream: the executions the decoder counted, against those left behind
+        result["executions_counted"] = pipe.executions
+        result["executions_left"] = len(episodes) - 1
     if model.config.mode == "intention":  # no trajectory head: its "path" is no prediction to score
         result["mse_cm2"] = None
     if args.off_graph and not any(t.meta.get("off_graph") for t in traces):
@@ -183,10 +192,10 @@ def run(args) -> int:
     result.update({"task": graph.name, "model": str(args.model), "source": source,
                    "adapt": args.adapt, "steps": args.steps if adapting else None,
                    "block": adapt_options.get("block"),
-                   "intention_from": args.intention, "decoder": dict(args.decoder)})
+                   "intention_from": args.intention, "decoder": dict(args.decoder), "repeat": args.repeat})
     baseline = None
     if adapting and not args.no_baseline:
-        baseline = stream("none", False)
+        baseline, _ = stream("none", False)
         base = whole_task_metrics(baseline, graph)
         if model.config.mode == "intention":
             base["mse_cm2"] = None
@@ -226,6 +235,9 @@ def _report(r: dict) -> str:
     lines.append(f"filtered errors / raw errors: {'-' if ratio is None else f'{ratio:.2f}'}")
     lines.append(early_errors(r))
     lines.append(f"progress error: {r['progress_mae_actions']:.2f} actions (mean absolute)")
+    if r.get("executions_counted") is not None:
+        lines.append(f"one stream (--repeat): the decoder counted {r['executions_counted']} executions completed and "
+                     f"left, of {r['executions_left']}")
     if r.get("recovery_frames") is not None:
         lines.append(f"recovery after an off-graph action: {r['recovery_frames']:.1f} frames")
     mse = "-" if r["mse_cm2"] is None else f"{r['mse_cm2']:.2f} cm^2"
@@ -238,7 +250,7 @@ def _report(r: dict) -> str:
     return "\n".join(lines)
 
 
-def _live(pipe, episodes, graph, speed):
+def _live(pipe, episodes, graph, speed, repeat=False):
     """Stream with a rich terminal view: actions raw/decoded/true, progress, subtasks, recent error.
 
     When stdout is not a terminal nothing is redrawn: each episode's last frame is printed once.
@@ -290,7 +302,7 @@ def _live(pipe, episodes, graph, speed):
                 if frame_time:
                     time.sleep(frame_time)
 
-            traces.append(pipe.run_episode(ep, on_frame=on_frame))
+            traces.append(pipe.run_episode(ep, on_frame=on_frame, reset=not (repeat and ep_i)))
             if live is None and last:
                 console.print(view(ep_i, ep.frames - 1, last[0], ep))
                 console.line()  # the bar ends without a newline (on a terminal, Live adds it)

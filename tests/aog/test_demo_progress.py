@@ -127,6 +127,36 @@ def test_progress_decoder_options_reach_the_decoder(tmp_path, capsys, monkeypatc
     assert code == 2 and "weight" in capsys.readouterr().err
 
 
+@pytest.mark.slow
+def test_progress_repeat_plays_the_episodes_as_one_stream(tmp_path, capsys, monkeypatch):
+    import taskgraph as tg
+    from predictor.config import PredictorConfig
+    from predictor.io import model_header, save_model
+    from predictor.model import MultiTaskPredictor
+    from predictor.online import OnlinePipeline
+
+    graph = tg.load(CARD_TASK)
+    model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8), len(graph.actions)).eval()
+    save_model(tmp_path / "m.pt", model, model_header(graph, model))
+    resets, real_reset = [], OnlinePipeline.reset
+
+    def spy(self, **options):
+        resets.append(self.repeat)
+        real_reset(self, **options)
+
+    monkeypatch.setattr(OnlinePipeline, "reset", spy)
+    args = ["progress", str(CARD_TASK), "--model", str(tmp_path / "m.pt"), "--synthetic", "brisk", "--chain", "3",
+            "--adapt", "none", "--plot", str(tmp_path / "t.png"), "--json", str(tmp_path / "p.json")]
+    assert main([*args, "--repeat"]) == 0
+    result = json.loads((tmp_path / "p.json").read_text())
+    assert result["repeat"] is True and result["executions_left"] == 2 and result["executions_counted"] >= 0
+    assert resets == [True, True]  # the pipeline's own, and the first episode's: none between the episodes
+    assert "one stream (--repeat): the decoder counted" in capsys.readouterr().out
+    resets.clear()
+    assert main(args) == 0
+    assert resets == [False] * 4 and "executions_counted" not in json.loads((tmp_path / "p.json").read_text())
+
+
 def test_progress_help_states_the_decoders_own_defaults():
     import argparse
     import inspect

@@ -369,3 +369,15 @@ def test_a_revised_start_gives_the_tracker_of_the_execution_back(card_graph, tin
     assert max(counts[first.frames:first.frames + len(blip)]) == 1  # the start was taken, then revised
     assert counts[first.frames + len(blip) - 1] == 0
     assert pipe.executions == 1 and pipe.tracker.history == [card_graph.resolve(label) for label, *_ in second.segments()]
+
+
+def test_run_episode_without_reset_continues_the_stream(card_graph, tiny_model):
+    first, second = (short(e, 60) for e in synthesize_episodes(card_graph, subject="lefty", episodes=2, seed=6))
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="nrls", k=2, adapt_options={"block": "neuron"}, repeat=True)
+    traces = [pipe.run_episode(first), pipe.run_episode(second, reset=False)]
+    one = OnlinePipeline(tiny_model, card_graph, adapt="nrls", k=2, adapt_options={"block": "neuron"}, repeat=True)
+    outs = [one.step(p) for p in np.concatenate([first.positions[:, 0], second.positions[:, 0]])]
+    np.testing.assert_array_equal(np.concatenate([t.filtered for t in traces]), [o.intention for o in outs])
+    np.testing.assert_array_equal(np.concatenate([t.error_cm2 for t in traces]),
+                                  [np.nan if o.error_cm2 is None else o.error_cm2 for o in outs])
+    assert np.isfinite(traces[1].error_cm2[:10]).any()  # scored at once: the history carried over
