@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 
 import taskgraph as tg
-from envs.synthetic import synthesize_episodes
+from envs.synthetic import FPS, synthesize_episodes
 from predictor.config import PredictorConfig, TrainConfig, usable_cpus
 from predictor.evaluate import evaluate_model
 from predictor.io import model_header, save_model
@@ -27,7 +27,7 @@ result = train_model(train, graph, PredictorConfig(), TrainConfig(epochs=8, max_
 out = Path("examples-output")  # in the current folder, as in every example
 out.mkdir(exist_ok=True)
 save_model(out / "card.pt", result.model,
-           model_header(graph, result.model, action_frames=action_frames(train, graph).tolist()))
+           model_header(graph, result.model, action_frames=action_frames(train, graph).tolist(), fps=FPS))
 new_person = synthesize_episodes(graph, subject="lefty", episodes=3, seed=1)
 report = evaluate_model(result.model, new_person, graph)
 print(f"trained in {result.seconds:.0f} s; on a new person: accuracy {report['accuracy']:.3f}, "

@@ -150,6 +150,24 @@ def _read(path: Path) -> tuple[dict, dict]:
     return header, blob["tensors"]
 
 
+def check_frame_rate(header: dict, fps: float, source, model_path) -> None:
+    """Refuse data recorded at another frame rate than the model was trained on (the header's ``fps``).
+
+    The history and the horizon are counted in frames, so at another rate they cover other lengths of
+    time and the velocities another scale. A model whose header has no ``fps`` is not checked.
+    """
+    import math
+
+    trained = header.get("fps")
+    if trained is None or math.isclose(float(fps), float(trained), rel_tol=0.01):
+        return
+    raise ModelFileError(
+        f"{source}: error: recorded at {fps:g} Hz, but {model_path} was trained on {float(trained):g} Hz data: "
+        f"its history and horizon, counted in frames, would cover other lengths of time. Record (or resample) the "
+        f"data at {float(trained):g} Hz, or train a model on it"
+    )
+
+
 def read_header(path) -> dict:
     """The header of a model file, checked like :func:`load_model` does but without building the model."""
     return _read(Path(path))[0]

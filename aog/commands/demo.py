@@ -63,7 +63,7 @@ def run(args) -> int:
 
     import taskgraph as tg
     from envs.chain import chain_episodes
-    from envs.dataset import open_writer
+    from envs.dataset import open_writer, read_manifest
     from predictor.config import PredictorConfig, TrainConfig, usable_cpus
     from predictor.evaluate import plot_running_errors, to_json
     from predictor.io import model_header, save_model
@@ -154,7 +154,7 @@ def run(args) -> int:
     model_path = outputs["model.pt"]
     best = result.history[result.best_epoch - 1] if result.best_epoch else result.history[-1]
     save_model(model_path, result.model, model_header(
-        graph, result.model, train_cfg, action_frames=durations.tolist(),
+        graph, result.model, train_cfg, action_frames=durations.tolist(), fps=read_manifest(demos)["fps"],
         training={"epochs": len(result.history), "best_epoch": result.best_epoch, "seconds": round(result.seconds, 1),
                   "val_acc": best["val_acc"], "val_mse_cm2": best["val_mse_cm2"], "history": result.history}))
     curve = outputs["training_curve.png"]

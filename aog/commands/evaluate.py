@@ -96,7 +96,7 @@ def _load(args):
     import taskgraph as tg
     from envs.dataset import load_dataset
     from predictor.errors import ConfigError, DataError, ModelFileError
-    from predictor.io import load_model, read_header
+    from predictor.io import check_frame_rate, load_model, read_header
 
     header = read_header(args.model)
     if not isinstance(header.get("graph_text"), str):
@@ -109,6 +109,7 @@ def _load(args):
         raise ConfigError(f"aog evaluate: error: --min-history must be in 1..{n} (the model's history length); "
                           f"got {args.min_history}")
     dataset = load_dataset(args.demos, graph)
+    check_frame_rate(header, dataset.fps, args.demos, args.model)
     if not dataset.episodes:
         raise DataError(f"{args.demos}: error: no episodes to evaluate on (record some with 'aog record')")
     return graph, model, dataset  # load_dataset has checked every label against the graph

@@ -110,10 +110,12 @@ def run(args) -> int:
 
     import taskgraph as tg
     from envs.chain import task_episodes
+    from envs.dataset import read_manifest
+    from envs.synthetic import FPS as SYNTHETIC_FPS
     from envs.synthetic import SUBJECTS
     from predictor.errors import ConfigError, ModelFileError
     from predictor.evaluate import to_json
-    from predictor.io import load_model
+    from predictor.io import check_frame_rate, load_model
     from predictor.online import OnlinePipeline
     from predictor.whole_task import whole_task_metrics
     from taskgraph.atomic import check_output, write_text
@@ -152,6 +154,10 @@ def run(args) -> int:
                           "classifier, so it gives no intentions to decode: train a multi-task (or intention) model")
     check_adaptation("progress", model, [args.steps] if adapting else [], args.params)
     source = args.episodes if args.episodes is not None else args.synthetic
+    if args.episodes is not None:
+        check_frame_rate(header, read_manifest(args.episodes)["fps"], args.episodes, args.model)
+    else:
+        check_frame_rate(header, SYNTHETIC_FPS, f"synthetic subject {args.synthetic!r}", args.model)
     episodes = task_episodes(graph, source, count=args.chain, seed=args.seed, off_graph=args.off_graph,
                              dataset=args.episodes is not None)
     frames = header.get("action_frames")

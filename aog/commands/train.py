@@ -125,6 +125,8 @@ def sidecar(model_path, suffix: str):
 
 
 def run(args) -> int:
+    import math
+
     import yaml
 
     import taskgraph as tg
@@ -146,8 +148,15 @@ def run(args) -> int:
         check_output(path, inputs=inputs if path == config_file else (*inputs, args.config))
     graph = tg.load(args.task)
     config, train = resolve_config(args)
-    episodes = load_dataset(args.demos, graph).episodes
-    valid = load_dataset(args.valid, graph).episodes if args.valid else None
+    demos = load_dataset(args.demos, graph)
+    episodes, fps = demos.episodes, demos.fps
+    valid = None
+    if args.valid:
+        held = load_dataset(args.valid, graph)
+        if not math.isclose(held.fps, fps, rel_tol=0.01):
+            raise DataError(f"{args.valid}: error: recorded at {held.fps:g} Hz, and --demos {args.demos} at {fps:g} "
+                            "Hz: a model's windows are counted in frames, so validate on data of the rate it trains on")
+        valid = held.episodes
     if args.chain:
         if not any(ep.kind == "action" for ep in episodes):
             raise DataError(f"{args.demos}: error: --chain needs action clips to chain; the dataset holds only "
@@ -177,7 +186,7 @@ def run(args) -> int:
                + yaml.safe_dump(config_to_dict(config, train), sort_keys=False))
     durations = action_frames(episodes, graph).tolist()  # the graph decoder's dwell times (aog progress)
     save_model(args.out, result.model, model_header(graph, result.model, train, training=training,
-                                                    action_frames=durations))
+                                                    action_frames=durations, fps=fps))
     why = {"early": "stopped early", "time": "stopped at the time limit", "epochs": "all epochs"}[result.stopped]
     lines = [(f"wrote {args.out} ({len(result.history)} epochs, {why}; best epoch {result.best_epoch}; "
               f"{result.seconds:.1f} s{', compiled' if result.compiled else ''})")]

@@ -106,6 +106,25 @@ def test_evaluate_refuses_a_dataset_of_another_task(trained, tmp_path, capsys):
     assert "graph" in err and out == ""
 
 
+def test_data_at_another_frame_rate_than_the_model_is_refused(trained, card_demos, tmp_path, capsys):
+    import taskgraph as tg
+    from envs.dataset import load_dataset, open_writer
+
+    assert read_header(trained)["fps"] == 20.0  # the rate of the demos it trained on
+    graph = tg.load(CARD_TASK)
+    with open_writer(tmp_path / "fast", graph, fps=30.0) as writer:
+        for ep in load_dataset(card_demos / "test").episodes:
+            writer.append(ep)
+    message = "fast: error: recorded at 30 Hz, but " + str(trained) + " was trained on 20 Hz data"
+    code, out, err = run(capsys, "evaluate", trained, "--demos", tmp_path / "fast")
+    assert code == 2 and message in err and out == ""
+    code, out, err = run(capsys, "progress", CARD_TASK, "--model", trained, "--episodes", tmp_path / "fast")
+    assert code == 2 and message in err
+    code, out, err = run(capsys, "train", CARD_TASK, "--demos", card_demos / "train", "--valid", tmp_path / "fast",
+                         "--out", tmp_path / "m.pt", *TINY_FLAGS)
+    assert code == 2 and "fast: error: recorded at 30 Hz, and --demos" in err and not (tmp_path / "m.pt").exists()
+
+
 def test_evaluate_refuses_a_truncated_model_with_exit_2(trained, card_demos, tmp_path, capsys):
     bad = tmp_path / "bad.pt"
     data = trained.read_bytes()

@@ -145,3 +145,13 @@ def test_a_header_number_that_is_not_a_number_is_refused(tmp_path, saved):
     torch.save({"header": json.dumps(header), "tensors": blob["tensors"]}, tmp_path / "bad.pt")
     with pytest.raises(ModelFileError, match=r"bad\.pt: error: the header's config does not match its tensors"):
         load_model(tmp_path / "bad.pt")
+
+
+def test_check_frame_rate():
+    from predictor.errors import ModelFileError
+    from predictor.io import check_frame_rate
+
+    check_frame_rate({}, 30.0, "data", "m.pt")  # a model saved before headers recorded the rate: not checked
+    check_frame_rate({"fps": 20.0}, 20.1, "data", "m.pt")  # within 1 %: a recording's own jitter
+    with pytest.raises(ModelFileError, match=r"^data: error: recorded at 19.7 Hz, but m.pt was trained on 20 Hz"):
+        check_frame_rate({"fps": 20}, 19.7, "data", "m.pt")
