@@ -371,7 +371,9 @@ class GraphDecoder:
         What drives the hard mask of :attr:`DecodeResult.masked`: ``"own"``, a tracker of its own
         that follows the masked argmax (a baseline that needs no filter) and observes a new action
         once the masked argmax has named it for ``confirm`` informative frames in a row (a frame
-        whose largest masked probability is tied, such as a uniform one, is skipped); ``"filter"``, the
+        whose largest masked probability is tied, such as a uniform one, is skipped; with ``repeat``
+        it starts again, and comes back, with the filter's :attr:`executions`: a tracker of its own
+        that missed an action would otherwise never see the task complete); ``"filter"``, the
         filter's most probable state at the previous frame.
     confirm : int >= 1
         Frames of agreement before the ``"own"`` mask's tracker takes a new action.
@@ -470,6 +472,7 @@ class GraphDecoder:
         self._alpha: np.ndarray | None = None  # (n, L, K) filtered posterior of the last frame
         self._best: tuple[int, int] | None = None  # (done-set index, action) of the most probable state
         self._masked_state: tuple[int, int] | None = None  # (done-set index, current action) of the mask
+        self._masked_left: tuple[int, int] | None = None  # its state in the execution before (repeat)
         self._masked_candidate, self._masked_votes = -1, 0  # a new masked argmax, and for how many frames
         self.frames = 0
         self.skipped = 0
@@ -558,8 +561,11 @@ class GraphDecoder:
             return
         if now < k and self._completes[before]:  # from a last action to a new start
             self.executions += 1
+            self._masked_left, self._masked_state = self._masked_state, None  # the own mask starts again too
+            self._masked_votes = 0
         elif before < k and self._completes[now] and self.executions and now // k != self._done_after(divmod(before, k)):
             self.executions -= 1  # from a start back to a last action: not a move of this execution, a revision
+            self._masked_state, self._masked_votes = self._masked_left, 0
 
     def _done_after(self, state: tuple[int, int]) -> int:
         """Index of the done set after leaving ``state`` = (done-set index, action): empty again when

@@ -346,6 +346,19 @@ def test_repeat_decodes_executions_back_to_back(card_graph):
     assert errors[True] < 0.7 * errors[False]
 
 
+def test_with_repeat_the_own_mask_starts_again_with_the_filter(card_graph):
+    first, second = tg.sample_execution(card_graph, 0), tg.sample_execution(card_graph, 1)
+    lengths = [20] * len(first)
+    lengths[3] = 3  # shorter than the own mask's 5 frames of agreement: its tracker misses the action
+    labels = np.concatenate([frame_labels(card_graph, first, lengths), frame_labels(card_graph, second, 20)])
+    start = len(labels) - 20 * len(second)
+    probs = np.eye(12)[labels] * 0.9 + 0.1 / 12
+    trace = GraphDecoder(card_graph, repeat=True, phases=2, confirm=5).decode(probs)
+    np.testing.assert_array_equal(trace.filtered[start:], labels[start:])
+    # measured 0.988 (its first 5 frames: the confirm delay), and 0.412 when the mask did not start again
+    assert np.mean(trace.masked[start:] == labels[start:]) > 0.95
+
+
 CHAIN_AOG = """
 task chain "three in a row"
 action a "A"
