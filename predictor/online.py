@@ -11,20 +11,25 @@ Each frame :meth:`OnlinePipeline.step`
 
 The order predict-then-update matches :func:`predictor.adapt.stream.run_stream`, so the two give
 the same errors on the same stream, as long as it has no frame the pipeline takes for a tracker's
-fault: only the pipeline, which faces a live tracker, treats a jump (``max_jump_m``) or a position
-beyond ``MAX_REACH_M`` as a lost frame (both adaptors skip an update on a window with the latter).
+fault: only the pipeline, which faces a live tracker, treats a jump (``max_jump_m``), a position of
+exactly (0, 0, 0) or one beyond ``MAX_REACH_M`` as a lost frame (both adaptors skip an update on a
+window with the last).
 """
 
 from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .adapt.base import MAX_REACH_M
 from .errors import DataError, check_predictor
+
+#: what the options' refusal shows as an example
+EXAMPLE_OPTIONS = {"adapt_options": '{"block": "neuron"}', "decoder_options": '{"duration": header["action_frames"]}'}
 
 __all__ = ["OnlinePipeline", "FrameOutput", "EpisodeTrace", "action_frames"]
 
@@ -36,13 +41,16 @@ class FrameOutput:
     """What the pipeline knows after one frame. Class indices are in ``graph.actions`` order.
 
     ``trajectory`` is None until the history holds ``min_history`` valid frames: at the start, and
-    after a frame without a position (``valid=False``, a non-finite one, one further than
-    :data:`~predictor.adapt.base.MAX_REACH_M` from the sensor on an axis, or a jump: see
-    ``max_jump_m``), where the next frames
-    start again like a new stream (:mod:`predictor.data`; the windows
-    :func:`~predictor.adapt.stream.run_stream` scores). When it is set, ``raw`` is the classifier's
-    distribution, otherwise uniform. ``error_cm2`` scores the prediction made
-    ``horizon`` frames ago (None when there was none).
+    after a frame without a position (``valid=False``, a non-finite or masked one, exactly (0, 0, 0),
+    one further than :data:`~predictor.adapt.base.MAX_REACH_M` from the sensor on an axis, or a
+    jump: see ``max_jump_m``), where the next frames start again like a new stream
+    (:mod:`predictor.data`; the windows :func:`~predictor.adapt.stream.run_stream` scores). When it
+    is set, ``raw`` is the classifier's distribution, otherwise uniform. ``error_cm2`` scores the
+    prediction made ``horizon`` frames ago (None when there was none). ``lost`` says the frame's
+    position was not accepted. A frame without a prediction (``trajectory`` None) gives the decoder no evidence: the
+    decoded intention, the posterior and the progress are the last frame's (they hold through a
+    loss of tracking, and do not drift on the task's timing alone), ``raw`` is uniform and
+    ``raw_intention`` 0.
     """
 
     frame: int
@@ -57,6 +65,7 @@ class FrameOutput:
     error_cm2: float | None
     updated: bool
     ms: float
+    lost: bool = False  # no position accepted this frame (see the class docstring)
 
 
 @dataclass
@@ -129,6 +138,12 @@ class OnlinePipeline:
         up from there. None accepts every finite frame.
     relock : int >= 1
         Consecutive frames that move the track.
+    coast_frames : int >= 0
+        A frame without a prediction (tracking lost, or the history refilling after it) is no
+        evidence: the decoded intention and the progress hold. When predictions come back, the task
+        is taken to have gone on through the frames missed, up to this many (default 200: 10 s at
+        20 Hz), and held for the rest: the person may have stepped away (0 holds always). Before
+        the stream's first prediction nothing goes on: nobody has started.
     repeat : bool
         Whether the person does the task again once it is complete, with no :meth:`reset` between
         (a live stream at a workstation where the task is done over and over): the decoder starts a
@@ -143,6 +158,9 @@ class OnlinePipeline:
         Frames refused so far because a coordinate lay beyond ``MAX_REACH_M`` (10 m): a
         tracker's glitch or "no reading" value (say 3.4e38), or a stream in centimetres. They are
         treated as lost frames, and the first one of a pipeline raises a ``UserWarning``.
+    at_origin : int
+        Frames refused so far because the position was exactly (0, 0, 0), the sensor's own place:
+        what trackers report for a joint they do not see.
     jumps : int
         Frames refused so far as jumps (``max_jump_m``).
     executions : int
@@ -152,7 +170,7 @@ class OnlinePipeline:
 
     def __init__(self, model, graph, *, adapt="nrls", k: int = 5, adapt_options: dict | None = None,
                  decoder_options: dict | None = None, intention: str = "trained", max_jump_m: float | None = 0.3,
-                 relock: int = 3, repeat: bool = False):
+                 relock: int = 3, repeat: bool = False, coast_frames: int = 200):
         import taskgraph as tg
 
         from .adapt import Adaptor, make_adaptor
@@ -170,7 +188,20 @@ class OnlinePipeline:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= self.horizon:
             raise DataError(f"k must be an integer in 1..{self.horizon} (the horizon); got {k!r}")
         self.k = k = int(k)
+        for name, options in (("adapt_options", adapt_options), ("decoder_options", decoder_options)):
+            if options is not None and not isinstance(options, Mapping):
+                raise DataError(f"{name} must be a dict of options (e.g. {EXAMPLE_OPTIONS[name]}); got "
+                                f"{type(options).__name__} {options!r:.60}")
         if isinstance(adapt, Adaptor):
+            if adapt_options:
+                raise DataError("adapt_options apply to an adaptor the pipeline builds; a built adaptor keeps its own "
+                                "options: give them to make_adaptor")
+            theirs = getattr(adapt.model, "config", None)
+            mine = (self.n, self.horizon, model.num_actions)
+            if (getattr(theirs, "n_history", None), getattr(theirs, "horizon", None),
+                    getattr(adapt.model, "num_actions", None)) != mine:
+                raise DataError(f"the adaptor adapts another model than this pipeline's (history, horizon, actions "
+                                f"{mine}): build it from the same model, make_adaptor(method, model)")
             self.adaptor = adapt
         else:
             self.adaptor = make_adaptor(adapt or "none", model, **{"intention": intention, **(adapt_options or {})})
@@ -194,7 +225,11 @@ class OnlinePipeline:
         if isinstance(relock, bool) or not isinstance(relock, (int, np.integer)) or relock < 1:
             raise DataError(f"relock must be an integer >= 1; got {relock!r}")
         self.max_jump_m, self.relock = max_jump_m, int(relock)
+        if isinstance(coast_frames, bool) or not isinstance(coast_frames, (int, np.integer)) or coast_frames < 0:
+            raise DataError(f"coast_frames must be an integer >= 0; got {coast_frames!r}")
+        self.coast_frames = int(coast_frames)
         self.out_of_reach = 0
+        self.at_origin = 0
         self.jumps = 0
         self.reset()
 
@@ -210,6 +245,9 @@ class OnlinePipeline:
         self._t = -1
         self._predictions: dict[int, np.ndarray] = {}
         self._decoded: int | None = None
+        self._held = None  # the decoder's last result, held over frames without a prediction
+        self._seen = False  # whether the stream has had a prediction yet (before one, no task time passes)
+        self._missed = 0  # frames without a prediction since the last one
         self._anchor: np.ndarray | None = None  # the position of the last accepted frame
         self._suspects: list[np.ndarray] = []  # the jumps in a row since it
         self.executions = 0
@@ -240,19 +278,32 @@ class OnlinePipeline:
         return (hist, mask) if mask.sum() >= self.min_history else None
 
     def step(self, position, valid: bool = True) -> FrameOutput:
-        """Consume the wrist position (3,) in metres of the next frame."""
+        """Consume the wrist position (3,) in metres of the next frame (``valid=False``: none this frame)."""
         import torch
 
         start = time.perf_counter()
-        position = np.asarray(position)
+        if isinstance(valid, (bool, np.bool_)) or (isinstance(valid, (int, np.integer)) and valid in (0, 1)):
+            valid = bool(valid)
+        else:
+            raise DataError(f"valid must be True or False (whether the frame has a position); got {valid!r:.60}")
+        if np.ma.isMaskedArray(position):  # a masked coordinate is no reading
+            valid = valid and not np.ma.getmaskarray(position).any()
+            position = np.ma.getdata(position)
+        try:
+            position = np.asarray(position)
+        except (TypeError, ValueError, RuntimeError) as exc:  # e.g. a torch tensor that requires grad
+            raise DataError(f"a frame is one wrist position (3,) in metres: {exc}") from None
         if position.dtype.kind not in "iuf":
             raise DataError(f"a frame is one wrist position (3,) in metres, real numbers; got {position.dtype} "
                             f"{position.tolist()!r:.60}")
         position = position.astype(np.float64)
         if position.shape != (3,):
             raise DataError(f"a frame is one wrist position (3,) in metres; got shape {position.shape}")
-        valid = bool(valid) and bool(np.isfinite(position).all())
+        valid = valid and bool(np.isfinite(position).all())
         t = self._t = self._t + 1
+        if valid and not position.any():
+            valid = False  # exactly the sensor's origin: how trackers report a joint they do not see
+            self.at_origin += 1
         if valid and np.abs(position).max() > MAX_REACH_M:
             valid = False
             self.out_of_reach += 1
@@ -262,6 +313,8 @@ class OnlinePipeline:
                               "are any later ones (positions are in metres: is the stream in cm?)", stacklevel=2)
         if valid and self.max_jump_m is not None:
             valid = self._no_jump(position)
+        elif not valid:
+            self._suspects = []  # a lost frame breaks a run of jumped frames: they must agree in a row
         keep = self._pos.shape[0]
         self._pos[t % keep] = position if valid else self._pos[(t - 1) % keep]
         self._ok[t % keep] = valid
@@ -284,7 +337,7 @@ class OnlinePipeline:
             hist, mask = window
             trajectory, raw = self.adaptor.predict_window(hist, None if mask.all() else mask)  # (H, 3), (K,)
             trajectory, raw = trajectory.astype(np.float64), raw.astype(np.float64)
-            self._predictions[t] = trajectory
+            self._predictions[t] = trajectory.copy()  # scored later: the caller may change the one returned
 
         # 3. adapt with the window that ended k frames ago and the k frames seen since
         updated = False
@@ -296,18 +349,29 @@ class OnlinePipeline:
                 updated = bool(self.adaptor.update(torch.from_numpy(past[0]), torch.from_numpy(observed),
                                                    torch.from_numpy(past[1])))
 
-        # 4. decode against the graph, track the decoded actions
-        decoded = self.decoder.step(raw)
+        # 4. decode against the graph, track the decoded actions. A frame without a prediction (lost, or
+        # the history not yet full) is no evidence: the outputs hold. When evidence comes back, the
+        # decoder first lets the task go on through the frames missed (at most coast_frames of them).
+        if window is None and self._held is not None:
+            decoded = self._held
+            self._missed += self._seen
+        else:
+            for _ in range(min(self._missed, self.coast_frames)):
+                self.decoder.step(self._uniform)
+            decoded = self._held = self.decoder.step(raw)
+            self._missed, self._seen = 0, window is not None
         if self.decoder.executions != self.executions:  # (repeat) the decoder began a new execution, or went back
             self._next_execution(self.decoder.executions > self.executions)
-        if decoded.intention != self._decoded:
+        if window is not None and decoded.intention != self._decoded:  # an intention decoded from evidence
             self._decoded = decoded.intention
             self.tracker.observe(self.graph.actions[decoded.intention])
+        held = window is None
         return FrameOutput(
-            frame=t, trajectory=trajectory, raw=decoded.raw, masked=decoded.masked, posterior=decoded.posterior,
-            raw_intention=decoded.raw_intention, masked_intention=decoded.masked_intention,
+            frame=t, trajectory=trajectory, raw=self._uniform if held else decoded.raw, masked=decoded.masked,
+            posterior=decoded.posterior, raw_intention=0 if held else decoded.raw_intention,
+            masked_intention=decoded.masked_intention,
             intention=decoded.intention, progress=decoded.progress, error_cm2=error, updated=updated,
-            ms=(time.perf_counter() - start) * 1e3,
+            ms=(time.perf_counter() - start) * 1e3, lost=not valid,
         )
 
     def _next_execution(self, forward: bool) -> None:
@@ -344,6 +408,10 @@ class OnlinePipeline:
         """
         from taskgraph.algorithms import progress
 
+        if not hasattr(episode, "positions") or not hasattr(episode, "segments"):
+            raise DataError(f"run_episode streams one episode (envs.episode.Episode, e.g. from "
+                            f"envs.dataset.load_dataset(...).episodes); got {type(episode).__name__}: call it once "
+                            "per episode, or step() each frame")
         joints = episode.positions.shape[1]
         if isinstance(joint, bool) or not isinstance(joint, (int, np.integer)) or not 0 <= joint < joints:
             raise DataError(f"joint must be an index in 0..{joints - 1} (the episode's joints); got {joint!r}")

@@ -563,8 +563,9 @@ class GraphDecoder:
             self.executions += 1
             self._masked_left, self._masked_state = self._masked_state, None  # the own mask starts again too
             self._masked_votes = 0
-        elif before < k and self._completes[now] and self.executions and now // k != self._done_after(divmod(before, k)):
-            self.executions -= 1  # from a start back to a last action: not a move of this execution, a revision
+        elif (before < k and self._completes[now] and self.executions
+              and now // k != self._done_after(divmod(before, k))):  # not a move of this execution: a revision
+            self.executions -= 1  # from a start back to a last action
             self._masked_state, self._masked_votes = self._masked_left, 0
 
     def _done_after(self, state: tuple[int, int]) -> int:

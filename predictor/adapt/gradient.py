@@ -36,10 +36,9 @@ ADAM_LR = 3e-4
 
 class _GradientAdaptor(Adaptor):
     def __init__(self, model, *, params=DEFAULT_PARAMS, lr: float, output_scale: float = 100.0,
-                 copy_model: bool = True, intention: str = "adapted"):
+                 intention: str = "adapted"):
         self.lr = _check_positive("lr", lr)
-        super().__init__(model, output_scale=output_scale, copy_model=copy_model,
-                         intention=intention)
+        super().__init__(model, output_scale=output_scale, intention=intention)
         self._adapt_weights(params)
         self._reset_state()
 
@@ -89,9 +88,8 @@ class SgdAdaptor(_GradientAdaptor):
     name = "sgd"
 
     def __init__(self, model, *, params=DEFAULT_PARAMS, lr: float = SGD_LR, output_scale: float = 100.0,
-                 copy_model: bool = True, intention: str = "adapted"):
-        super().__init__(model, params=params, lr=lr, output_scale=output_scale, copy_model=copy_model,
-                         intention=intention)
+                 intention: str = "adapted"):
+        super().__init__(model, params=params, lr=lr, output_scale=output_scale, intention=intention)
 
     def _reset_state(self) -> None:
         self._state = None
@@ -106,7 +104,7 @@ class AdamAdaptor(_GradientAdaptor):
     name = "adam"
 
     def __init__(self, model, *, params=DEFAULT_PARAMS, lr: float = ADAM_LR, betas=(0.9, 0.999),
-                 eps: float = 1e-8, output_scale: float = 100.0, copy_model: bool = True, intention: str = "adapted"):
+                 eps: float = 1e-8, output_scale: float = 100.0, intention: str = "adapted"):
         try:
             b1, b2 = (float(b) for b in betas)
         except (TypeError, ValueError):
@@ -115,8 +113,7 @@ class AdamAdaptor(_GradientAdaptor):
             raise AdaptorError(f"betas must be two numbers in [0, 1); got {betas!r}")
         self.betas = (b1, b2)
         self.eps = _check_positive("eps", eps)
-        super().__init__(model, params=params, lr=lr, output_scale=output_scale, copy_model=copy_model,
-                         intention=intention)
+        super().__init__(model, params=params, lr=lr, output_scale=output_scale, intention=intention)
 
     def _reset_state(self) -> None:
         import torch

@@ -382,8 +382,7 @@ class NrlsAdaptor(Adaptor):
                  measurement_noise: float = DEFAULTS["measurement_noise"], epsilon: float = DEFAULTS["epsilon"],
                  variance_bound: float | None = DEFAULTS["variance_bound"],
                  output_scale: float = 100.0, dtype: str = "auto", symmetrize: bool | int = True, tile: int = 512,
-                 tile_threads: int | None = None, compile: bool = False, copy_model: bool = True,
-                 intention: str = "adapted"):
+                 tile_threads: int | None = None, compile: bool = False, intention: str = "adapted"):
         if block not in BLOCKS:
             raise AdaptorError(f"block must be one of {', '.join(BLOCKS)}; got {block!r}")
         if dtype not in ("auto", "float32", "float64"):
@@ -398,8 +397,7 @@ class NrlsAdaptor(Adaptor):
         if tile_threads is not None and (not isinstance(tile_threads, int) or isinstance(tile_threads, bool)
                                          or tile_threads < 1):
             raise AdaptorError(f"tile_threads must be an integer >= 1 or None; got {tile_threads!r}")
-        super().__init__(model, output_scale=output_scale, copy_model=copy_model,
-                         intention=intention)
+        super().__init__(model, output_scale=output_scale, intention=intention)
         self.block = block
         self.cov_dtype = dtype
         if not isinstance(symmetrize, (bool, int)) or (not isinstance(symmetrize, bool) and symmetrize < 1):

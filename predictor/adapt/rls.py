@@ -98,13 +98,12 @@ class RlsAdaptor(Adaptor):
 
     def __init__(self, model, *, p0: float = RLS_P0, forgetting_factor: float = 0.999,
                  measurement_noise: float = 0.95, epsilon: float = 0.0, output_scale: float = 100.0,
-                 copy_model: bool = True, intention: str = "adapted"):
+                 intention: str = "adapted"):
         self.p0 = _check_positive("p0", p0)
         self.forgetting_factor = _check_positive("forgetting_factor", forgetting_factor, upper=1.0)
         self.measurement_noise = _check_positive("measurement_noise", measurement_noise)
         self.epsilon = _check_positive("epsilon", epsilon, allow_zero=True)
-        super().__init__(model, output_scale=output_scale, copy_model=copy_model,
-                         intention=intention)
+        super().__init__(model, output_scale=output_scale, intention=intention)
         params = dict(self.model.named_parameters())
         cfg = getattr(self.model, "config", None)
         weight = params.get(OUTPUT_LAYER)

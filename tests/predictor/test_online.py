@@ -381,3 +381,107 @@ def test_run_episode_without_reset_continues_the_stream(card_graph, tiny_model):
     np.testing.assert_array_equal(np.concatenate([t.error_cm2 for t in traces]),
                                   [np.nan if o.error_cm2 is None else o.error_cm2 for o in outs])
     assert np.isfinite(traces[1].error_cm2[:10]).any()  # scored at once: the history carried over
+
+
+@pytest.mark.parametrize("repeat", [False, True])
+def test_a_long_loss_of_tracking_moves_neither_the_intention_nor_the_progress(card_graph, tiny_model, repeat):
+    # before: 5 minutes without a reading reported progress 0.91 and fed the tracker 13 actions
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none", repeat=repeat)
+    outs = [pipe.step([np.nan] * 3, valid=False) for _ in range(3000)]
+    assert all(o.lost and o.progress == 0.0 and o.intention == outs[0].intention for o in outs)
+    assert pipe.tracker.history == [] and pipe.executions == 0 and pipe.decoder.frames == 1
+
+
+def test_frames_before_the_person_is_seen_change_nothing(card_graph, tiny_model, episode):
+    decoded = []
+    for prefix in (30, 400):
+        pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+        for _ in range(prefix):
+            pipe.step([np.nan] * 3, valid=False)
+        decoded.append([(o.intention, o.progress) for o in (pipe.step(p) for p in short(episode).positions[:, 0])])
+    assert decoded[0] == decoded[1]
+
+
+@pytest.mark.parametrize("coast", [0, 10, 200])
+def test_after_a_loss_the_task_goes_on_through_at_most_coast_frames(card_graph, tiny_model, episode, coast):
+    from taskgraph.decoder import GraphDecoder
+
+    lost = np.zeros(120, dtype=bool)
+    lost[40:70] = True  # 30 frames lost (and the history then refills)
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none", coast_frames=coast)
+    reference, seen, missed = GraphDecoder(card_graph), False, 0  # the decoder fed by hand, the rule spelled out
+    for t, p in enumerate(short(episode).positions[:, 0]):
+        out = pipe.step(p, valid=not lost[t])
+        if out.trajectory is None and t > 0:
+            missed += seen
+            continue
+        for _ in range(min(missed, coast)):
+            reference.step(np.full(12, 1 / 12))
+        r = reference.step(out.raw)
+        seen, missed = seen or out.trajectory is not None, 0
+        assert out.intention == r.intention and out.progress == pytest.approx(r.progress, abs=1e-12)
+    np.testing.assert_allclose(pipe.decoder.state_posterior, reference.state_posterior, rtol=0, atol=1e-12)
+    assert pipe.decoder.frames == reference.frames
+
+
+def test_what_trackers_send_for_an_unseen_joint_is_a_lost_frame(card_graph, tiny_model, episode):
+    positions = short(episode, 80).positions[:, 0].astype(np.float64)
+    zeros, masked = positions.copy(), []
+    zeros[30:33] = 0.0  # (0, 0, 0): a joint the tracker does not see
+    expected = positions.copy()
+    expected[30:33] = np.nan
+    pipe, outs = _stream(tiny_model, card_graph, zeros)
+    _same(outs, _stream(tiny_model, card_graph, expected)[1])
+    assert pipe.at_origin == 3 and [o.lost for o in outs[29:34]] == [False, True, True, True, False]
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    for t, p in enumerate(positions):
+        masked.append(pipe.step(np.ma.masked_array(p, mask=[False, t in (30, 31), False])))
+    assert [o.lost for o in masked[29:33]] == [False, True, True, False]
+
+
+def test_jumped_frames_apart_from_lost_ones_are_not_in_a_row(card_graph, tiny_model, episode):
+    positions = short(episode, 60).positions[:, 0].astype(np.float64)
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    for p in positions[:30]:
+        pipe.step(p)
+    glitch = positions[29] + [1.0, 0.0, 0.0]
+    lost = [pipe.step(p, valid=v).lost for p, v in [(glitch, True), (glitch, False), (glitch, True), (glitch, False),
+                                                     (glitch, True), (glitch, True), (glitch, True)]]
+    assert lost == [True, True, True, True, True, True, False]  # only three in a row move the track
+
+
+def test_the_returned_trajectory_is_the_callers(card_graph, tiny_model, episode):
+    positions = short(episode, 80).positions[:, 0]
+    pipe, plain = _stream(tiny_model, card_graph, positions)
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="nrls", k=2, adapt_options={"block": "neuron"})
+    for p in positions:
+        out = pipe.step(p)
+        if out.trajectory is not None:
+            out.trajectory[:] += 1.0  # e.g. a camera-to-robot transform done in place
+        assert out.error_cm2 == plain[out.frame].error_cm2
+
+
+def test_options_and_inputs_of_the_wrong_kind_are_refused(card_graph, tiny_model, episode):
+    import torch
+
+    from predictor.adapt import make_adaptor
+
+    for options, message in [({"adapt_options": "neuron"}, r"adapt_options must be a dict of options \(e.g. "),
+                             ({"decoder_options": [30.0] * 12}, r"decoder_options must be a dict of options"),
+                             ({"adapt": make_adaptor("nrls", tiny_model), "adapt_options": {"block": "dense"}},
+                              "adapt_options apply to an adaptor the pipeline builds")]:
+        with pytest.raises(DataError, match=message):
+            OnlinePipeline(tiny_model, card_graph, **options)
+    other = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8, horizon=5), len(card_graph.actions))
+    with pytest.raises(DataError, match=r"the adaptor adapts another model than this pipeline's \(history, horizon, "
+                                        r"actions \(20, 10, 12\)\)"):
+        OnlinePipeline(tiny_model, card_graph, adapt=make_adaptor("nrls", other))
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    with pytest.raises(DataError, match="run_episode streams one episode"):
+        pipe.run_episode([episode])
+    for valid in (np.ones(3, dtype=bool), "no", 2):
+        with pytest.raises(DataError, match="valid must be True or False"):
+            pipe.step([0.1, 0.2, 1.5], valid=valid)
+    with pytest.raises(DataError, match="a frame is one wrist position"):
+        pipe.step(torch.ones(3, requires_grad=True))
+    assert not pipe.step([0.1, 0.2, 1.5], valid=np.bool_(False)).updated
