@@ -282,24 +282,7 @@ class OnlinePipeline:
         import torch
 
         start = time.perf_counter()
-        if isinstance(valid, (bool, np.bool_)) or (isinstance(valid, (int, np.integer)) and valid in (0, 1)):
-            valid = bool(valid)
-        else:
-            raise DataError(f"valid must be True or False (whether the frame has a position); got {valid!r:.60}")
-        if np.ma.isMaskedArray(position):  # a masked coordinate is no reading
-            valid = valid and not np.ma.getmaskarray(position).any()
-            position = np.ma.getdata(position)
-        try:
-            position = np.asarray(position)
-        except (TypeError, ValueError, RuntimeError) as exc:  # e.g. a torch tensor that requires grad
-            raise DataError(f"a frame is one wrist position (3,) in metres: {exc}") from None
-        if position.dtype.kind not in "iuf":
-            raise DataError(f"a frame is one wrist position (3,) in metres, real numbers; got {position.dtype} "
-                            f"{position.tolist()!r:.60}")
-        position = position.astype(np.float64)
-        if position.shape != (3,):
-            raise DataError(f"a frame is one wrist position (3,) in metres; got shape {position.shape}")
-        valid = valid and bool(np.isfinite(position).all())
+        position, valid = _frame(position, valid)
         t = self._t = self._t + 1
         if valid and not position.any():
             valid = False  # exactly the sensor's origin: how trackers report a joint they do not see
@@ -441,6 +424,32 @@ class OnlinePipeline:
             ms=np.array([o.ms for o in outs]),
             meta=dict(episode.meta),
         )
+
+
+def _frame(position, valid) -> tuple[np.ndarray, bool]:
+    """A frame's position as float64 (3,), and whether it has one (``valid``, finite, nothing masked).
+
+    Raises :class:`DataError` for what is not a frame: another shape, not real numbers, a ``valid``
+    that is not True or False.
+    """
+    if isinstance(valid, (bool, np.bool_)) or (isinstance(valid, (int, np.integer)) and valid in (0, 1)):
+        valid = bool(valid)
+    else:
+        raise DataError(f"valid must be True or False (whether the frame has a position); got {valid!r:.60}")
+    if np.ma.isMaskedArray(position):  # a masked coordinate is no reading
+        valid = valid and not np.ma.getmaskarray(position).any()
+        position = np.ma.getdata(position)
+    try:
+        position = np.asarray(position)
+    except (TypeError, ValueError, RuntimeError) as exc:  # e.g. a torch tensor that requires grad
+        raise DataError(f"a frame is one wrist position (3,) in metres: {exc}") from None
+    if position.dtype.kind not in "iuf":
+        raise DataError(f"a frame is one wrist position (3,) in metres, real numbers; got {position.dtype} "
+                        f"{position.tolist()!r:.60}")
+    position = position.astype(np.float64)
+    if position.shape != (3,):
+        raise DataError(f"a frame is one wrist position (3,) in metres; got shape {position.shape}")
+    return position, valid and bool(np.isfinite(position).all())
 
 
 def completed_sets(graph, episode) -> list[frozenset]:
