@@ -104,6 +104,9 @@ def _insert_off_graph(graph, execution, rng):
     """Insert one non-recurring action somewhere it is not allowed (not right after a trigger)."""
     import taskgraph as tg
 
+    if len(execution) < 2:
+        raise StreamError(f"task {graph.name!r}: an execution of one action ({execution[0] if execution else 'none'}) "
+                          "has no place between two actions to insert an off-graph action")
     for _ in range(100):
         at = int(rng.integers(1, len(execution)))
         if execution[at - 1] in graph.recur_after:

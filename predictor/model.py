@@ -100,8 +100,8 @@ class MultiTaskPredictor(nn.Module):
 
     def __init__(self, config: PredictorConfig, num_actions: int):
         super().__init__()
-        if not isinstance(num_actions, int) or num_actions < 2:
-            raise ShapeError(f"num_actions must be an integer >= 2 (the task's actions); got {num_actions!r}")
+        if isinstance(num_actions, bool) or not isinstance(num_actions, int) or num_actions < 1:
+            raise ShapeError(f"num_actions must be an integer >= 1 (the task's actions); got {num_actions!r}")
         self.config = config
         self.num_actions = num_actions
         D = config.hidden

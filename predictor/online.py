@@ -51,6 +51,11 @@ class FrameOutput:
     decoded intention, the posterior and the progress are the last frame's (they hold through a
     loss of tracking, and do not drift on the task's timing alone), ``raw`` is uniform and
     ``raw_intention`` 0.
+
+    ``progress`` counts the actions the person has left: the last action of an execution counts once
+    the person leaves it, so on a single execution it stays below 1 while the last action goes on.
+    ``progress_with_current`` counts the current action too, and reaches 1 while the last action is
+    performed, as the tracker (which counts an action at its start) and the environments report.
     """
 
     frame: int
@@ -66,6 +71,7 @@ class FrameOutput:
     updated: bool
     ms: float
     lost: bool = False  # no position accepted this frame (see the class docstring)
+    progress_with_current: float = 0.0  # expected progress counting the current action as done too
 
 
 @dataclass
@@ -355,6 +361,7 @@ class OnlinePipeline:
             masked_intention=decoded.masked_intention,
             intention=decoded.intention, progress=decoded.progress, error_cm2=error, updated=updated,
             ms=(time.perf_counter() - start) * 1e3, lost=not valid,
+            progress_with_current=decoded.progress_with_current,
         )
 
     def _next_execution(self, forward: bool) -> None:

@@ -110,6 +110,7 @@ from .model import AndOrGraph
 from .tracker import real_array
 
 __all__ = [
+    "DEFAULT_PHASES",
     "MAX_STATES",
     "DecodeResult",
     "DecodeTrace",
@@ -121,7 +122,10 @@ __all__ = [
     "stay_from_durations",
 ]
 
-MAX_STATES = 2_000_000  # (done sets) x (actions); past this the filter is no longer a few-ms step
+#: phases x done sets x actions. A step costs about 10 ms per million states on 2 cores (the card task's
+#: 11904: 0.12 ms), so the default keeps a frame's decoding within about 20 ms of the 50 ms at 20 Hz.
+MAX_STATES = 2_000_000
+DEFAULT_PHASES = 8
 
 
 # ---------------------------------------------------------------------------------------------
@@ -182,8 +186,8 @@ def _build_tables(graph: AndOrGraph, max_states: int) -> DecoderTables:
                 if len(done_sets) * k > max_states:
                     raise TaskGraphError(
                         f"task {graph.name!r} has at least {len(done_sets)} reachable done sets: the decoder's "
-                        f"state space would exceed {max_states} states; group independent actions into fewer, "
-                        f"or raise max_states"
+                        f"state space would exceed {max_states} states; group independent actions into fewer "
+                        f"(or give GraphDecoder a larger max_states)"
                     )
         head += 1
     n = len(done_sets)
@@ -384,7 +388,8 @@ class GraphDecoder:
         the task ends there: only an escape leaves its last action, and the done set stays
         complete, so a second execution would be decoded against a finished task.
     max_states : int
-        Refuse a task whose number of (done set, action) pairs is larger than this.
+        Refuse more states (phases x reachable done sets x actions) than this (default
+        :data:`MAX_STATES`, 2 million: a step costs about 10 ms per million states on 2 cores).
 
     Attributes
     ----------
@@ -400,7 +405,8 @@ class GraphDecoder:
     :attr:`skipped` counts it.
     """
 
-    def __init__(self, graph: AndOrGraph, *, escape: float = 1e-5, duration=None, stay=None, phases: int = 8,
+    def __init__(self, graph: AndOrGraph, *, escape: float = 1e-5, duration=None, stay=None,
+                 phases: int = DEFAULT_PHASES,
                  weight: float = 0.3, decision_weight: float | None = 2.0, prior=None, floor: float = 1e-6,
                  mask: str = "own", confirm: int = 5, repeat: bool = False, max_states: int = MAX_STATES):
         if not isinstance(graph, AndOrGraph):
@@ -441,6 +447,13 @@ class GraphDecoder:
                 raise TaskGraphError(f"prior must be positive for every action; got {prior!r}")
         self._inv_prior = 1.0 / self.prior
         self.tables = t = decoder_tables(graph, max_states)
+        if self.phases * t.n_states > max_states:
+            raise TaskGraphError(
+                f"task {graph.name!r}: the decoder would have {self.phases * t.n_states} states ({self.phases} phases "
+                f"x {len(t.done_sets)} reachable done sets x {k} actions), more than max_states={max_states}: a "
+                f"frame would take about {self.phases * t.n_states / 1e5:.0f} ms. Use fewer phases (at most "
+                f"{max_states // t.n_states}), or group independent actions into fewer"
+            )
         n_done = len(t.done_sets)
         n_allowed = t.allowed.sum(axis=2)  # (O, L)
         empty = n_allowed == 0  # (O, L): nothing allowed after the hand-off (task complete)

@@ -46,6 +46,25 @@ def summary(graph) -> dict:
     }
 
 
+def _decoder_warning(graph, path) -> list[str]:
+    """A warning when the graph decoder (aog progress, OnlinePipeline) cannot follow the task at its defaults."""
+    import taskgraph as tg
+    from taskgraph.decoder import DEFAULT_PHASES, MAX_STATES, decoder_tables
+
+    what = f"{path}: warning: the graph decoder (aog progress, predictor.online.OnlinePipeline)"
+    try:
+        pairs = decoder_tables(graph).n_states  # (done set, action) pairs
+    except tg.TaskGraphError:
+        return [f"{what} cannot follow this task: it has more than {MAX_STATES} (done set, action) pairs; group "
+                "independent actions into fewer"]
+    if DEFAULT_PHASES * pairs <= MAX_STATES:
+        return []
+    most = MAX_STATES // pairs
+    return [f"{what} would need {DEFAULT_PHASES * pairs} states with its default {DEFAULT_PHASES} phases, more than "
+            f"its limit of {MAX_STATES} (about 20 ms a frame): decode it with --decoder phases={most}"
+            f"{' or fewer' if most > 1 else ''}, or group independent actions into fewer"]
+
+
 def _count(n: int, noun: str) -> str:
     return f"{n} {noun}{'' if n == 1 else 's'}"
 
@@ -64,7 +83,7 @@ def run(args) -> int:
             found = [d.render() for d in getattr(exc, "diagnostics", [])] or [str(exc)]
             results.append({"file": str(path), "ok": False, "errors": found})
             continue
-        warnings = [w.render() for w in graph.graph.graph.get("warnings", [])]
+        warnings = [w.render() for w in graph.graph.graph.get("warnings", [])] + _decoder_warning(graph, path)
         for warning in warnings:
             print(warning, file=sys.stderr)
         info = {"file": str(path), "ok": True, **summary(graph), "warnings": warnings}

@@ -177,9 +177,12 @@ def run(args) -> int:
     speed = args.speed if args.speed is not None else (1.0 if sys.stdout.isatty() else 0.0)
 
     def stream(adapt, live):
-        pipe = OnlinePipeline(model, graph, adapt=adapt, k=args.steps if adapt != "none" else 1,
-                              adapt_options=adapt_options if adapt != "none" else {},
-                              decoder_options=decoder_options, intention=args.intention, repeat=args.repeat)
+        try:
+            pipe = OnlinePipeline(model, graph, adapt=adapt, k=args.steps if adapt != "none" else 1,
+                                  adapt_options=adapt_options if adapt != "none" else {},
+                                  decoder_options=decoder_options, intention=args.intention, repeat=args.repeat)
+        except tg.TaskGraphError as exc:  # the decoder refuses the task's size or a --decoder value
+            raise ConfigError(f"aog progress: error: the graph decoder of {args.task}: {exc}") from None
         if live:
             return _live(pipe, episodes, graph, speed, args.repeat), pipe
         return [pipe.run_episode(ep, reset=not (args.repeat and i)) for i, ep in
@@ -289,7 +292,8 @@ def _live(pipe, episodes, graph, speed, repeat=False):
         table.add_row("subtasks", Text(checklist))  # Text: "[x]" is not markup
         recent = np.mean(errors[-20:]) if errors else float("nan")
         table.add_row("recent error", f"{recent:.2f} cm^2 (last 20 scored predictions)")
-        return Group(table, Text(f"progress {100 * out.progress:5.1f}%"),
+        return Group(table, Text(f"progress {100 * out.progress:5.1f}% (counting the current action: "
+                                 f"{100 * out.progress_with_current:5.1f}%)"),
                      ProgressBar(total=1.0, completed=out.progress, width=50))
 
     console = Console()

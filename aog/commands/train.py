@@ -161,9 +161,10 @@ def run(args) -> int:
         if not any(ep.kind == "action" for ep in episodes):
             raise DataError(f"{args.demos}: error: --chain needs action clips to chain; the dataset holds only "
                             "task episodes (train on them as they are, without --chain)")
-        episodes = with_clips_chained(episodes, graph, count=args.chain, seed=train.seed)
+        episodes = with_clips_chained(episodes, graph, count=args.chain, seed=train.seed, where=str(args.demos))
         if valid is not None:
-            valid = with_clips_chained(valid, graph, count=max(1, args.chain // 4), seed=train.seed + 1)
+            valid = with_clips_chained(valid, graph, count=max(1, args.chain // 4), seed=train.seed + 1,
+                                       where=str(args.valid))
     if not args.quiet:
         print(f"training a {config.mode} model for task {graph.name!r} on {len(episodes)} episodes from {args.demos}"
               + (f" ({args.chain} chained from its clips)" if args.chain else ""), file=sys.stderr)

@@ -52,6 +52,18 @@ def test_check_json_names_each_file_and_keeps_the_failures_and_warnings(tmp_path
     assert "task 't', 2 actions (0 recurring), 0 subtasks, 1 plan, 1 execution\n" in out
 
 
+def test_check_warns_when_the_graph_decoder_cannot_follow_the_task(tmp_path, capsys):
+    wide = tmp_path / "wide15.aog"  # 15 independent actions: 2^15 done sets x 15 actions x 8 phases
+    wide.write_text("task wide15\n" + "".join(f"action a{i}\n" for i in range(15))
+                    + "goal <- " + " & ".join(f"a{i}" for i in range(15)) + "\n")
+    code = main(["check", str(wide), str(CARD_TASK)])
+    out, err = capsys.readouterr()
+    assert code == 0 and f"{wide}: ok:" in out
+    assert (f"{wide}: warning: the graph decoder (aog progress, predictor.online.OnlinePipeline) would need 3932160 "
+            "states with its default 8 phases, more than its limit of 2000000") in err
+    assert "--decoder phases=4 or fewer" in err and str(CARD_TASK) not in err  # the card task: no warning
+
+
 def test_check_warnings_go_to_stderr_and_exit_0(tmp_path, capsys):
     warn = tmp_path / "w.aog"
     warn.write_text("task t\naction a\naction b\ngoal <- a\n")

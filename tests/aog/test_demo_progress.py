@@ -124,7 +124,8 @@ def test_progress_decoder_options_reach_the_decoder(tmp_path, capsys, monkeypatc
     assert seen and all(o["weight"] == 0.1 and o["phases"] == 4 and o["duration"] == [20.0] * 12 for o in seen)
     assert json.loads(out_json.read_text())["decoder"] == {"weight": 0.1, "phases": 4}
     code = main([*args, "--decoder", "weight=-1"])  # parsed, then refused by the decoder itself
-    assert code == 2 and "weight" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert code == 2 and f"aog progress: error: the graph decoder of {CARD_TASK}: weight" in err
 
 
 @pytest.mark.slow

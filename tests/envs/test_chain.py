@@ -50,6 +50,13 @@ def test_off_graph_insertion_breaks_the_execution_where_it_says(card_graph):
     assert [v.action for v in tracker.violations][:1] == [action]
 
 
+def test_an_execution_of_one_action_has_no_place_for_an_off_graph_action():
+    # it raised numpy's "low >= high" (aog progress --off-graph: an internal error, exit 1)
+    graph = tg.parse('task pick_one\naction left\naction right\ngoal <- left | right\n', "or2.aog")
+    with pytest.raises(StreamError, match=r"task 'pick_one': an execution of one action \((left|right)\) has no place"):
+        chain_episodes(clips(graph), graph, count=1, seed=0, off_graph=True)
+
+
 def test_missing_action_clips_are_refused(card_graph):
     few = [c for c in clips(card_graph) if c.labels[0] != card_graph.labels["glue_baymax"]]
     with pytest.raises(StreamError, match="no usable clip .* of action\\(s\\) glue_baymax"):

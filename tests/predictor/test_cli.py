@@ -307,6 +307,18 @@ def test_train_chain_trains_on_whole_task_episodes_chained_from_clips(tmp_path, 
     code, _, err = run(capsys, "train", CARD_TASK, "--demos", card_demos / "train", "--chain", 4, "--out",
                        tmp_path / "x.pt", *TINY_FLAGS)
     assert code == 2 and "--chain needs action clips to chain" in err and not (tmp_path / "x.pt").exists()
+    # clips missing for one action: the folder is named (it said "clips: error:")
+    import taskgraph as tg
+    from envs.dataset import load_dataset, open_writer
+
+    graph = tg.load(CARD_TASK)
+    with open_writer(tmp_path / "few", graph) as writer:
+        for ep in load_dataset(tmp_path / "train").episodes:
+            if graph.resolve(int(ep.labels[0])) != "glue_baymax":
+                writer.append(ep)
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", tmp_path / "few", "--chain", 4, "--out",
+                       tmp_path / "y.pt", *TINY_FLAGS)
+    assert code == 2 and f"{tmp_path / 'few'}: error:" in err and "glue_baymax" in err
 
 
 def test_table2_says_which_model_it_streams_when_there_are_several_seeds():

@@ -104,8 +104,19 @@ def test_bad_targets_are_shape_errors(tiny_model):
 
 
 def test_num_actions_is_checked(tiny_config):
-    with pytest.raises(ShapeError, match="num_actions must be an integer >= 2"):
-        MultiTaskPredictor(tiny_config, 1)
+    for bad in (0, True, 2.0):
+        with pytest.raises(ShapeError, match="num_actions must be an integer >= 1"):
+            MultiTaskPredictor(tiny_config, bad)
+
+
+def test_a_one_action_task_has_a_model(tiny_config):
+    # a valid task of one action (checked, recorded, streamed) used to be refused here, so aog train failed
+    model = MultiTaskPredictor(tiny_config, 1)
+    out = model(torch.randn(4, tiny_config.n_history, 6))
+    assert out.probs.shape == (4, 1) and torch.allclose(out.probs, torch.ones(4, 1))
+    with torch.no_grad():
+        terms = model.loss(out, torch.zeros(4, tiny_config.horizon, 3), torch.zeros(4, dtype=torch.int64))
+    assert terms.ce.item() == 0.0 and terms.l2.item() > 0.0
 
 
 @pytest.mark.parametrize("units", ["relative", "cm2"])

@@ -485,3 +485,14 @@ def test_options_and_inputs_of_the_wrong_kind_are_refused(card_graph, tiny_model
     with pytest.raises(DataError, match="a frame is one wrist position"):
         pipe.step(torch.ones(3, requires_grad=True))
     assert not pipe.step([0.1, 0.2, 1.5], valid=np.bool_(False)).updated
+
+
+def test_progress_counting_the_current_action_reaches_1_on_the_last_action(card_graph, tiny_model):
+    (episode,) = synthesize_episodes(card_graph, subject="lefty", episodes=1, seed=4)
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    _oracle(pipe, card_graph, episode)
+    outs = [pipe.step(p) for p in episode.positions[:, 0]]
+    last = outs[-1]
+    assert last.progress_with_current == pytest.approx(1.0, abs=1e-3) and pipe.tracker.progress == 1.0
+    assert last.progress < 0.95  # the last action is not left yet: it does not count in progress
+    assert all(o.progress <= o.progress_with_current + 1e-12 for o in outs)

@@ -476,6 +476,14 @@ def test_max_states_holds_once_the_tables_are_cached():
         GraphDecoder(g, max_states=10)
 
 
+def test_max_states_counts_the_phases(card_graph):
+    assert GraphDecoder(card_graph, phases=6, max_states=10_000).n_states == 8928
+    with pytest.raises(tg.TaskGraphError, match=r"task 'card_making': the decoder would have 11904 states \(8 phases "
+                                                 r"x 124 reachable done sets x 12 actions\), more than max_states=10000"
+                                                 r".* Use fewer phases \(at most 6\)"):
+        GraphDecoder(card_graph, max_states=10_000)
+
+
 def test_what_is_not_a_graph_or_a_number_is_refused(card_graph):
     with pytest.raises(tg.TaskGraphError, match=r"GraphDecoder needs a task graph \(taskgraph.load"):
         GraphDecoder("tasks/card_making.aog")
