@@ -55,14 +55,14 @@ def _decoder_warning(graph, path) -> list[str]:
     try:
         pairs = decoder_tables(graph).n_states  # (done set, action) pairs
     except tg.TaskGraphError:
-        return [f"{what} cannot follow this task: it has more than {MAX_STATES} (done set, action) pairs; group "
-                "independent actions into fewer"]
+        return [(f"{what} cannot follow this task: it has more than {MAX_STATES} (done set, action) pairs; group "
+                 "independent actions into fewer")]
     if DEFAULT_PHASES * pairs <= MAX_STATES:
         return []
     most = MAX_STATES // pairs
-    return [f"{what} would need {DEFAULT_PHASES * pairs} states with its default {DEFAULT_PHASES} phases, more than "
-            f"its limit of {MAX_STATES} (about 20 ms a frame): decode it with --decoder phases={most}"
-            f"{' or fewer' if most > 1 else ''}, or group independent actions into fewer"]
+    return [(f"{what} would need {DEFAULT_PHASES * pairs} states with its default {DEFAULT_PHASES} phases, more "
+             f"than its limit of {MAX_STATES} (about 20 ms a frame): decode it with --decoder phases={most}"
+             f"{' or fewer' if most > 1 else ''}, or group independent actions into fewer")]
 
 
 def _count(n: int, noun: str) -> str:
