@@ -150,16 +150,21 @@ def _read(path: Path) -> tuple[dict, dict]:
     return header, blob["tensors"]
 
 
+def same_frame_rate(a: float, b: float) -> bool:
+    """Whether two frame rates are one (within 1 %: a recording's own jitter)."""
+    import math
+
+    return math.isclose(float(a), float(b), rel_tol=0.01)
+
+
 def check_frame_rate(header: dict, fps: float, source, model_path) -> None:
     """Refuse data recorded at another frame rate than the model was trained on (the header's ``fps``).
 
     The history and the horizon are counted in frames, so at another rate they cover other lengths of
     time and the velocities another scale. A model whose header has no ``fps`` is not checked.
     """
-    import math
-
     trained = header.get("fps")
-    if trained is None or math.isclose(float(fps), float(trained), rel_tol=0.01):
+    if trained is None or same_frame_rate(fps, trained):
         return
     raise ModelFileError(
         f"{source}: error: recorded at {fps:g} Hz, but {model_path} was trained on {float(trained):g} Hz data: "

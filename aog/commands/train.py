@@ -125,8 +125,6 @@ def sidecar(model_path, suffix: str):
 
 
 def run(args) -> int:
-    import math
-
     import yaml
 
     import taskgraph as tg
@@ -134,7 +132,7 @@ def run(args) -> int:
     from envs.dataset import load_dataset
     from predictor.config import config_to_dict
     from predictor.errors import DataError
-    from predictor.io import model_header, save_model
+    from predictor.io import model_header, same_frame_rate, save_model
     from predictor.online import action_frames
     from predictor.train import plot_training_curve, train_model
     from taskgraph.atomic import check_output, write_text
@@ -153,7 +151,7 @@ def run(args) -> int:
     valid = None
     if args.valid:
         held = load_dataset(args.valid, graph)
-        if not math.isclose(held.fps, fps, rel_tol=0.01):
+        if not same_frame_rate(held.fps, fps):
             raise DataError(f"{args.valid}: error: recorded at {held.fps:g} Hz, and --demos {args.demos} at {fps:g} "
                             "Hz: a model's windows are counted in frames, so validate on data of the rate it trains on")
         valid = held.episodes
