@@ -47,10 +47,10 @@ class FrameOutput:
     (:mod:`predictor.data`; the windows :func:`~predictor.adapt.stream.run_stream` scores). When it
     is set, ``raw`` is the classifier's distribution, otherwise uniform. ``error_cm2`` scores the
     prediction made ``horizon`` frames ago (None when there was none). ``lost`` says the frame's
-    position was not accepted. A frame without a prediction (``trajectory`` None) gives the decoder no evidence: the
-    decoded intention, the posterior and the progress are the last frame's (they hold through a
-    loss of tracking, and do not drift on the task's timing alone), ``raw`` is uniform and
-    ``raw_intention`` 0.
+    position was not accepted. A frame without a prediction (``trajectory`` None) gives the decoder
+    no evidence: the decoded intention, the posterior and the progress are the last frame's (they
+    hold through a loss of tracking, and do not drift on the task's timing alone), ``raw`` is
+    uniform and ``raw_intention`` 0.
 
     ``progress`` counts the actions the person has left: the last action of an execution counts once
     the person leaves it, so on a single execution it stays below 1 while the last action goes on.
@@ -343,7 +343,8 @@ class OnlinePipeline:
         # decoder first lets the task go on through the frames missed (at most coast_frames of them).
         if window is None and self._held is not None:
             decoded = self._held
-            self._missed += self._seen
+            if self._seen:  # before the first prediction nobody has started: no task time to make up
+                self._missed += 1
         else:
             for _ in range(min(self._missed, self.coast_frames)):
                 self.decoder.step(self._uniform)
