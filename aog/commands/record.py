@@ -74,7 +74,8 @@ def add_arguments(parser) -> None:
                         help="CSV episodes are whole executions (task, the default) or one action's clips")
     parser.add_argument("--session", metavar="NAME", help="session name of the CSV's episodes (default 0)")
     parser.add_argument("--fps", type=_positive_float, metavar="HZ",
-                        help="nominal frame rate for a new dataset (default: the existing dataset's, else 20)")
+                        help="nominal frame rate for a new dataset (default: the existing dataset's, else 20); "
+                        "synthetic episodes and the public Kinect recordings are 20 Hz, and another rate is refused")
     parser.add_argument("--frame", metavar="NAME",
                         help="coordinate frame name for a new dataset (default: the existing dataset's, else "
                         "kinect_camera; 'unspecified' for CSV)")
@@ -155,11 +156,22 @@ def run(args) -> int:
     from tqdm import tqdm
 
     import taskgraph as tg
-    from envs.dataset import EpisodeRejected, episode_seconds, open_writer, validate_episode
+    from envs.dataset import DatasetError, EpisodeRejected, episode_seconds, open_writer, validate_episode
 
     _check_options(args)
     graph = tg.load(args.task)
     fps, frame = _settings(args)
+    if not args.from_csv:  # synthetic subjects and the public recordings have one known rate
+        from envs.importers import KINECT_FPS
+        from envs.synthetic import FPS as SYNTHETIC_FPS
+        from predictor.io import same_frame_rate
+
+        rate, what = (SYNTHETIC_FPS, "synthetic episodes are made") if args.synthetic else (
+            KINECT_FPS, "the public Kinect recordings were made")
+        if not same_frame_rate(fps, rate):
+            where = "--fps" if args.fps is not None else f"the dataset {args.out}"
+            raise DatasetError(f"aog record: error: {where} says {fps:g} Hz, but {what} at {rate:g} Hz: a model "
+                               f"trained on them would be told the wrong rate")
     writer = open_writer(args.out, graph, fps=fps, frame=frame)  # refuses a bad DIR before any work; writes nothing
     episodes = load_source(graph, args)
     if args.from_csv and episodes:

@@ -104,6 +104,16 @@ def test_record_allow_partial(tmp_path, card_graph, capsys):
     assert len(load_dataset(out_dir)) == 1
 
 
+def test_record_refuses_a_rate_the_synthetic_and_kinect_sources_do_not_have(tmp_path, capsys):
+    # --fps 30 used to label 20 Hz synthetic episodes as 30 Hz, and every model trained on them
+    out = tmp_path / "fast"
+    assert main(["record", TASK, "--synthetic", "--episodes", "1", "--fps", "30", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "aog record: error: --fps says 30 Hz, but synthetic episodes are made at 20 Hz" in err and not out.exists()
+    assert main(["record", TASK, "--from-kinect", str(tmp_path / "none.pkl"), "--fps", "15", "--out", str(out)]) == 2
+    assert "but the public Kinect recordings were made at 20 Hz" in capsys.readouterr().err and not out.exists()
+
+
 def test_record_appends_with_a_second_run(tmp_path, card_graph, capsys):
     path = tmp_path / "one.csv"
     path.write_text(csv_text(card_graph, {"e1": execution(card_graph, 3)}))
@@ -200,7 +210,7 @@ def _fake_synthetic(graph):
             out[2].labels[:] = out[2].labels[::-1].copy()
         return out
 
-    return types.SimpleNamespace(DEFAULT_SUBJECT="fake", SUBJECTS={"fake": None, "other": None},
+    return types.SimpleNamespace(DEFAULT_SUBJECT="fake", SUBJECTS={"fake": None, "other": None}, FPS=20.0,
                                  synthesize_episodes=synthesize_episodes)
 
 
