@@ -15,16 +15,20 @@ import numpy as np
 from .episode import Episode
 from .errors import StreamError
 
-__all__ = ["ClipLibrary", "chain_episodes", "task_episodes", "with_clips_chained"]
+__all__ = ["ClipLibrary", "chain_episodes", "left_out_note", "task_episodes", "with_clips_chained"]
 
 
 class ClipLibrary:
     """Clips of every action of a task: every run of one label, all frames valid, >= 2 frames long.
 
-    Raises :class:`StreamError` when an action of the task has no clip.
+    An action without a clip is listed in ``missing``, and the executions drawn avoid it (an
+    ``a | b`` alternative recorded only one way). Raises :class:`StreamError` when every
+    execution of the task needs an action that has no clip.
     """
 
     def __init__(self, episodes, graph, where: str = "clips"):
+        import taskgraph as tg
+
         names = {v: k for k, v in graph.labels.items()}
         self.clips: dict[str, list[np.ndarray]] = {a: [] for a in graph.actions}
         for episode in episodes:
@@ -32,15 +36,23 @@ class ClipLibrary:
             for label, a, b in episode.segments():
                 if b - a >= 2 and label in names and episode.valid[a:b].all():
                     self.clips[names[label]].append(wrist[a:b])
-        missing = [a for a, clips in self.clips.items() if not clips]
-        if missing:
+        self.missing = [a for a, clips in self.clips.items() if not clips]
+        if self.missing and tg.count_executions(graph, avoid=self.missing) == 0:
             from . import synthetic
 
             raise StreamError(
-                f"{where}: error: the dataset has no usable clip (>= 2 frames, all valid) of action(s) {', '.join(missing)}; "
+                f"{where}: error: the dataset has no usable clip (>= 2 frames, all valid) of action(s) "
+                f"{', '.join(self.missing)}, and every execution of task {graph.name!r} needs one of them; "
                 f"record some (aog record) or use a synthetic subject ({', '.join(synthetic.SUBJECTS)})"
             )
+        self.where = where
         self.subjects = sorted({e.subject for e in episodes})
+
+    def execution(self, graph, rng: np.random.Generator) -> list[str]:
+        """An execution drawn uniformly among those whose actions all have clips."""
+        import taskgraph as tg
+
+        return tg.sample_execution(graph, random.Random(int(rng.integers(2**63))), avoid=self.missing)
 
     @classmethod
     def from_dataset(cls, path: str | os.PathLike, graph) -> ClipLibrary:
@@ -53,10 +65,11 @@ class ClipLibrary:
         """An execution (drawn uniformly from ``graph`` unless given), one random clip per action,
         each moved so it starts where the hand is. Returns positions (T, 3), labels (T,), the
         execution and each action's frame count."""
-        import taskgraph as tg
-
         if execution is None:
-            execution = tg.sample_execution(graph, random.Random(int(rng.integers(2**63))))
+            execution = self.execution(graph, rng)
+        lacking = sorted({a for a in execution if not self.clips.get(a)})
+        if lacking:
+            raise StreamError(f"{self.where}: error: no clip of action(s) {', '.join(lacking)} to chain")
         chunks, labels, hand = [], [], None
         for name in execution:
             clip = self.clips[name][int(rng.integers(len(self.clips[name])))]
@@ -78,8 +91,6 @@ def chain_episodes(episodes, graph, count: int, seed: int, *, fps: float = 20.0,
     ``(action, first frame)``; such an episode is not a valid execution. ``where`` names the
     clips' source in errors.
     """
-    import taskgraph as tg
-
     if count < 1:
         raise StreamError(f"count must be >= 1; got {count}")
     library = ClipLibrary(episodes, graph, where=where)
@@ -87,10 +98,10 @@ def chain_episodes(episodes, graph, count: int, seed: int, *, fps: float = 20.0,
     subject = "+".join(library.subjects) or "unknown"
     out = []
     for i in range(count):
-        execution = tg.sample_execution(graph, random.Random(int(rng.integers(2**63))))
-        meta = {}
+        execution = library.execution(graph, rng)
+        meta = {"left_out": list(library.missing)} if library.missing else {}
         if off_graph:
-            execution, meta["off_graph_index"] = _insert_off_graph(graph, execution, rng)
+            execution, meta["off_graph_index"] = _insert_off_graph(graph, execution, rng, library.missing)
         positions, labels, execution, lengths = library.episode(graph, rng, execution)
         if off_graph:
             at = meta.pop("off_graph_index")
@@ -100,8 +111,18 @@ def chain_episodes(episodes, graph, count: int, seed: int, *, fps: float = 20.0,
     return out
 
 
-def _insert_off_graph(graph, execution, rng):
-    """Insert one non-recurring action somewhere it is not allowed (not right after a trigger)."""
+def left_out_note(episodes, where) -> str | None:
+    """A line saying which actions the chained ``episodes`` leave out for want of clips (None: none)."""
+    left = sorted({a for ep in episodes for a in ep.meta.get("left_out", ())})
+    if not left:
+        return None
+    return (f"note: {where} has no usable clip of action(s) {', '.join(left)}: the chained episodes follow only "
+            "executions without them")
+
+
+def _insert_off_graph(graph, execution, rng, missing=()):
+    """Insert one non-recurring action somewhere it is not allowed (not right after a trigger),
+    none of ``missing``."""
     import taskgraph as tg
 
     if len(execution) < 2:
@@ -112,7 +133,8 @@ def _insert_off_graph(graph, execution, rng):
         if execution[at - 1] in graph.recur_after:
             continue
         done = {a for a in execution[:at] if a not in graph.recurring}
-        forbidden = [a for a in graph.steps if a not in done and a not in tg.allowed_next(graph, done)]
+        forbidden = [a for a in graph.steps
+                     if a not in done and a not in missing and a not in tg.allowed_next(graph, done)]
         if forbidden:
             extra = forbidden[int(rng.integers(len(forbidden)))]
             return execution[:at] + [extra] + execution[at:], at

@@ -66,7 +66,7 @@ class _Analysis:
         # operation (4096 plans: 4.5 s instead of 21 s to count up to MAX_DONE_SETS).
         many = len(self.plans) > 32 and len(self.steps) <= 64
         self._plan_words = np.array(self.plans, dtype=np.uint64) if many else None
-        self._counts: dict[int, int] = {}
+        self._counts: dict[int, dict[int, int]] = {}  # per mask of avoided actions: executions from a done set
 
     # Requirements in disjunctive normal form over bit masks, precondition closure included.
     def _dnf(self, expr: tuple) -> tuple[int, ...]:
@@ -133,12 +133,13 @@ class _Analysis:
             if not done & self.bit[a] and in_plan & self.bit[a] and self.holds(self.graph.precondition(a), done)
         ]
 
-    def count(self, done: int) -> int:
-        """Number of executions that complete the task from ``done`` (memoised over done sets).
+    def count(self, done: int, avoid: int = 0) -> int:
+        """Number of executions that complete the task from ``done`` without an action of ``avoid``
+        (memoised over done sets).
 
         Depth-first with an explicit stack, so a long sequential task does not exhaust Python's.
         """
-        counts = self._counts
+        counts = self._counts.setdefault(avoid, {})
         nexts: dict[int, list[int] | None] = {}  # of the done sets on the stack: those one step on (None: complete)
         stack = [done]
         while stack:
@@ -147,7 +148,8 @@ class _Analysis:
                 stack.pop()
                 continue
             if top not in nexts:
-                nexts[top] = None if self.complete(top) else [top | self.bit[a] for a in self.allowed(top)]
+                nexts[top] = None if self.complete(top) else [
+                    top | self.bit[a] for a in self.allowed(top) if not avoid & self.bit[a]]
                 todo = [n for n in nexts[top] or () if n not in counts]
                 if todo:
                     stack.extend(todo)
@@ -276,9 +278,22 @@ def explain_not_allowed(graph: AndOrGraph, action: str, done: Iterable[str], las
     return f"{action!r} belongs to no plan that contains what was done"
 
 
-def count_executions(graph: AndOrGraph) -> int:
-    """Number of complete executions (recurring actions implied, not counted), by DP over done sets."""
-    return _analysis(graph).count(0)
+def count_executions(graph: AndOrGraph, avoid: Iterable[str] = ()) -> int:
+    """Number of complete executions (recurring actions implied, not counted), by DP over done sets.
+
+    With ``avoid``, only those without any of these actions; an execution with a trigger of an
+    avoided recurring action contains that action, so it is not counted either.
+    """
+    an = _analysis(graph)
+    return an.count(0, _avoid_mask(graph, avoid))
+
+
+def _avoid_mask(graph: AndOrGraph, avoid: Iterable[str]) -> int:
+    """The non-recurring actions an execution may not contain to avoid ``avoid``: those
+    named, and the triggers of a recurring action named."""
+    names = _done_names(graph, avoid)
+    triggers = [t for t, r in graph.recur_after.items() if r in names]
+    return _analysis(graph).mask([*names, *triggers])
 
 
 def _with_recurring(graph: AndOrGraph, steps: Iterable[str]) -> list[str]:
@@ -290,8 +305,9 @@ def _with_recurring(graph: AndOrGraph, steps: Iterable[str]) -> list[str]:
     return out
 
 
-def sample_execution(graph: AndOrGraph, rng=None, recurring: bool = True) -> list[str]:
-    """One complete execution drawn uniformly at random among all of them.
+def sample_execution(graph: AndOrGraph, rng=None, recurring: bool = True, avoid: Iterable[str] = ()) -> list[str]:
+    """One complete execution drawn uniformly at random among all of them (among those without
+    an action of ``avoid``, when given; see :func:`count_executions`).
 
     Each step is chosen with probability count(after it) / count(now), so every complete
     execution has probability 1 / count_executions(graph). Recurring actions are inserted
@@ -305,12 +321,14 @@ def sample_execution(graph: AndOrGraph, rng=None, recurring: bool = True) -> lis
         raise TaskGraphError(f"rng must be a random.Random, a numpy Generator, an integer seed or None; got {rng!r}")
     rng = rng if isinstance(rng, random.Random) else random.Random(None if rng is None else int(rng))
     an = _analysis(graph)
+    avoided = _avoid_mask(graph, avoid)
     done, steps = 0, []
     while not an.complete(done):
-        options = an.allowed(done)
-        weights = [an.count(done | an.bit[a]) for a in options]
+        options = [a for a in an.allowed(done) if not avoided & an.bit[a]]
+        weights = [an.count(done | an.bit[a], avoided) for a in options]
         if not options or sum(weights) == 0:
-            raise TaskGraphError(f"task {graph.name!r} has no complete execution")
+            without = f" without {', '.join(sorted(_done_names(graph, avoid)))}" if avoided else ""
+            raise TaskGraphError(f"task {graph.name!r} has no complete execution{without}")
         pick = rng.choices(options, weights=weights)[0]
         steps.append(pick)
         done |= an.bit[pick]

@@ -60,7 +60,8 @@ def add_arguments(parser) -> None:
     source.add_argument("--episodes", metavar="DIR",
                         help="a dataset folder (never a subject): task episodes as they are, action clips chained (each moved to "
                         "start where the previous ended; a model of single clips that all start at rest, like "
-                        "the public data, reads them poorly: train it with 'aog train --chain N')")
+                        "the public data, reads them poorly: train it with 'aog train --chain N'; executions "
+                        "that need an action without clips are left out, and a note says so)")
     source.add_argument("--synthetic", metavar="SUBJECT", help="a synthetic subject (see aog record --help; never a folder)")
     parser.add_argument("--chain", type=positive_int, default=10, metavar="N",
                         help="episodes to chain from action clips, or to synthesise (default 10)")
@@ -109,7 +110,7 @@ def run(args) -> int:
     import torch
 
     import taskgraph as tg
-    from envs.chain import task_episodes
+    from envs.chain import left_out_note, task_episodes
     from envs.dataset import read_manifest
     from envs.synthetic import FPS as SYNTHETIC_FPS
     from envs.synthetic import SUBJECTS
@@ -160,6 +161,8 @@ def run(args) -> int:
         check_frame_rate(header, SYNTHETIC_FPS, f"synthetic subject {args.synthetic!r}", args.model)
     episodes = task_episodes(graph, source, count=args.chain, seed=args.seed, off_graph=args.off_graph,
                              dataset=args.episodes is not None)
+    if (note := left_out_note(episodes, args.episodes)) is not None:
+        print(f"aog progress: {note}", file=sys.stderr)
     frames = header.get("action_frames")
     decoder_options = {"duration": frames} if frames else {}
     if frames:

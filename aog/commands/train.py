@@ -48,7 +48,8 @@ def add_arguments(parser) -> None:
                         "start where the previous ended. A model of single clips reads such a stream poorly "
                         "when every clip starts at a rest position (the public data). Task episodes beside "
                         "the clips are used as they are; a dataset of task episodes only is refused (train on it "
-                        "without --chain)")
+                        "without --chain). Executions that need an action without clips (an unrecorded '|' "
+                        "alternative) are left out, and a note says so")
     parser.add_argument("--config", metavar="YAML", help="config file: keys of PredictorConfig/TrainConfig, "
                         "flat or under model:/train:")
     group = parser.add_argument_group("model (override --config)")
@@ -128,7 +129,7 @@ def run(args) -> int:
     import yaml
 
     import taskgraph as tg
-    from envs.chain import with_clips_chained
+    from envs.chain import left_out_note, with_clips_chained
     from envs.dataset import load_dataset
     from predictor.config import config_to_dict
     from predictor.errors import DataError
@@ -163,6 +164,10 @@ def run(args) -> int:
         if valid is not None:
             valid = with_clips_chained(valid, graph, count=max(1, args.chain // 4), seed=train.seed + 1,
                                        where=str(args.valid))
+        notes = [left_out_note(episodes, args.demos)] + ([] if valid is None else [left_out_note(valid, args.valid)])
+        for note in notes:
+            if note is not None and not args.quiet:
+                print(f"aog train: {note}", file=sys.stderr)
     if not args.quiet:
         print(f"training a {config.mode} model for task {graph.name!r} on {len(episodes)} episodes from {args.demos}"
               + (f" ({args.chain} chained from its clips)" if args.chain else ""), file=sys.stderr)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+import taskgraph as tg
 from predictor.config import usable_cpus
 
 from ..conftest import CARD_TASK, refused
@@ -375,3 +376,22 @@ def test_demo_data_names_the_file_and_split_that_lack_an_action(tmp_path, capsys
                        "--test-episodes", "1", "--epochs", "1")
     assert code == 2 and err.startswith(f"{data} (split 'test'): error: the dataset has no usable clip"), err
     assert "cut_baymax" in err
+
+
+def test_train_chain_says_which_unrecorded_alternative_its_episodes_leave_out(tmp_path, capsys):
+    import dataclasses
+
+    from envs.dataset import open_writer
+
+    task = tmp_path / "alt.aog"
+    task.write_text("task alt\naction a\naction b\naction c\naction d\nb <- a\nc <- a\nd <- b | c\ngoal <- d\n")
+    graph = tg.load(task)
+    with open_writer(tmp_path / "clips", graph) as writer:
+        for i, name in enumerate(["a", "b", "d"] * 3):  # no clip of c
+            clip = make_episode([graph.labels[name]] * 30, seed=i)
+            writer.append(dataclasses.replace(clip, kind="action"))
+    code, _, err = run(capsys, "train", task, "--demos", tmp_path / "clips", "--chain", "4", "--out",
+                       tmp_path / "m.pt", *[f for f in TINY if f != "--quiet"])
+    assert code == 0, err
+    assert (f"aog train: note: {tmp_path / 'clips'} has no usable clip of action(s) c: the chained episodes "
+            "follow only executions without them") in err

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import taskgraph as tg
-from envs.chain import chain_episodes
+from envs.chain import ClipLibrary, chain_episodes
 from envs.episode import Episode
 from envs.errors import StreamError
 
@@ -61,6 +61,18 @@ def test_missing_action_clips_are_refused(card_graph):
     few = [c for c in clips(card_graph) if c.labels[0] != card_graph.labels["glue_baymax"]]
     with pytest.raises(StreamError, match="no usable clip .* of action\\(s\\) glue_baymax"):
         chain_episodes(few, card_graph, count=1, seed=0)
+
+
+def test_an_alternative_without_clips_is_left_out_of_the_chained_executions():
+    graph = tg.parse("task t\naction a\naction b\naction c\naction d\nb <- a\nc <- a\nd <- b | c\ngoal <- d\n",
+                     "alt.aog")
+    few = [c for c in clips(graph) if c.labels[0] != graph.labels["c"]]
+    episodes = chain_episodes(few, graph, count=6, seed=0, off_graph=True)
+    names = {label: name for name, label in graph.labels.items()}
+    used = {names[int(label)] for ep in episodes for label in np.unique(ep.labels)}
+    assert used == {"a", "b", "d"}  # 'c', never recorded, is neither chained nor inserted off the graph
+    with pytest.raises(StreamError, match="no clip of action\\(s\\) c to chain"):
+        ClipLibrary(few, graph).episode(graph, np.random.default_rng(0), ["a", "c", "d"])
 
 
 def test_episode_clips_cut_one_clip_per_run_of_labels():

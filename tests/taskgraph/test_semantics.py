@@ -119,6 +119,25 @@ def test_sampling_weights_by_counts_not_by_branching():
     assert max(draws.values()) / min(draws.values()) < 1.6
 
 
+def test_sampling_avoiding_actions_is_uniform_over_the_executions_without_them(tea):
+    every = [tuple(e) for e in tg.iter_executions(tea)]
+    without = [e for e in every if "add_lemon" not in e]
+    assert tg.count_executions(tea, avoid=["add_lemon"]) == len(without) == 2
+    rng = random.Random(2)
+    draws = Counter(tuple(tg.sample_execution(tea, rng, avoid=["add_lemon"])) for _ in range(2000))
+    assert sorted(draws) == sorted(without)
+    assert all(abs(n - 1000) < 135 for n in draws.values())  # sd ~22: 6 sd
+
+
+def test_avoiding_a_recurring_action_avoids_its_triggers(tea):
+    # Every execution takes the cup, which take_back must follow.
+    assert tg.count_executions(tea, avoid=["take_back"]) == 0
+    with pytest.raises(tg.TaskGraphError, match="'make_tea' has no complete execution without take_back"):
+        tg.sample_execution(tea, 0, avoid=["take_back"])
+    assert tg.count_executions(tea, avoid=["add_milk", "add_lemon"]) == 0
+    assert tg.count_executions(tea) == 4  # the avoided counts are memoised apart
+
+
 def test_sample_inserts_recurring_after_each_trigger(card_graph):
     run = tg.sample_execution(card_graph, 5)
     for i, a in enumerate(run):
