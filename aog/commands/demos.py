@@ -124,8 +124,9 @@ def plot_dataset(dataset, path, *, joint: int = 0) -> None:
     joint_name = dataset.joints[joint] if joint < len(dataset.joints) else f"joint {joint}"
     fig.suptitle(f"{dataset.task}: {len(dataset)} episodes, {joint_name} ({dataset.manifest['frame']} frame)")
     if handles:
+        # 24 entries to a column: a task of many actions would run the legend off the figure
         fig.legend(handles=[handles[k] for k in sorted(handles)], loc="outside right center", title="action",
-                   fontsize=8)
+                   fontsize=8, ncols=-(-len(handles) // 24))
     save_figure(fig, path, dpi=120)
 
 

@@ -538,3 +538,28 @@ def test_record_notes_csv_frames_marked_invalid_in_the_words_of_the_csv(tmp_path
     err = capsys.readouterr().err
     assert "note: 2 of 4 frames, in 1 episodes, are marked invalid by the CSV's 'valid' column" in err
     assert "finite" not in err
+
+
+def test_demos_plot_legend_of_many_actions_stays_on_the_figure(tmp_path, monkeypatch):
+    from aog.commands import demos
+    from envs.dataset import load_dataset, open_writer
+    from taskgraph import atomic
+
+    task = tmp_path / "wide.aog"
+    task.write_text("task wide\n" + "".join(f"action step_number_{i}\n" for i in range(40)) + "goal <- "
+                    + " & ".join(f"step_number_{i}" for i in range(40)) + "\n")
+    graph = tg.load(task)
+    rng = np.random.default_rng(0)
+    with open_writer(tmp_path / "ds", graph) as writer:
+        for label in range(40):
+            writer.append(Episode(rng.normal(size=(6, 3)), np.full(6, label), np.ones(6, bool), np.arange(6) / 20,
+                                  kind="action"))
+    figures = []
+    monkeypatch.setattr(atomic, "save_figure", lambda fig, path, dpi: figures.append(fig))
+    demos.plot_dataset(load_dataset(tmp_path / "ds"), tmp_path / "wide.png")
+    (fig,) = figures
+    fig.canvas.draw()
+    (legend,) = fig.legends
+    box, page = legend.get_window_extent(), fig.bbox
+    assert len(legend.get_texts()) == 40
+    assert page.y0 <= box.y0 and box.y1 <= page.y1 and page.x0 <= box.x0 and box.x1 <= page.x1
