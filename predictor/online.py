@@ -150,6 +150,11 @@ class OnlinePipeline:
         is taken to have gone on through the frames missed, up to this many (default 200: 10 s at
         20 Hz), and held for the rest: the person may have stepped away (0 holds always). Before
         the stream's first prediction nothing goes on: nobody has started.
+    fps : float > 0
+        The model's frame rate (``header["fps"]``; default 20), for :meth:`feed`.
+    fill_frames : int >= 0
+        :meth:`feed` interpolates across a gap of at most this many frames between sensor frames
+        (default 2: 0.1 s at 20 Hz, a dropped USB frame or two); a longer gap is lost frames.
     repeat : bool
         Whether the person does the task again once it is complete, with no :meth:`reset` between
         (a live stream at a workstation where the task is done over and over): the decoder starts a
@@ -169,6 +174,10 @@ class OnlinePipeline:
         what trackers report for a joint they do not see.
     jumps : int
         Frames refused so far as jumps (``max_jump_m``).
+    dropped : int
+        Sensor frames :meth:`feed` took and no frame fell due at (a faster sensor): they return None.
+    interpolated : int
+        Frames :meth:`feed` interpolated so far, between sensor frames.
     executions : int
         Executions completed and left since the last :meth:`reset` (``repeat``; the decoder's
         ``executions``).
@@ -176,7 +185,8 @@ class OnlinePipeline:
 
     def __init__(self, model, graph, *, adapt="nrls", k: int = 5, adapt_options: dict | None = None,
                  decoder_options: dict | None = None, intention: str = "trained", max_jump_m: float | None = 0.3,
-                 relock: int = 3, repeat: bool = False, coast_frames: int = 200):
+                 relock: int = 3, repeat: bool = False, coast_frames: int = 200, fps: float = 20.0,
+                 fill_frames: int = 2):
         import taskgraph as tg
 
         from .adapt import Adaptor, make_adaptor
@@ -234,6 +244,13 @@ class OnlinePipeline:
         if isinstance(coast_frames, bool) or not isinstance(coast_frames, (int, np.integer)) or coast_frames < 0:
             raise DataError(f"coast_frames must be an integer >= 0; got {coast_frames!r}")
         self.coast_frames = int(coast_frames)
+        if isinstance(fps, bool) or not isinstance(fps, (int, float, np.integer, np.floating)) or not 0 < fps < np.inf:
+            raise DataError(f"fps must be a frame rate > 0 (the model's: header['fps']); got {fps!r}")
+        if isinstance(fill_frames, bool) or not isinstance(fill_frames, (int, np.integer)) or fill_frames < 0:
+            raise DataError(f"fill_frames must be an integer >= 0; got {fill_frames!r}")
+        self.fps, self.fill_frames = float(fps), int(fill_frames)
+        self.dropped = 0
+        self.interpolated = 0
         self.out_of_reach = 0
         self.at_origin = 0
         self.jumps = 0
@@ -255,6 +272,8 @@ class OnlinePipeline:
         self._seen = False  # whether the stream has had a prediction yet (before one, no task time passes)
         self._missed = 0  # frames without a prediction since the last one
         self._anchor: np.ndarray | None = None  # the position of the last accepted frame
+        self._clock: tuple[float, float, int, np.ndarray | None] | None = None  # feed(): first time, last
+        # time, last frame, last position (None: not valid)
         self._suspects: list[np.ndarray] = []  # the jumps in a row since it
         self.executions = 0
         self._previous_tracker = self.tracker  # the tracker of the execution before the current one (repeat)
@@ -282,6 +301,72 @@ class OnlinePipeline:
             return None
         hist, mask = history_window(local, j, self.n, valid=ok)
         return (hist, mask) if mask.sum() >= self.min_history else None
+
+    def feed(self, position, stamp: float, valid: bool = True) -> FrameOutput | None:
+        """Consume a sensor frame taken at ``stamp`` (seconds, from any origin), at any rate.
+
+        The model counts time in frames of ``fps``: frame ``f`` is due ``f / fps`` after the first
+        frame fed since the last :meth:`reset`. A sensor frame within a tenth of a period of a due
+        frame is that frame; a due frame between two sensor frames is interpolated between them
+        (linearly: a faster or a jittering sensor, or a gap of at most ``fill_frames`` frames; it
+        waits for the sensor frame after it, so at most one sensor period late), or is lost when
+        either has no position or the gap is longer. Each due frame is stepped; the output is the
+        last one's (its ``frame`` says which), or None when no frame fell due (a faster sensor:
+        ``dropped`` counts them). ``interpolated`` counts the frames interpolated. Use either
+        :meth:`feed` or :meth:`step` after a reset.
+        """
+        position, valid = _frame(position, valid)
+        if isinstance(stamp, bool) or not isinstance(stamp, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(stamp):
+            raise DataError(f"the time stamp must be a finite number of seconds; got {stamp!r:.60}")
+        now = float(stamp)
+        if self._clock is None:
+            if self._t >= 0:
+                raise DataError("feed() after step() in one stream: the frames stepped have no times; reset() first")
+            out = self.step(position, valid)
+            self._clock = (now, now, out.frame, position if valid else None)
+            return out
+        first, last, frame, before = self._clock
+        if self._t != frame:
+            raise DataError("step() after feed() in one stream: the frames stepped have no times; reset() first")
+        if now < last:
+            raise DataError(f"time went back: {now!r} s after {last!r} s (frames are fed in the order taken)")
+        period, snap = 1.0 / self.fps, 0.1 / self.fps
+        bridged = valid and before is not None and now - last <= (self.fill_frames + 1 + 0.1) * period
+        due = int(np.floor((now + snap - first) * self.fps))  # the last frame due by now
+        out, lost = None, 0
+        for f in range(frame + 1, due + 1):
+            at = first + f * period
+            if at < now - snap and not bridged:
+                lost += 1  # stepped together below (an hour's gap in milliseconds)
+                continue
+            if lost:
+                self._lose(lost)
+                lost = 0
+            if at >= now - snap:  # this sensor frame is frame f
+                out = self.step(position, valid)
+            else:
+                out = self.step(before + (position - before) * ((at - last) / (now - last)))
+                self.interpolated += 1
+        if lost:
+            out = self._lose(lost)
+        if out is None:
+            self.dropped += 1
+        self._clock = (first, now, self._t, position if valid else None)
+        return out
+
+    def _lose(self, frames: int) -> FrameOutput:
+        """Step ``frames`` >= 1 lost frames; the last one's output. After the buffer's length of them (and
+        the horizon) nothing but the frame count and the frames missed changes, so the rest are counted,
+        not stepped."""
+        settle = max(self._pos.shape[0], self.horizon + 1)
+        for _ in range(min(frames - 1, settle)):
+            self.step(np.zeros(3), valid=False)
+        rest = frames - 1 - min(frames - 1, settle)
+        self._t += rest
+        if self._seen:
+            self._missed += rest
+        return self.step(np.zeros(3), valid=False)
 
     def step(self, position, valid: bool = True) -> FrameOutput:
         """Consume the wrist position (3,) in metres of the next frame (``valid=False``: none this frame)."""

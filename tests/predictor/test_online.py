@@ -496,3 +496,99 @@ def test_progress_counting_the_current_action_reaches_1_on_the_last_action(card_
     assert last.progress_with_current == pytest.approx(1.0, abs=1e-3) and pipe.tracker.progress == 1.0
     assert last.progress < 0.95  # the last action is not left yet: it does not count in progress
     assert all(o.progress <= o.progress_with_current + 1e-12 for o in outs)
+
+
+def _outputs_equal(a, b):
+    assert a.frame == b.frame and a.lost == b.lost and a.intention == b.intention and a.updated == b.updated
+    assert (a.error_cm2 is None) == (b.error_cm2 is None) and (a.trajectory is None) == (b.trajectory is None)
+    if a.trajectory is not None:
+        np.testing.assert_allclose(a.trajectory, b.trajectory, rtol=0, atol=1e-6)  # float32 model: a micrometre
+    if a.error_cm2 is not None:
+        np.testing.assert_allclose(a.error_cm2, b.error_cm2, rtol=1e-5)
+    np.testing.assert_allclose(a.progress, b.progress, rtol=0, atol=1e-9)
+
+
+def test_frames_fed_on_time_stream_as_stepped(card_graph, tiny_model, episode):
+    positions = short(episode, 80).positions[:, 0].astype(np.float64)
+    stepped, fed = _stream(tiny_model, card_graph, positions)[1], _stream(tiny_model, card_graph, [])[0]
+    rng = np.random.default_rng(0)
+    times = 100.0 + np.arange(80) / 20 + rng.uniform(-0.002, 0.002, 80)  # stamps a little off: the frames as they are
+    for out, p, t in zip(stepped, positions, times, strict=True):
+        _outputs_equal(fed.feed(p, t), out)
+    assert fed.dropped == fed.interpolated == 0
+
+
+def test_a_faster_sensor_is_resampled_to_the_models_rate(card_graph, tiny_model, episode):
+    sensor = np.arange(91) / 30  # 3 s at 30 Hz
+    seen = short(episode, 91).positions[:, 0].astype(np.float64)
+    # the 20 Hz frames on the path drawn straight between the sensor's points
+    path = np.stack([np.interp(np.arange(61) / 20, sensor, seen[:, d]) for d in range(3)], axis=1)
+    pipe = _stream(tiny_model, card_graph, [])[0]
+    outs = [pipe.feed(p, t) for p, t in zip(seen, sensor, strict=True)]
+    expected = _stream(tiny_model, card_graph, path)[1]
+    kept = [o for o in outs if o is not None]
+    assert len(kept) == 61 and pipe.dropped == 30 and pipe.interpolated == 30  # every odd 20 Hz frame
+    for a, b in zip(kept, expected, strict=True):
+        _outputs_equal(a, b)
+
+
+def test_a_short_gap_is_interpolated_and_a_long_one_is_lost(card_graph, tiny_model, episode):
+    positions = short(episode, 80).positions[:, 0].astype(np.float64)
+    times = np.arange(80) / 20
+    skip = [30, 31, 50, 51, 52, 53]  # a gap of 2 frames, then one of 4
+    filled = positions.copy()
+    filled[30:32] = positions[29] + (positions[32] - positions[29]) * np.array([[1 / 3], [2 / 3]])
+    valid = np.ones(80, bool)
+    valid[50:54] = False
+    reference = OnlinePipeline(tiny_model, card_graph, adapt="nrls", k=2, adapt_options={"block": "neuron"})
+    expected = [reference.step(p, bool(v)) for p, v in zip(filled, valid, strict=True)]
+    pipe = _stream(tiny_model, card_graph, [])[0]
+    outs = {t: pipe.feed(positions[t], times[t]) for t in range(80) if t not in skip}
+    for t, out in outs.items():
+        _outputs_equal(out, expected[t])
+    assert pipe.interpolated == 2 and pipe.dropped == 0
+def test_an_hour_without_frames_is_fast_and_streams_as_every_frame_lost(card_graph, tiny_model, episode):
+    import time
+
+    positions = short(episode, 60).positions[:, 0].astype(np.float64)
+    for gap in (300, 317, 72_000):
+        reference = _stream(tiny_model, card_graph, [])[0]
+        pipe = _stream(tiny_model, card_graph, [])[0]
+        expected = [reference.step(p) for p in positions[:30]]
+        start = time.perf_counter()
+        outs = [pipe.feed(p, t / 20) for t, p in enumerate(positions[:30])]
+        if gap < 1000:  # the reference steps every lost frame
+            for _ in range(gap):
+                reference.step(np.zeros(3), valid=False)
+            expected += [reference.step(p) for p in positions[30:]]
+            outs += [pipe.feed(p, (t + gap) / 20) for t, p in enumerate(positions[30:], start=30)]
+            for a, b in zip(outs, expected, strict=True):
+                _outputs_equal(a, b)
+        else:
+            out = pipe.feed(positions[30], (30 + gap) / 20)
+            assert out.frame == 30 + gap and time.perf_counter() - start < 5
+            assert out.lost is False and out.trajectory is None  # the history fills again
+
+
+def test_feed_refuses_times_that_go_back_and_mixing_with_step(card_graph, tiny_model):
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    pipe.feed([0.1, 0.2, 1.0], 5.0)
+    with pytest.raises(DataError, match=r"time went back: 4.9 s after 5.0 s"):
+        pipe.feed([0.1, 0.2, 1.0], 4.9)
+    for bad in (float("nan"), "5.1", None, True):
+        with pytest.raises(DataError, match="the time stamp must be a finite number of seconds"):
+            pipe.feed([0.1, 0.2, 1.0], bad)
+    assert pipe.feed([0.1, 0.2, 1.0], 5.01) is None and pipe.dropped == 1  # the same frame again
+    pipe.step([0.1, 0.2, 1.0])
+    with pytest.raises(DataError, match=r"step\(\) after feed\(\) in one stream"):
+        pipe.feed([0.1, 0.2, 1.0], 5.1)
+    pipe.reset()
+    pipe.step([0.1, 0.2, 1.0])
+    with pytest.raises(DataError, match=r"feed\(\) after step\(\) in one stream"):
+        pipe.feed([0.1, 0.2, 1.0], 5.1)
+    pipe.reset()
+    assert pipe.feed([0.1, 0.2, 1.0], 0.0).frame == 0
+    for bad, message in (({"fps": 0}, "fps must be a frame rate > 0"), ({"fps": "20"}, "fps must be a frame rate"),
+                         ({"fill_frames": -1}, "fill_frames must be an integer >= 0")):
+        with pytest.raises(DataError, match=message):
+            OnlinePipeline(tiny_model, card_graph, adapt="none", **bad)
