@@ -17,6 +17,7 @@ EXPECTED = {  # what each script leaves in examples-output/
     "02_record_demos.py": ["card_demos/dataset.yaml"],
     "03_train_predictor.py": ["card.pt"],
     "04_progress_from_intentions.py": [],
+    "05_live_sensor.py": [],
 }
 
 
@@ -83,5 +84,5 @@ def test_examples_run_in_order_from_an_empty_folder(tmp_path):
         assert done.stdout.strip(), f"{script.name} printed nothing"
         for name in EXPECTED[script.name]:
             assert (tmp_path / "examples-output" / name).is_file(), f"{script.name} did not write {name}"
-    # 04 found the model 03 wrote into the same folder, so it did not train one of its own.
-    assert "trained in" not in done.stdout
+        if script.name >= "04":  # they find the model 03 wrote into the same folder, and train none of their own
+            assert "trained in" not in done.stdout, script.name
