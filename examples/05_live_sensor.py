@@ -55,5 +55,5 @@ for stamp in stamps[kept]:
         print(f"t={stamp:5.2f} s  frame {out.frame:4d}: decoded {graph.actions[out.intention]:<20} "
               f"(true {true_action:<20}) progress {out.progress:.2f}")
 print(f"{kept.sum()} sensor frames at 30 Hz fed; {frames} model frames at {fps:g} Hz, "
-      f"{pipeline.interpolated} of them interpolated; {pipeline.dropped} sensor frames fell between model frames")
+      f"{pipeline.interpolated} of them interpolated; {pipeline.dropped} readings stepped no frame")
 print(f"decoded intention right on {right / returned:.1%} of the frames returned")

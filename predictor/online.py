@@ -175,9 +175,11 @@ class OnlinePipeline:
     jumps : int
         Frames refused so far as jumps (``max_jump_m``).
     dropped : int
-        Sensor frames :meth:`feed` took and no frame fell due at (a faster sensor): they return None.
+        Readings :meth:`feed` returned None for (no frame stepped).
     interpolated : int
-        Frames :meth:`feed` interpolated so far, between sensor frames.
+        Frames :meth:`feed` interpolated so far, between readings.
+    out_of_order : int
+        Readings :meth:`feed` dropped for a stamp before the one fed last.
     executions : int
         Executions completed and left since the last :meth:`reset` (``repeat``; the decoder's
         ``executions``).
@@ -251,6 +253,8 @@ class OnlinePipeline:
         self.fps, self.fill_frames = float(fps), int(fill_frames)
         self.dropped = 0
         self.interpolated = 0
+        self.out_of_order = 0
+        self._origin = np.zeros(3)
         self.out_of_reach = 0
         self.at_origin = 0
         self.jumps = 0
@@ -272,8 +276,8 @@ class OnlinePipeline:
         self._seen = False  # whether the stream has had a prediction yet (before one, no task time passes)
         self._missed = 0  # frames without a prediction since the last one
         self._anchor: np.ndarray | None = None  # the position of the last accepted frame
-        self._clock: tuple[float, float, int, np.ndarray | None] | None = None  # feed(): first time, last
-        # time, last frame, last position (None: not valid)
+        self._clock: _Clock | None = None  # feed()'s
+        self._mode: str | None = None  # "step" or "feed", whichever this stream uses
         self._suspects: list[np.ndarray] = []  # the jumps in a row since it
         self.executions = 0
         self._previous_tracker = self.tracker  # the tracker of the execution before the current one (repeat)
@@ -302,57 +306,92 @@ class OnlinePipeline:
         hist, mask = history_window(local, j, self.n, valid=ok)
         return (hist, mask) if mask.sum() >= self.min_history else None
 
-    def feed(self, position, stamp: float, valid: bool = True) -> FrameOutput | None:
-        """Consume a sensor frame taken at ``stamp`` (seconds, from any origin), at any rate.
+    def feed(self, position, stamp, valid: bool = True) -> FrameOutput | None:
+        """Consume a sensor reading taken at ``stamp`` (seconds, from any origin), at the sensor's own rate.
 
         The model counts time in frames of ``fps``: frame ``f`` is due ``f / fps`` after the first
-        frame fed since the last :meth:`reset`. A sensor frame within a tenth of a period of a due
-        frame is that frame; a due frame between two sensor frames is interpolated between them
-        (linearly: a faster or a jittering sensor, or a gap of at most ``fill_frames`` frames; it
-        waits for the sensor frame after it, so at most one sensor period late), or is lost when
-        either has no position or the gap is longer. Each due frame is stepped; the output is the
-        last one's (its ``frame`` says which), or None when no frame fell due (a faster sensor:
-        ``dropped`` counts them). ``interpolated`` counts the frames interpolated. Use either
-        :meth:`feed` or :meth:`step` after a reset.
+        reading fed since the last :meth:`reset`. A reading within a tenth of a period of a due frame
+        is that frame; a due frame between two readings with positions is interpolated between them
+        (linearly: a faster or jittering sensor, or up to ``fill_frames`` frames dropped), so it comes
+        about one sensor period late. Readings without a position (``valid=False``, NaN, exactly
+        (0, 0, 0), beyond reach) are left out like readings never sent, and a reading further than
+        ``max_jump_m`` from the track is never interpolated towards (it is stepped only where it
+        falls on a frame, where the jump rule decides). A frame that no pair of readings can bridge
+        is a lost frame. Each due frame is stepped; the output is the last one's (its ``frame`` says
+        which), or None when no frame was stepped: none fell due (a faster sensor), or it waits for
+        the next reading (``dropped`` counts these readings, ``interpolated`` the frames interpolated).
+
+        A reading stamped before the one fed last is dropped (``out_of_order``; a warning the first
+        time); three in a row, and the clock is taken to have been set back: the frames go on from
+        the newest stamp. A warning also says when the stamps stop advancing, or come too far apart
+        to interpolate (stamps in milliseconds, or a sensor slower than ``fps / (fill_frames + 1)``).
+        Use either :meth:`feed` or :meth:`step` after a reset.
         """
+        if self._mode == "step":
+            raise DataError("feed() after step() in one stream: the frames stepped have no times; reset() first")
+        self._mode = "feed"
         position, valid = _frame(position, valid)
-        if isinstance(stamp, bool) or not isinstance(stamp, (int, float, np.integer, np.floating)) \
-                or not np.isfinite(stamp):
-            raise DataError(f"the time stamp must be a finite number of seconds; got {stamp!r:.60}")
-        now = float(stamp)
-        if self._clock is None:
-            if self._t >= 0:
-                raise DataError("feed() after step() in one stream: the frames stepped have no times; reset() first")
-            out = self.step(position, valid)
-            self._clock = (now, now, out.frame, position if valid else None)
+        now = _stamp(stamp)
+        has = self._screen(position, valid, self._t + 1)  # a position (not yet the jump rule's verdict)
+        clock, period = self._clock, 1.0 / self.fps
+        if clock is None:
+            out = self._advance(position, has)
+            self._clock = _Clock(first=now, last=now, before=None if out.lost else (now, position))
             return out
-        first, last, frame, before = self._clock
-        if self._t != frame:
-            raise DataError("step() after feed() in one stream: the frames stepped have no times; reset() first")
-        if now < last:
-            raise DataError(f"time went back: {now!r} s after {last!r} s (frames are fed in the order taken)")
-        period, snap = 1.0 / self.fps, 0.1 / self.fps
-        bridged = valid and before is not None and now - last <= (self.fill_frames + 1 + 0.1) * period
-        due = int(np.floor((now + snap - first) * self.fps))  # the last frame due by now
-        out, lost = None, 0
-        for f in range(frame + 1, due + 1):
-            at = first + f * period
-            if at < now - snap and not bridged:
-                lost += 1  # stepped together below (an hour's gap in milliseconds)
-                continue
-            if lost:
-                self._lose(lost)
-                lost = 0
-            if at >= now - snap:  # this sensor frame is frame f
-                out = self.step(position, valid)
-            else:
-                out = self.step(before + (position - before) * ((at - last) / (now - last)))
-                self.interpolated += 1
-        if lost:
-            out = self._lose(lost)
+        if now < clock.last:
+            self.out_of_order += 1
+            clock.behind += 1
+            if self.out_of_order == 1:
+                warnings.warn(f"a reading stamped {now!r} s came after one stamped {clock.last!r} s: it is dropped, as "
+                              "are later ones out of order, until three in a row show the clock was set back",
+                              stacklevel=2)
+            if clock.behind < 3:
+                return None
+            clock.first, clock.before = now - self._t * period, None  # set back: frame _t is now
+        clock.behind = 0
+        clock.same = clock.same + 1 if now == clock.last else 0
+        if clock.same == 10:
+            warnings.warn(f"10 readings in a row stamped {now!r} s: the stamps do not advance (float32 seconds since "
+                          "1970 step by 128 s: pass float64 stamps)", stacklevel=2)
+        frame, snap = self._t, 0.1 * period
+        due = int(np.floor((now + snap - clock.first) * self.fps))  # the last frame due by now
+        snapped = due > frame and clock.first + due * period >= now - snap  # this reading is frame `due`
+        between = due - frame - int(snapped)  # frames due before this reading, not yet stepped
+        reach = (self.fill_frames + 1.1) * period
+        bridgeable = clock.before is not None and now - clock.before[0] <= reach
+        near = has and (self.max_jump_m is None or self._anchor is None
+                        or np.linalg.norm(position - self._anchor) <= self.max_jump_m)
+        out = None
+        if near:
+            if between and bridgeable:
+                t0, p0 = clock.before
+                for f in range(frame + 1, frame + 1 + between):
+                    w = min(max((clock.first + f * period - t0) / (now - t0), 0.0), 1.0)
+                    out = self._advance(p0 + (position - p0) * w, True)
+                    self.interpolated += 1
+            elif between:
+                out = self._lose(between)
+            clock.apart = clock.apart + 1 if clock.before is not None and not bridgeable else 0
+            if clock.apart == 10:
+                gap = now - clock.before[0]
+                warnings.warn(f"10 readings in a row came more than {self.fill_frames + 1} frames of {self.fps:g} Hz "
+                              f"apart (the last {gap:.3g} s): the frames between them are lost, so nothing is "
+                              f"predicted. Are the stamps in seconds? A sensor this slow needs fill_frames >= "
+                              f"{int(np.ceil(gap * self.fps)) - 1}", stacklevel=2)
+            if snapped:
+                out = self._advance(position, True)
+            clock.before = (now, position)
+        elif has and snapped:  # off the track: lost frames up to it, then the jump rule decides
+            if between:
+                self._lose(between)
+            out = self._advance(position, True)
+            if not out.lost:  # the track moved there
+                clock.before = (now, position)
+        elif not has and not bridgeable and between + snapped:  # no later reading can bridge these
+            out = self._lose(between + int(snapped))
         if out is None:
             self.dropped += 1
-        self._clock = (first, now, self._t, position if valid else None)
+        clock.last = now
         return out
 
     def _lose(self, frames: int) -> FrameOutput:
@@ -361,20 +400,23 @@ class OnlinePipeline:
         not stepped."""
         settle = max(self._pos.shape[0], self.horizon + 1)
         for _ in range(min(frames - 1, settle)):
-            self.step(np.zeros(3), valid=False)
+            self._advance(self._origin, False)
         rest = frames - 1 - min(frames - 1, settle)
         self._t += rest
         if self._seen:
             self._missed += rest
-        return self.step(np.zeros(3), valid=False)
+        return self._advance(self._origin, False)
 
     def step(self, position, valid: bool = True) -> FrameOutput:
-        """Consume the wrist position (3,) in metres of the next frame (``valid=False``: none this frame)."""
-        import torch
-
-        start = time.perf_counter()
+        """Consume the wrist position (3,) in metres of the next frame (``valid=False``, or None: none this frame)."""
+        if self._mode == "feed":
+            raise DataError("step() after feed() in one stream: feed() counts frames by their times; reset() first")
+        self._mode = "step"
         position, valid = _frame(position, valid)
-        t = self._t = self._t + 1
+        return self._advance(position, self._screen(position, valid, self._t + 1))
+
+    def _screen(self, position: np.ndarray, valid: bool, t: int) -> bool:
+        """Whether a frame has a position: not exactly the sensor's origin, nor beyond reach (counted)."""
         if valid and not position.any():
             valid = False  # exactly the sensor's origin: how trackers report a joint they do not see
             self.at_origin += 1
@@ -384,7 +426,15 @@ class OnlinePipeline:
             if self.out_of_reach == 1:
                 warnings.warn(f"frame {t}: wrist position {np.array2string(position, precision=3)} lies more than "
                               f"{MAX_REACH_M:g} m from the sensor on an axis; it is treated as a lost frame, as "
-                              "are any later ones (positions are in metres: is the stream in cm?)", stacklevel=2)
+                              "are any later ones (positions are in metres: is the stream in cm?)", stacklevel=3)
+        return valid
+
+    def _advance(self, position: np.ndarray, valid: bool) -> FrameOutput:
+        """One frame of a screened position (3,): the jump rule, then prediction, adaptation and decoding."""
+        import torch
+
+        start = time.perf_counter()
+        t = self._t = self._t + 1
         if valid and self.max_jump_m is not None:
             valid = self._no_jump(position)
         elif not valid:
@@ -519,16 +569,44 @@ class OnlinePipeline:
         )
 
 
+@dataclass
+class _Clock:
+    """What :meth:`OnlinePipeline.feed` knows of the sensor's clock."""
+
+    first: float  # the time of frame 0
+    last: float  # the newest stamp fed
+    before: tuple[float, np.ndarray] | None  # the last reading on the track, to interpolate from
+    behind: int = 0  # readings in a row stamped before `last`
+    same: int = 0  # readings in a row stamped as `last`
+    apart: int = 0  # readings on the track in a row too far from the one before to interpolate
+
+
+def _stamp(stamp) -> float:
+    """A reading's time stamp as a float (seconds); a DataError for anything but one finite real number."""
+    try:
+        value = None if isinstance(stamp, (bool, np.bool_)) else np.asarray(stamp)
+    except (TypeError, ValueError, RuntimeError):
+        value = None
+    if value is None or value.ndim != 0 or value.dtype.kind not in "iuf" or not np.isfinite(value):
+        raise DataError(f"the time stamp must be a finite number of seconds; got {stamp!r:.60}")
+    return float(value)
+
+
 def _frame(position, valid) -> tuple[np.ndarray, bool]:
     """A frame's position as float64 (3,), and whether it has one (``valid``, finite, nothing masked).
 
     Raises :class:`DataError` for what is not a frame: another shape, not real numbers, a ``valid``
-    that is not True or False.
+    that is not True or False. A frame without a position may be None.
     """
     if isinstance(valid, (bool, np.bool_)) or (isinstance(valid, (int, np.integer)) and valid in (0, 1)):
         valid = bool(valid)
     else:
         raise DataError(f"valid must be True or False (whether the frame has a position); got {valid!r:.60}")
+    if position is None:
+        if valid:
+            raise DataError("a frame is one wrist position (3,) in metres; got None (a frame without one: "
+                            "valid=False)")
+        return np.zeros(3), False
     if np.ma.isMaskedArray(position):  # a masked coordinate is no reading
         valid = valid and not np.ma.getmaskarray(position).any()
         position = np.ma.getdata(position)

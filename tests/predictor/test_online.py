@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+import warnings
+
 import numpy as np
 import pytest
 
@@ -570,25 +573,126 @@ def test_an_hour_without_frames_is_fast_and_streams_as_every_frame_lost(card_gra
             assert out.lost is False and out.trajectory is None  # the history fills again
 
 
-def test_feed_refuses_times_that_go_back_and_mixing_with_step(card_graph, tiny_model):
+def test_feed_refuses_what_is_not_a_stamp_and_mixing_with_step(card_graph, tiny_model):
     pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
     pipe.feed([0.1, 0.2, 1.0], 5.0)
-    with pytest.raises(DataError, match=r"time went back: 4.9 s after 5.0 s"):
-        pipe.feed([0.1, 0.2, 1.0], 4.9)
-    for bad in (float("nan"), "5.1", None, True):
+    for bad in (float("nan"), "5.1", None, True, np.array([5.1, 5.2])):
         with pytest.raises(DataError, match="the time stamp must be a finite number of seconds"):
             pipe.feed([0.1, 0.2, 1.0], bad)
-    assert pipe.feed([0.1, 0.2, 1.0], 5.01) is None and pipe.dropped == 1  # the same frame again
-    pipe.step([0.1, 0.2, 1.0])
+    assert pipe.feed([0.1, 0.2, 1.0], 5.01) is None and pipe.dropped == 1  # no frame due yet
+    assert pipe.feed([0.1, 0.2, 1.0], np.array(5.05)).frame == 1  # a 0-d array is a number
+    assert pipe.feed(None, 5.1, valid=False) is None  # no position: it waits for a reading to bridge from
     with pytest.raises(DataError, match=r"step\(\) after feed\(\) in one stream"):
-        pipe.feed([0.1, 0.2, 1.0], 5.1)
+        pipe.step([0.1, 0.2, 1.0])
     pipe.reset()
-    pipe.step([0.1, 0.2, 1.0])
+    assert pipe.step(None, valid=False).lost
     with pytest.raises(DataError, match=r"feed\(\) after step\(\) in one stream"):
         pipe.feed([0.1, 0.2, 1.0], 5.1)
+    with pytest.raises(DataError, match=r"got None \(a frame without one: valid=False\)"):
+        pipe.step(None)
     pipe.reset()
     assert pipe.feed([0.1, 0.2, 1.0], 0.0).frame == 0
     for bad, message in (({"fps": 0}, "fps must be a frame rate > 0"), ({"fps": "20"}, "fps must be a frame rate"),
                          ({"fill_frames": -1}, "fill_frames must be an integer >= 0")):
         with pytest.raises(DataError, match=message):
             OnlinePipeline(tiny_model, card_graph, adapt="none", **bad)
+
+
+def _line(frames, fps):
+    """A wrist moving straight at 0.5 m/s: its position at frame times f / fps."""
+    return np.array([0.1, 0.2, 0.9]) + np.outer(np.arange(frames) / fps, [0.5, 0.0, -0.1])
+
+
+def test_a_reading_without_a_position_or_off_the_track_is_never_interpolated_towards(card_graph, tiny_model):
+    sensor = np.arange(72) / 24  # 3 s at 24 Hz: most frames are interpolated
+    readings = _line(72, 24)
+    readings[30] = 0.0  # what a tracker sends for a joint it does not see
+    readings[50] = readings[50] + [1.0, 0.0, 0.0]  # a glitch a metre out
+    pipe = _stream(tiny_model, card_graph, [])[0]
+    outs = [o for o in (pipe.feed(p, t) for p, t in zip(readings, sensor, strict=True)) if o is not None]
+    expected = _stream(tiny_model, card_graph, _line(60, 20))[1]  # every frame on the line
+    assert outs[-1].frame == 59 and len(outs) >= 58 and pipe.at_origin == 1  # a skipped reading: 2 frames at once
+    for out in outs:
+        _outputs_equal(out, expected[out.frame])
+
+
+def test_readings_without_a_position_are_left_out_like_readings_never_sent(card_graph, tiny_model, episode):
+    readings = short(episode, 120).positions[:, 0].astype(np.float64)
+    stamps = np.arange(120) / 20
+    missing = np.random.default_rng(1).random(120) < 0.1
+    missing[0] = False
+    flagged, omitted = _stream(tiny_model, card_graph, [])[0], _stream(tiny_model, card_graph, [])[0]
+    a = [flagged.feed(p, t, valid=not m) for p, t, m in zip(readings, stamps, missing, strict=True)]
+    b = [omitted.feed(p, t) for p, t, m in zip(readings, stamps, missing, strict=True) if not m]
+    a, b = [o for o in a if o is not None], [o for o in b if o is not None]
+    assert len(a) == len(b) > 100 and flagged.interpolated == omitted.interpolated == missing.sum()
+    for x, y in zip(a, b, strict=True):
+        _outputs_equal(x, y)
+
+
+def test_a_fast_sensor_with_bad_readings_keeps_every_frame(card_graph, tiny_model):
+    sensor = np.arange(601) / 200  # 3 s at 200 Hz
+    clean, noisy = _stream(tiny_model, card_graph, [])[0], _stream(tiny_model, card_graph, [])[0]
+    bad = np.random.default_rng(2).random(601) < 0.05
+    bad[0] = False
+    a = [clean.feed(p, t) for p, t in zip(_line(601, 200), sensor, strict=True)]
+    b = [noisy.feed(p, t, valid=not m) for p, t, m in zip(_line(601, 200), sensor, bad, strict=True)]
+    a, b = [o for o in a if o is not None], [o for o in b if o is not None]
+    assert [o.frame for o in b][-1] == 60 and sum(o.trajectory is not None for o in b) == sum(
+        o.trajectory is not None for o in a) > 50
+    assert all(x.lost is False for x in b)
+
+
+def test_a_clock_set_back_drops_readings_then_goes_on_from_the_new_stamps(card_graph, tiny_model):
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    for f in range(10):
+        pipe.feed([0.1, 0.2, 1.0], 100 + f / 20)
+    with pytest.warns(UserWarning, match=r"stamped 99.0 s came after one stamped 100.45 s: it is dropped"):
+        assert pipe.feed([0.1, 0.2, 1.0], 99.0) is None
+    assert pipe.feed([0.1, 0.2, 1.0], 100.5).frame == 10  # one late packet: the stream goes on
+    assert pipe.feed([0.1, 0.2, 1.0], 50.0) is None and pipe.feed([0.1, 0.2, 1.0], 50.05) is None
+    assert pipe.feed([0.1, 0.2, 1.0], 50.1) is None  # the third in a row: the clock was set back
+    assert pipe.feed([0.1, 0.2, 1.0], 50.15).frame == 11 and pipe.out_of_order == 4
+
+
+@pytest.mark.parametrize("case", ["milliseconds", "float32", "slow"])
+def test_stamps_that_cannot_work_are_warned_about(card_graph, tiny_model, case):
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    if case == "milliseconds":
+        stamps, expected = np.arange(30) * 50.0, r"the last 50 s\): .* Are the stamps in seconds\?"
+    elif case == "float32":
+        stamps, expected = (1.7e9 + np.arange(30) / 20).astype(np.float32), "the stamps do not advance"
+    else:
+        stamps, expected = np.arange(30) / 5, r"A sensor this slow needs fill_frames >= 3"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for f, t in enumerate(stamps):
+            pipe.feed(_line(30, 20)[f], t)
+    assert [w for w in caught if re.search(expected, str(w.message))], [str(w.message) for w in caught]
+    if case == "slow":  # as it says: a 5 Hz sensor streams with fill_frames=3
+        slow = OnlinePipeline(tiny_model, card_graph, adapt="none", fill_frames=3)
+        outs = [slow.feed(p, t) for p, t in zip(_line(30, 5), stamps, strict=True)]
+        assert outs[-1].frame == 116 and outs[-1].trajectory is not None
+
+
+def test_a_clock_that_jumps_ahead_a_year_costs_no_time(card_graph, tiny_model):
+    import time
+
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    pipe.feed([0.1, 0.2, 1.0], 0.0)
+    start = time.perf_counter()
+    out = pipe.feed([0.1, 0.2, 1.0], 3.2e7)
+    assert out.frame == 640_000_000 and time.perf_counter() - start < 1.0
+
+
+def test_an_error_inside_feed_leaves_the_stream_usable(card_graph, tiny_model, episode, monkeypatch):
+    pipe = _stream(tiny_model, card_graph, [])[0]
+    readings = short(episode, 60).positions[:, 0].astype(np.float64)
+    for f in range(30):
+        pipe.feed(readings[f], f / 20)
+    real = pipe.adaptor.update
+    monkeypatch.setattr(pipe.adaptor, "update", lambda *a: (_ for _ in ()).throw(KeyboardInterrupt))
+    with pytest.raises(KeyboardInterrupt):
+        pipe.feed(readings[30], 30 / 20)
+    monkeypatch.setattr(pipe.adaptor, "update", real)
+    assert pipe.feed(readings[31], 31 / 20).frame == 31
