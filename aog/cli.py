@@ -16,6 +16,7 @@ class ExitCode(enum.IntEnum):
     FAILURE = 1  # a runtime failure, e.g. an adaptor that diverged
     INVALID = 2  # invalid input or usage: a parse error, a bad file, a bad config
     INTERRUPTED = 130
+    PIPE_CLOSED = 141  # the output pipe closed early (128 + SIGPIPE, as a shell reports it): outcome unknown
 
 
 #: Subcommand name -> module in aog.commands, in the order ``aog --help`` lists them.
@@ -75,9 +76,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("aog: interrupted", file=sys.stderr)
         return ExitCode.INTERRUPTED
-    except BrokenPipeError:
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # quiet exit under `| head`
-        return ExitCode.OK
+    except BrokenPipeError:  # under `| head`: what was not printed may have been an error, so not OK
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        for stream in (sys.stdout, sys.stderr):  # quiet exit: the interpreter's last flush has nowhere to fail
+            os.dup2(devnull, stream.fileno())
+        return ExitCode.PIPE_CLOSED
     except Exception as exc:
         if args.traceback:
             raise

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import enum
 import hashlib
+import numbers
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -150,11 +151,14 @@ class AndOrGraph:
         if isinstance(action, str) and action in self.labels:
             return action
         by_label = {v: k for k, v in self.labels.items()}
-        text = str(action).strip()
-        if text.isascii() and text.isdigit() and int(text) in by_label:  # labels are written in ASCII digits
+        if isinstance(action, numbers.Integral) and not isinstance(action, bool) and int(action) in by_label:
+            return by_label[int(action)]
+        text = action.strip() if isinstance(action, str) else ""
+        # labels are written in ASCII digits; int() refuses thousands of them, and no label has more than 10
+        if text.isascii() and text.isdigit() and len(text) <= 20 and int(text) in by_label:
             return by_label[int(text)]
         raise UnknownActionError(
-            f"{action!r} is not an action of task {self.name!r}; "
+            f"{_shown(action)} is not an action of task {self.name!r}; "
             f"expected one of: {', '.join(f'{a} (={self.labels[a]})' for a in self.actions)}"
         )
 
@@ -248,3 +252,9 @@ class AndOrGraph:
 
     def __repr__(self) -> str:
         return f"AndOrGraph({self.name!r}, actions={len(self.actions)}, subtasks={len(self.subtasks)})"
+
+
+def _shown(value) -> str:
+    """``repr(value)``, cut short: an unknown action may be a string (or an integer) of thousands of digits."""
+    text = "a huge integer" if isinstance(value, numbers.Integral) and int(value).bit_length() > 10_000 else repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."

@@ -22,6 +22,8 @@ KEYWORDS = frozenset({"task", "action", "subtask", "goal", "recur", "after"})
 #: Deepest nesting of ``&``/``|`` groups accepted; deeper input is refused, not recursed into.
 MAX_NESTING = 64
 MAX_LABEL = 2**31 - 1  #: the largest label an action may bind
+MAX_SUGGESTIONS = 20  #: unknown names given a "did you mean" hint, per file
+MAX_FILE_BYTES = 16 * 2**20  #: the largest .aog file read (a task of thousands of actions is well under 1 MiB)
 
 # Known-bad snippets: lark matches the failing parser state against these to name the mistake.
 _SYNTAX_EXAMPLES = {
@@ -159,7 +161,7 @@ class _Records(Transformer):
 class _Reporter:
     def __init__(self, filename: str, text: str):
         self.filename = filename
-        self.lines = text.splitlines()
+        self.lines = text.split("\n")  # as lark counts lines: a form feed or U+2028 does not end one
         self.errors: list[Diagnostic] = []
         self.warnings: list[Diagnostic] = []
 
@@ -212,8 +214,10 @@ def _syntax_error(exc: lark.exceptions.UnexpectedInput, text: str, rep: _Reporte
         expected = sorted({_readable(t) for t in exc.expected})
         if tok.type == "$END":
             found = "unexpected end of file"
-            lines = text.splitlines() or [""]
-            line, column, width = len(lines), len(lines[-1]) + 1, 1
+            if tok.end_line is not None:  # lark places the end right after the last token read
+                line, column, width = tok.end_line, tok.end_column, 1
+            else:
+                line, column, width = text.count("\n") + 1, len(text) - (text.rfind("\n") + 1) + 1, 1
         else:
             found = f"unexpected {tok.value!r}"
             line, column, width = tok.line, tok.column, len(tok.value)
@@ -250,6 +254,11 @@ def _unescape(tok: Token | None, rep: _Reporter) -> str:
     return "".join(out)
 
 
+def _label_value(digits: str) -> int:
+    """A label's value; past MAX_LABEL's 10 digits, MAX_LABEL + 1 (int() refuses thousands of digits)."""
+    return MAX_LABEL + 1 if len(digits.lstrip("0")) > 10 else int(digits)
+
+
 def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
     tasks = [s for s in stmts if s.kind == "task"]
     if not stmts:
@@ -274,10 +283,17 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
             else:
                 declared[st.name.value] = (st.kind, st.name)
 
+    names, suggested = list(declared), []
+
     def check_ref(tok: Token, role: str) -> bool:
         if tok.value in declared:
             return True
-        close = difflib.get_close_matches(tok.value, list(declared), n=1)
+        # A suggestion compares the name with every declared one: for the first few unknown names only,
+        # of a readable length (1500 misspellings among 1500 actions took 18 s)
+        close = []
+        if len(suggested) < MAX_SUGGESTIONS and len(tok.value) <= 80:
+            suggested.append(tok.value)
+            close = difflib.get_close_matches(tok.value, names, n=1)
         rep.token(tok, f"unknown name {tok.value!r} {role}",
                   hint=f"did you mean {close[0]!r}?" if close else "declare it with 'action' or 'subtask'")
         return False
@@ -295,7 +311,7 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
     labels: dict[str, int] = {}
     seen_labels: dict[int, Token] = {}
     for i, s in enumerate(actions):
-        value = int(s.label.value) if s.label is not None else i
+        value = i if s.label is None else _label_value(s.label.value)
         if value > MAX_LABEL:  # recorded labels are int64, and a model's outputs are indexed by them
             rep.token(s.label, f"label {s.label.value} is too large", hint=f"labels run from 0 to {MAX_LABEL}")
         elif s.label is not None and value in seen_labels:
@@ -312,10 +328,7 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
         if st.name.value not in is_action:
             rep.token(st.name, f"only an action can recur; {st.name.value!r} is a subtask")
             continue
-        if st.name.value in recurring:
-            rep.token(st.name, f"{st.name.value!r} already has a 'recur' statement", hint="list every trigger in one")
-            continue
-        recurring[st.name.value] = []
+        recurring.setdefault(st.name.value, [])  # a second statement for it adds its triggers
         for trig in st.triggers:
             if not check_ref(trig, f"among the triggers of {st.name.value!r}"):
                 continue
@@ -323,6 +336,9 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
                 rep.token(trig, f"trigger {trig.value!r} is not an action (it is a subtask)")
             elif trig.value == st.name.value:
                 rep.token(trig, f"{trig.value!r} cannot trigger itself")
+            elif trigger_of.get(trig.value) == st.name.value:
+                rep.token(trig, f"{trig.value!r} is already a trigger of {st.name.value!r}", severity="warning",
+                          hint="listing it once is enough")
             elif trig.value in trigger_of:
                 rep.token(trig, f"{trig.value!r} already triggers {trigger_of[trig.value]!r}",
                           hint="an action can be followed by one recurring action only")
@@ -477,17 +493,23 @@ def load(path: str | os.PathLike) -> AndOrGraph:
     filename = os.fspath(path)
     try:
         with open(filename, "rb") as fh:
-            data = fh.read()
+            data = fh.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
         raise TaskGraphError(f"{filename}: error: cannot read the file: {exc.strerror or exc}") from exc
+    if len(data) > MAX_FILE_BYTES:  # /dev/zero, or a data file by mistake
+        raise TaskGraphError(f"{filename}: error: more than {MAX_FILE_BYTES // 2**20} MiB: not a .aog task file")
     if data.startswith(codecs.BOM_UTF8):  # the signature some editors write (Windows Notepad): not text
         data = data[len(codecs.BOM_UTF8):]
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        line = data.count(b"\n", 0, exc.start) + 1
-        column = exc.start - (data.rfind(b"\n", 0, exc.start) + 1) + 1
-        shown = data.splitlines()[line - 1].decode("utf-8", "replace") if data.splitlines() else ""
+        def lines(raw: bytes) -> bytes:  # line ends as parse() counts them
+            return raw.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+
+        before = lines(data[: exc.start])  # valid UTF-8: the first bad byte is at exc.start
+        line = before.count(b"\n") + 1
+        column = len(before[before.rfind(b"\n") + 1:].decode("utf-8")) + 1  # in characters, as lark counts
+        shown = lines(data).split(b"\n")[line - 1].decode("utf-8", "replace")
         diag = Diagnostic(filename, f"not UTF-8: byte 0x{data[exc.start]:02x} cannot be decoded", line, column,
                           column + 1, shown, hint="save the file as UTF-8")
         raise AogSyntaxError([diag]) from exc

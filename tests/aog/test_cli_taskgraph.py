@@ -168,3 +168,17 @@ def test_query_does_not_call_a_goal_reached_out_of_order_complete(tmp_path, caps
     assert state["task"] == "tea" and state["done"] == ["cup", "lemon", "stir"] and state["complete"] is True
     code, out, _ = run(capsys, "query", str(task), "--done", "cup,lemon,stir")
     assert "complete  yes" in out
+
+
+def test_an_output_pipe_closed_early_is_not_reported_as_success(tmp_path):
+    import os
+    from pathlib import Path
+
+    bad = tmp_path / "bad.aog"
+    bad.write_text("task t\naction a\ngoal <- b\n")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    proc = subprocess.Popen([sys.executable, "-m", "aog", "check", str(bad)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=env)
+    proc.stdout.close()  # closed before the interpreter has started: the error message cannot be written
+    proc.stderr.close()
+    assert proc.wait(timeout=120) == 141  # 128 + SIGPIPE, as a shell reports it; it exited 0 before

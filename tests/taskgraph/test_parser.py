@@ -5,6 +5,7 @@ from __future__ import annotations
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import taskgraph as tg
@@ -233,11 +234,6 @@ ERRORS = [
         "x.aog:1:10: error: unknown escape '\\n' in a string\n   1 | task t \"a\\n\"\n     |          ^^\n"
         '  hint: only \\" and \\\\ are escapes',
     ),
-    (
-        "task t\naction a\naction b\naction r\nrecur r after a\nrecur r after b\ngoal <- a & b\n",
-        "x.aog:6:7: error: 'r' already has a 'recur' statement\n   6 | recur r after b\n     |       ^\n"
-        "  hint: list every trigger in one",
-    ),
 ]
 
 
@@ -421,4 +417,71 @@ def test_a_huge_name_gives_a_bounded_message_with_the_caret_under_the_shown_text
     head, source, caret, hint = str(exc.value).split("\n")
     assert head.startswith("long.aog:3:9: error: unknown name 'xxx") and head.endswith("...") and len(head) < 500
     assert len(caret) <= len(source) and caret.lstrip(" |").startswith("^")
-    assert hint.startswith("  hint: did you mean") and len(hint) < 500
+    assert hint == "  hint: declare it with 'action' or 'subtask'"  # no suggestion for a name this long: it is slow
+
+
+@pytest.mark.parametrize("source,expected", [
+    ("task t\naction a = " + "1" * 4301 + "\ngoal <- a\n",  # int() refuses more than 4300 digits
+     "x.aog:2:12: error: label 1111"),
+    ("task t\n# a form feed \f in a comment\naction a\ngoal <- b\n",  # lark ends lines at \n only
+     "x.aog:4:9: error: unknown name 'b' in the goal\n   4 | goal <- b\n     |         ^\n"),
+    ('task t "a line separator \u2028 in a string"\naction a\ngoal <- b\n',
+     "x.aog:3:9: error: unknown name 'b' in the goal\n   3 | goal <- b\n     |         ^\n"),
+    ("task t\naction a\ngoal <-\n\n# notes at the end\n",  # the end comes right after the last token
+     "x.aog:3:8: error: unexpected end of file\n   3 | goal <-\n     |        ^\n"),
+], ids=["label of 4301 digits", "form feed", "line separator", "end after trailing comments"])
+def test_errors_are_located_where_lark_counts(source, expected):
+    with pytest.raises(tg.AogError) as info:
+        tg.parse(source, "x.aog")
+    assert info.value.diagnostics[0].render().startswith(expected)
+
+
+def test_a_second_recur_statement_adds_triggers_and_a_repeated_trigger_is_a_warning():
+    one = tg.parse("task t\naction a\naction b\naction r\nrecur r after a, b\ngoal <- a & b\n", "x.aog")
+    two = tg.parse("task t\naction a\naction b\naction r\nrecur r after a\nrecur r after b\ngoal <- a & b\n",
+                   "x.aog")
+    assert one.recur_after == two.recur_after == {"a": "r", "b": "r"} and not two.graph.graph.get("warnings")
+    again = tg.parse("task t\naction a\naction r\nrecur r after a, a\ngoal <- a\n", "x.aog")
+    assert again.recur_after == {"a": "r"}
+    (warning,) = again.graph.graph["warnings"]
+    assert warning.render().startswith("x.aog:4:18: warning: 'a' is already a trigger of 'r'")
+    with pytest.raises(tg.AogValidationError, match="'a' already triggers 'r'"):
+        tg.parse("task t\naction a\naction r\naction q\nrecur r after a\nrecur q after a\ngoal <- a\n", "x.aog")
+
+
+def test_a_bad_byte_is_located_in_characters_on_the_line_parse_counts(tmp_path):
+    path = tmp_path / "x.aog"
+    path.write_bytes('task t "café ééé '.encode() + b'\xff"\naction a\ngoal <- a\n')
+    with pytest.raises(tg.AogSyntaxError) as info:
+        tg.load(path)
+    assert info.value.diagnostics[0].render().startswith(f"{path}:1:18: error: not UTF-8: byte 0xff")
+    path.write_bytes(b'task t\raction a\raction b "\xff"\rgoal <- a\r')  # old Mac line ends
+    with pytest.raises(tg.AogSyntaxError) as info:
+        tg.load(path)
+    assert info.value.diagnostics[0].render().startswith(f'{path}:3:11: error: not UTF-8: byte 0xff cannot be '
+                                                        'decoded\n   3 | action b "')
+
+
+def test_a_file_too_large_to_be_a_task_is_refused_unread(tmp_path):
+    path = tmp_path / "big.aog"
+    with open(path, "wb") as fh:
+        fh.truncate(tg.parser.MAX_FILE_BYTES + 1)  # sparse: nothing written
+    with pytest.raises(tg.TaskGraphError, match=r"big.aog: error: more than 16 MiB: not a .aog task file"):
+        tg.load(path)
+
+
+def test_only_the_first_unknown_names_get_a_suggestion():
+    names = [f"action_{i}" for i in range(300)]
+    text = "task t\n" + "".join(f"action {n}\n" for n in names) + "goal <- " + " & ".join(
+        f"{n}x" for n in names) + "\n"
+    with pytest.raises(tg.AogValidationError) as info:
+        tg.parse(text, "x.aog")
+    hints = [d.hint for d in info.value.diagnostics if "unknown name" in d.message]
+    assert len(hints) == 300 and sum("did you mean" in h for h in hints) == tg.parser.MAX_SUGGESTIONS
+
+
+def test_resolve_refuses_huge_numbers_with_an_unknown_action_error(card_graph):
+    assert card_graph.resolve(np.int64(3)) == card_graph.resolve(" 3 ") == "take_baymax"
+    for huge in (10**5000, "9" * 5000):
+        with pytest.raises(tg.UnknownActionError, match="is not an action of task 'card_making'"):
+            card_graph.resolve(huge)
