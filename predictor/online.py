@@ -350,7 +350,7 @@ class OnlinePipeline:
             clock.first, clock.before = now - self._t * period, None  # set back: frame _t is now
         clock.behind = 0
         clock.same = clock.same + 1 if now == clock.last else 0
-        if clock.same == 10:
+        if clock.same == 10 and clock.warn("same"):
             warnings.warn(f"10 readings in a row stamped {now!r} s: the stamps do not advance (float32 seconds since "
                           "1970 step by 128 s: pass float64 stamps)", stacklevel=2)
         frame, snap = self._t, 0.1 * period
@@ -372,7 +372,7 @@ class OnlinePipeline:
             elif between:
                 out = self._lose(between)
             clock.apart = clock.apart + 1 if clock.before is not None and not bridgeable else 0
-            if clock.apart == 10:
+            if clock.apart == 10 and clock.warn("apart"):
                 gap = now - clock.before[0]
                 warnings.warn(f"10 readings in a row came more than {self.fill_frames + 1} frames of {self.fps:g} Hz "
                               f"apart (the last {gap:.3g} s): the frames between them are lost, so nothing is "
@@ -579,6 +579,13 @@ class _Clock:
     behind: int = 0  # readings in a row stamped before `last`
     same: int = 0  # readings in a row stamped as `last`
     apart: int = 0  # readings on the track in a row too far from the one before to interpolate
+    warned: set = field(default_factory=set)  # the warnings given (once a stream each)
+
+    def warn(self, what: str) -> bool:
+        """Whether the warning ``what`` is still to be given in this stream (and note that it is)."""
+        first = what not in self.warned
+        self.warned.add(what)
+        return first
 
 
 def _stamp(stamp) -> float:
