@@ -196,8 +196,19 @@ def _readable(terminal: str) -> str:
     return f"'{pattern.value}'"
 
 
+def _stray_name(text: str, tok: Token) -> Token | None:
+    """The name before ``tok`` when it ends an earlier line: the parser took it for the start of a
+    precondition, and ``tok`` (the next line's first token) for the missing '<-'."""
+    before = None
+    for t in _parser().lex(text):
+        if t.start_pos >= tok.start_pos:
+            break
+        before = t
+    return before if before is not None and before.type == "NAME" and before.line < tok.line else None
+
+
 def _syntax_error(exc: lark.exceptions.UnexpectedInput, text: str, rep: _Reporter) -> AogSyntaxError:
-    label = None
+    label, hint_text = None, None
     try:
         label = exc.match_examples(_parser().parse, _SYNTAX_EXAMPLES, use_accepts=True)
     except Exception:  # the table is a hint only; never let it hide the real error
@@ -223,8 +234,17 @@ def _syntax_error(exc: lark.exceptions.UnexpectedInput, text: str, rep: _Reporte
             line, column, width = tok.line, tok.column, len(tok.value)
             if tok.value in KEYWORDS and "a name" in expected and label is None:
                 label, found = f"'{tok.value}' is a keyword and cannot be used as a name", ""
+            stray = _stray_name(text, tok) if expected == ["'<-'"] else None
+            if stray is not None:  # e.g. 'action a = 0x10' or 'recur r after a b': the name is the mistake
+                label, found = None, f"unexpected {stray.value!r}"
+                line, column, width = stray.line, stray.column, len(stray.value)
+                expected = []
+                hint_text = (f"{stray.value!r} ends line {stray.line} but starts no statement: a label is decimal "
+                             "digits, triggers are separated by ','; a precondition is NAME <- EXPR")
     message = f"{label}: {found}" if label and found else label or found
-    if expected:
+    if hint_text is not None:
+        hint = hint_text
+    elif expected:
         hint = f"expected {', '.join(expected)}"
     else:
         hint = "a name is [A-Za-z_][A-Za-z0-9_]*, a string is double-quoted, '#' starts a comment"

@@ -429,7 +429,14 @@ def test_a_huge_name_gives_a_bounded_message_with_the_caret_under_the_shown_text
      "x.aog:3:9: error: unknown name 'b' in the goal\n   3 | goal <- b\n     |         ^\n"),
     ("task t\naction a\ngoal <-\n\n# notes at the end\n",  # the end comes right after the last token
      "x.aog:3:8: error: unexpected end of file\n   3 | goal <-\n     |        ^\n"),
-], ids=["label of 4301 digits", "form feed", "line separator", "end after trailing comments"])
+    # a name left at the end of a line: the error is there, not at the next line's first token
+    ("task t\naction a = 0x10\naction b = 1\ngoal <- a & b\n",
+     "x.aog:2:13: error: unexpected 'x10'\n   2 | action a = 0x10\n     |             ^^^\n"
+     "  hint: 'x10' ends line 2 but starts no statement: a label is decimal digits"),
+    ("task t\naction a\naction b\naction r\nrecur r after a b\ngoal <- a & b\n",
+     "x.aog:5:17: error: unexpected 'b'\n   5 | recur r after a b\n"),
+], ids=["label of 4301 digits", "form feed", "line separator", "end after trailing comments", "hex label",
+        "trigger without a comma"])
 def test_errors_are_located_where_lark_counts(source, expected):
     with pytest.raises(tg.AogError) as info:
         tg.parse(source, "x.aog")
