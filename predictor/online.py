@@ -359,8 +359,7 @@ class OnlinePipeline:
         between = due - frame - int(snapped)  # frames due before this reading, not yet stepped
         reach = (self.fill_frames + 1.1) * period
         bridgeable = clock.before is not None and now - clock.before[0] <= reach
-        near = has and (self.max_jump_m is None or self._anchor is None
-                        or np.linalg.norm(position - self._anchor) <= self.max_jump_m)
+        near = has and not self._off_track(position)
         out = None
         if near:
             if between and bridgeable:
@@ -513,9 +512,14 @@ class OnlinePipeline:
             self._decoded = self.graph.index[self.tracker.history[-1]] if self.tracker.history else None
         self.executions = self.decoder.executions
 
+    def _off_track(self, position: np.ndarray) -> bool:
+        """Whether a position lies further than ``max_jump_m`` from the last accepted one."""
+        return (self.max_jump_m is not None and self._anchor is not None
+                and bool(np.linalg.norm(position - self._anchor) > self.max_jump_m))
+
     def _no_jump(self, position: np.ndarray) -> bool:
         """Whether a valid frame continues the track (see ``max_jump_m``); moves the anchor if so."""
-        if self._anchor is not None and np.linalg.norm(position - self._anchor) > self.max_jump_m:
+        if self._off_track(position):
             agrees = self._suspects and np.linalg.norm(position - self._suspects[-1]) <= self.max_jump_m
             self._suspects = [*self._suspects, position] if agrees else [position]
             if len(self._suspects) < self.relock:
