@@ -7,6 +7,7 @@ import enum
 import importlib
 import os
 import sys
+import warnings
 
 __all__ = ["main", "ExitCode", "COMMANDS"]
 
@@ -68,11 +69,17 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"aog: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     try:
-        return int(args._run(args) or ExitCode.OK)
+        with warnings.catch_warnings():  # a library's warning, as one line of the command's output
+            warnings.showwarning = _one_line
+            return int(args._run(args) or ExitCode.OK)
     except KeyboardInterrupt:
         print("aog: interrupted", file=sys.stderr)
         return ExitCode.INTERRUPTED

@@ -32,9 +32,13 @@ class ClipLibrary:
         names = {v: k for k, v in graph.labels.items()}
         self.clips: dict[str, list[np.ndarray]] = {a: [] for a in graph.actions}
         for episode in episodes:
+            unknown = sorted(set(np.unique(episode.labels).tolist()) - set(names))
+            if unknown:
+                raise StreamError(f"{where}: error: episode {episode.source or episode.session}: label(s) {unknown} "
+                                  f"are not actions of task {graph.name!r}")
             wrist = episode.positions[:, 0, :].astype(np.float64)  # (T, 3)
             for label, a, b in episode.segments():
-                if b - a >= 2 and label in names and episode.valid[a:b].all():
+                if b - a >= 2 and episode.valid[a:b].all():
                     self.clips[names[label]].append(wrist[a:b])
         self.missing = [a for a, clips in self.clips.items() if not clips]
         if self.missing and tg.count_executions(graph, avoid=self.missing) == 0:

@@ -15,13 +15,14 @@ from __future__ import annotations
 import csv
 import math
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from .dataset import is_valid_text
-from .errors import DatasetError, MissingSplitError
 from .episode import KINDS, Episode
+from .errors import DatasetError, MissingSplitError
 from .validate import MAX_POSITION_M
 
 __all__ = [
@@ -38,6 +39,7 @@ __all__ = [
 KINECT_FPS = 20.0  # the paper: "an approximate frequency of 20Hz"
 KINECT_FRAME = "kinect_camera"
 MAX_KINECT_CM = 1e5  # 1 km: past this a "position" is garbage, and past float32's range it would become inf
+MIN_MEDIAN_KINECT_CM = 10.0  # actor A's wrist is a median 78 cm from the camera; a file in metres reads 0.78
 _INT64 = np.iinfo(np.int64)  # the range of the labels arrays
 #: Split -> subject: actor A recorded the training and validation splits, actor B the test split.
 KINECT_SUBJECTS = {"train": "actorA", "valid": "actorA", "test": "actorB"}
@@ -78,13 +80,17 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
     if not isinstance(data, dict):
         raise DatasetError(f"{path}: error: expected a dict of splits; got {type(data).__name__}")
     if split not in data:
-        raise MissingSplitError(
+        error = MissingSplitError(
             f"{path}: error: no split {split!r} in this file (it has: {', '.join(map(str, data)) or 'nothing'})"
         )
+        error.splits = [str(key) for key in data]
+        raise error
     part = data[split]
     if not isinstance(part, dict) or not all(k in part for k in ("traj", "action")):
         raise DatasetError(f"{path}: error: split {split!r} must be a dict with lists 'traj' and 'action'")
     trajs, actions = _column(path, split, part, "traj"), _column(path, split, part, "action")
+    if not len(trajs):
+        raise DatasetError(f"{path}: error: the {split!r} split holds no clips")
     ids = _column(path, split, part, "id") if "id" in part else [None] * len(trajs)
     if not (len(trajs) == len(actions) == len(ids)):
         raise DatasetError(
@@ -110,11 +116,15 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
             raise DatasetError(f"{where}: a position of {np.abs(cm[finite]).max():.4g} cm is out of range "
                                f"(more than {MAX_KINECT_CM:g} cm from the camera); the file's units are cm")
         if isinstance(action, bool) or not isinstance(action, (int, np.integer)):
-            raise DatasetError(f"{where}: action must be an integer label; got {action!r}")
+            got = (f"an array of shape {np.shape(action)}" if isinstance(action, np.ndarray)
+                   else f"{type(action).__name__} {action!r:.40}")
+            raise DatasetError(f"{where}: action must be one integer label per clip; got {got}")
         if not _INT64.min <= int(action) <= _INT64.max:
             raise DatasetError(f"{where}: action {int(action)} is out of range: labels are 64-bit integers (the "
                                "task's labels are small numbers)")
         frames = cm.shape[0]
+        if isinstance(clip_id, bytes):
+            clip_id = clip_id.decode("utf-8", "replace")
         meta = {"id": str(clip_id)} if clip_id is not None else {}
         if not is_valid_text(meta.get("id", "")):
             raise DatasetError(f"{where}: clip id {meta['id']!r} is not valid Unicode text")
@@ -129,6 +139,11 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
             source=f"kinect:{path.name}#{split}/{i}",
             meta=meta,
         ))
+    reach = np.concatenate([np.linalg.norm(e.positions[e.valid], axis=-1) for e in episodes]) * 100  # cm
+    if np.median(reach) < MIN_MEDIAN_KINECT_CM:  # a wrist a few cm from the camera: the file is in metres
+        warnings.warn(f"{path}: split {split!r}: the wrist's median distance from the camera is "
+                      f"{np.median(reach):.3g} cm (about 80 cm in the public recordings): the file's units must be "
+                      "cm; is this one in metres?", stacklevel=2)
     return episodes
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +44,11 @@ def _import_splits(path):
     valid = import_kinect(path, "valid")
     try:
         test = import_kinect(path, "test")
-    except MissingSplitError:
+    except MissingSplitError as exc:
+        others = [key for key in exc.splits if key not in ("train", "valid")]
+        if others:  # say it now: a 'TEST' or 'test_B' split would be passed over in silence
+            warnings.warn(f"{path}: no split 'test' (the file has {', '.join(others)} besides train and valid): "
+                          "evaluating on valid", stacklevel=2)
         test = None
     return train, valid, test
 
@@ -88,10 +93,7 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
     if table2 and config.horizon < max(TABLE2_STEPS):
         raise ConfigError(f"Table 2 adapts with k = {', '.join(map(str, TABLE2_STEPS))} steps, which needs a horizon "
                           f"of at least {max(TABLE2_STEPS)}; the config's is {config.horizon} (or skip Table 2)")
-    train_eps, valid_eps, test_eps = _import_splits(data_path)
-    for split, eps in (("train", train_eps), ("valid", valid_eps), ("test", test_eps)):
-        if eps is not None and not eps:
-            raise DataError(f"{data_path}: error: the {split!r} split holds no clips")
+    train_eps, valid_eps, test_eps = _import_splits(data_path)  # an empty split is refused there
     evaluated_on = "test" if test_eps else "valid"
     eval_eps = test_eps if test_eps else valid_eps
     for need, what in ((config.min_history, "Table 1"), (config.n_history, "the full-history table")):
@@ -104,7 +106,8 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
         for row, (mode, metrics) in MODELS.items():
             cfg = dataclasses.replace(config, mode=mode)
             tcfg = dataclasses.replace(train, seed=seed)
-            fit = train_model(train_eps, graph, cfg, tcfg, valid_episodes=valid_eps, quiet=quiet)
+            fit = train_model(train_eps, graph, cfg, tcfg, valid_episodes=valid_eps, quiet=quiet,
+                              source=f"{data_path} (split 'train')", valid_source=f"{data_path} (split 'valid')")
             scores = evaluate_model(fit.model, eval_eps, graph)
             full = evaluate_model(fit.model, eval_eps, graph, min_history=cfg.n_history)
             run = {"row": row, "seed": seed, "mode": mode, "epochs": len(fit.history), "best_epoch": fit.best_epoch,

@@ -149,7 +149,9 @@ def run(args) -> int:
 
     # 3. training
     train_cfg = TrainConfig(epochs=args.epochs, max_seconds=args.train_seconds, seed=args.seed, threads=threads)
-    result = train_model(train_eps, graph, PredictorConfig(), train_cfg, valid_episodes=valid_eps)
+    sources = {"source": f"{args.data} (split 'train', chained)", "valid_source": f"{args.data} (split 'valid', "
+               "chained)" if valid_eps is not None else None} if args.data else {}
+    result = train_model(train_eps, graph, PredictorConfig(), train_cfg, valid_episodes=valid_eps, **sources)
     durations = action_frames(train_eps, graph)
     model_path = outputs["model.pt"]
     best = result.history[result.best_epoch - 1] if result.best_epoch else result.history[-1]

@@ -86,3 +86,11 @@ def test_episode_clips_cut_one_clip_per_run_of_labels():
     np.testing.assert_array_equal(np.concatenate([c.positions for c in clips]), ep.positions)
     np.testing.assert_array_equal(np.concatenate([c.valid for c in clips]), valid)
     assert clips[2].source == "x#5:9"
+
+
+def test_a_clip_of_a_label_the_task_lacks_is_refused_not_left_out(card_graph):
+    stray = clips(card_graph)
+    stray[0].labels[:] = 99
+    with pytest.raises(StreamError, match=r"^kinect.pkl \(split 'train'\): error: episode .*: label\(s\) \[99\] are "
+                                          r"not actions of task 'card_making'"):
+        chain_episodes(stray, card_graph, count=1, seed=0, where="kinect.pkl (split 'train')")

@@ -79,7 +79,10 @@ def test_kinect_test_split_is_actor_b(tmp_path):
         ({"train": {"traj": [np.zeros((3, 2))], "action": [1]}},
          r"train/0: trajectory must be \(T, 3\) with T >= 1; got \(3, 2\)"),
         ({"train": {"traj": [np.zeros((3, 3))], "action": ["cut"]}},
-         r"train/0: action must be an integer label; got 'cut'"),
+         r"train/0: action must be one integer label per clip; got str 'cut'"),
+        ({"train": {"traj": [np.zeros((3, 3))], "action": [np.full(3, 9)]}},  # a label per frame
+         r"train/0: action must be one integer label per clip; got an array of shape \(3,\)$"),
+        ({"train": {"traj": [], "action": []}}, r"fake.pkl: error: the 'train' split holds no clips"),
         ({"train": {"traj": 5, "action": [1]}}, r"split 'train': 'traj' must be a list; got int"),
         ({"train": {"traj": [np.zeros((3, 3))], "action": None}}, r"split 'train': 'action' must be a list; got NoneType"),
         ({"train": {"traj": [np.zeros((3, 3))], "action": [1], "id": 7}}, r"split 'train': 'id' must be a list; got int"),
@@ -99,6 +102,17 @@ def test_kinect_test_split_is_actor_b(tmp_path):
 def test_kinect_bad_structure(tmp_path, data, message):
     with pytest.raises(DatasetError, match=message):
         import_kinect(_fake_kinect(tmp_path, data), "train")
+
+
+def test_kinect_ids_as_bytes_are_text_and_a_file_in_metres_is_warned_about(tmp_path):
+    traj = np.array([[10.0, 20.0, 80.0], [11.0, 20.0, 79.0]])
+    path = _fake_kinect(tmp_path, {"train": {"traj": [traj], "action": [5], "id": [b"5_1.p.detect3"]}})
+    (episode,) = import_kinect(path, "train")
+    assert episode.meta["id"] == "5_1.p.detect3"
+    path = _fake_kinect(tmp_path, {"train": {"traj": [traj / 100], "action": [5]}})
+    with pytest.warns(UserWarning, match=r"split 'train': the wrist's median distance from the camera is 0.826 cm "
+                                         r"\(about 80 cm in the public recordings\).*is this one in metres\?"):
+        import_kinect(path, "train")
 
 
 def test_kinect_labels_at_the_ends_of_int64_are_kept_for_the_validator(tmp_path):
@@ -255,3 +269,25 @@ def test_csv_bad_arguments(tmp_path, card_graph):
     (tmp_path / "latin.csv").write_bytes(b"t,x,y,z,label\n0,0,0,0,caf\xe9\n")
     with pytest.raises(DatasetError, match=r"latin\.csv: error: not UTF-8 text"):
         import_csv(tmp_path / "latin.csv", card_graph)
+
+
+def test_a_test_split_spelled_otherwise_is_named_when_valid_stands_in(tmp_path):
+    from predictor.reproduce import _import_splits
+
+    clip = {"traj": [np.array([[10.0, 20.0, 80.0], [11.0, 20.0, 79.0]])], "action": [5]}
+    path = _fake_kinect(tmp_path, {"train": clip, "valid": clip, "TEST": clip})
+    with pytest.warns(UserWarning, match=r"no split 'test' \(the file has TEST besides train and valid\): "
+                                         "evaluating on valid"):
+        assert _import_splits(path)[2] is None
+
+
+def test_the_cli_shows_an_importers_warning_as_one_line(tmp_path, capsys):
+    from aog.cli import main
+
+    from ..conftest import CARD_TASK
+
+    traj = np.array([[10.0, 20.0, 80.0], [11.0, 20.0, 79.0], [12.0, 20.0, 78.0]]) / 100  # metres
+    path = _fake_kinect(tmp_path, {"train": {"traj": [traj], "action": [0]}})
+    assert main(["record", str(CARD_TASK), "--from-kinect", str(path), "--out", str(tmp_path / "ds"), "-q"]) == 0
+    err = capsys.readouterr().err
+    assert "aog: warning: " in err and "is this one in metres?" in err and "UserWarning" not in err

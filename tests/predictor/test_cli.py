@@ -327,3 +327,18 @@ def test_table2_says_which_model_it_streams_when_there_are_several_seeds():
     rows = {key: {**row, "ms_per_sample": 1.0} for key, row in PAPER_TABLE2.items()}
     assert format_table2(rows).startswith("Table 2")
     assert format_table2(rows, seeds=3).splitlines()[0] == "(the multi-task model of seed 0 of 3, streamed once)"
+
+
+def test_reproduce_names_the_file_and_split_that_give_no_windows(tmp_path, capsys):
+    import joblib
+
+    rng = np.random.default_rng(0)
+
+    def split(frames):
+        trajs = [np.cumsum(rng.normal(0, 1, (frames, 3)), axis=0) + [0, 0, 80] for _ in range(12)]
+        return {"traj": trajs, "action": list(range(12))}
+
+    data = tmp_path / "short.pkl"
+    joblib.dump({"train": split(2), "valid": split(40)}, data)
+    code, _, err = run(capsys, "reproduce", "--data", data, "--epochs", 1, "--quiet")
+    assert code == 2 and err.startswith(f"{data} (split 'train'): error: the training episodes give no windows"), err
