@@ -118,6 +118,7 @@ def run(args) -> int:
                                   where=f"{args.data} (split {'test' if test_from.startswith('test') else 'valid'!r})")
         source = (f"Kinect file {args.data}: {len(train_clips)} train clips chained into whole-task episodes; "
                   f"streaming {test_from}")
+        streamed = "actor B, the new person" if test_clips is not valid_clips else "actor A's validation clips"
     else:
         from envs.synthetic import SUBJECTS, synthesize_episodes
 
@@ -130,6 +131,7 @@ def run(args) -> int:
         test_eps = synthesize_episodes(graph, subject=args.test_subject, episodes=args.test_episodes,
                                        seed=args.seed + 1000)
         source = f"synthetic: learn from {args.train_subject!r}, stream the new person {args.test_subject!r}"
+        streamed = "the new person"
     if valid_eps is None and args.train_episodes < 2:  # early stopping holds some of them out
         raise DemoError(f"aog demo: error: --train-episodes must be at least 2 when validation episodes are held "
                         f"out of them{' (the file has no test split)' if args.data else ''}; got {args.train_episodes}")
@@ -178,7 +180,7 @@ def run(args) -> int:
         pipe = OnlinePipeline(result.model, graph, adapt=adapt, k=5, adapt_options=opts, decoder_options=decoder)
         runs[name] = [pipe.run_episode(ep) for ep in test_eps]
     metrics = {name: whole_task_metrics(traces, graph) for name, traces in runs.items()}
-    _say(f"== 4. streamed {len(test_eps)} whole-task episodes ({metrics['none']['frames']} frames) of the new person\n")
+    _say(f"== 4. streamed {len(test_eps)} whole-task episodes ({metrics['none']['frames']} frames) of {streamed}\n")
     _say(_table(metrics))
     timeline = outputs["timeline.png"]
     plot_timeline(runs["nrls"][0], runs["none"][0], graph, timeline,
