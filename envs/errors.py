@@ -12,7 +12,12 @@ class DatasetError(Exception):
 
 
 class MissingSplitError(DatasetError):
-    """The Kinect file has no split of that name (the shared actor A file has no ``test``)."""
+    """The Kinect file has no split of that name (the shared actor A file has no ``test``); ``splits``
+    are those it has."""
+
+    def __init__(self, message: str, splits=()):
+        super().__init__(message)
+        self.splits = list(splits)
 
 
 class GraphMismatchError(DatasetError):

@@ -80,11 +80,10 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
     if not isinstance(data, dict):
         raise DatasetError(f"{path}: error: expected a dict of splits; got {type(data).__name__}")
     if split not in data:
-        error = MissingSplitError(
-            f"{path}: error: no split {split!r} in this file (it has: {', '.join(map(str, data)) or 'nothing'})"
+        raise MissingSplitError(
+            f"{path}: error: no split {split!r} in this file (it has: {', '.join(map(str, data)) or 'nothing'})",
+            splits=[str(key) for key in data],
         )
-        error.splits = [str(key) for key in data]
-        raise error
     part = data[split]
     if not isinstance(part, dict) or not all(k in part for k in ("traj", "action")):
         raise DatasetError(f"{path}: error: split {split!r} must be a dict with lists 'traj' and 'action'")
