@@ -117,7 +117,7 @@ def test_kinect_ids_as_bytes_are_text_and_a_file_in_metres_is_warned_about(tmp_p
 
 def test_kinect_labels_at_the_ends_of_int64_are_kept_for_the_validator(tmp_path):
     ends = [int(np.iinfo(np.int64).min), int(np.iinfo(np.int64).max)]
-    path = _fake_kinect(tmp_path, {"train": {"traj": [np.zeros((3, 3))] * 2, "action": ends}})
+    path = _fake_kinect(tmp_path, {"train": {"traj": [np.full((3, 3), 50.0)] * 2, "action": ends}})  # 87 cm away
     assert [int(e.labels[0]) for e in import_kinect(path, "train")] == ends
 
 
