@@ -45,7 +45,7 @@ right = returned = frames = 0
 for stamp in stamps[kept]:
     xyz = np.array([np.interp(stamp * fps, np.arange(episode.frames), path[:, d]) for d in range(3)])
     out = pipeline.feed(xyz, stamp)
-    if out is None:  # no model frame fell due at this sensor frame
+    if out is None:  # no model frame stepped: none fell due, or it waits for the next reading
         continue
     true_action = graph.resolve(int(truth[min(out.frame, episode.frames - 1)]))
     right += graph.actions[out.intention] == true_action

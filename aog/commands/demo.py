@@ -151,8 +151,10 @@ def run(args) -> int:
 
     # 3. training
     train_cfg = TrainConfig(epochs=args.epochs, max_seconds=args.train_seconds, seed=args.seed, threads=threads)
-    sources = {"source": f"{args.data} (split 'train', chained)", "valid_source": f"{args.data} (split 'valid', "
-               "chained)" if valid_eps is not None else None} if args.data else {}
+    sources = {}  # where the Kinect file's clips came from, for the errors of training
+    if args.data:
+        sources = {"source": f"{args.data} (split 'train', chained)",
+                   "valid_source": None if valid_eps is None else f"{args.data} (split 'valid', chained)"}
     result = train_model(train_eps, graph, PredictorConfig(), train_cfg, valid_episodes=valid_eps, **sources)
     durations = action_frames(train_eps, graph)
     model_path = outputs["model.pt"]
