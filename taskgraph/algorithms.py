@@ -141,7 +141,8 @@ class _Analysis:
         """
         counts = self._counts.setdefault(avoid, {})
         nexts: dict[int, list[int] | None] = {}  # of the done sets on the stack: those one step on (None: complete)
-        stack = [done]
+        found = {done} - counts.keys()  # reached but not yet counted: the limit counts them, so a wide task
+        stack = [done]                  # is refused after a few hundred steps, not after 200000
         while stack:
             top = stack[-1]
             if top in counts:
@@ -151,17 +152,19 @@ class _Analysis:
                 nexts[top] = None if self.complete(top) else [
                     top | self.bit[a] for a in self.allowed(top) if not avoid & self.bit[a]]
                 todo = [n for n in nexts[top] or () if n not in counts]
+                found.update(todo)
+                if len(counts) + len(found) > MAX_DONE_SETS:
+                    raise TaskGraphError(
+                        f"{_where(self.graph)}task {self.graph.name!r} reaches more than {MAX_DONE_SETS} sets of "
+                        "done actions (many actions that may happen in any order): too many to count its "
+                        "executions or sample them uniformly"
+                    )
                 if todo:
                     stack.extend(todo)
                     continue
-            if len(counts) >= MAX_DONE_SETS:
-                raise TaskGraphError(
-                    f"{_where(self.graph)}task {self.graph.name!r} reaches more than {MAX_DONE_SETS} sets of done "
-                    "actions (many actions that may happen in any order): too many to count its executions or "
-                    "sample them uniformly"
-                )
             after = nexts.pop(top)
             counts[top] = 1 if after is None else sum(counts[n] for n in after)
+            found.discard(top)
             stack.pop()
         return counts[done]
 

@@ -198,6 +198,22 @@ def test_counting_past_the_done_set_limit_is_refused_naming_the_file(tmp_path, m
     assert tg.count_executions(graph) == 40320  # 8!
 
 
+def test_a_wide_task_is_refused_before_its_done_sets_are_walked(monkeypatch):
+    """The limit counts the done sets reached, not only those counted: 1000 actions in any order
+    are refused after a few hundred allowed() calls (before, 200000 of them: 26 s)."""
+    from taskgraph import algorithms
+
+    graph = tg.parse("task t\n" + "".join(f"action a{i}\n" for i in range(1000))
+                     + "goal <- " + " & ".join(f"a{i}" for i in range(1000)) + "\n")
+    an = algorithms._analysis(graph)
+    calls = []
+    plain = an.allowed
+    monkeypatch.setattr(an, "allowed", lambda done: calls.append(done) or plain(done))
+    with pytest.raises(tg.TaskGraphError, match="reaches more than 200000 sets of done actions"):
+        tg.count_executions(graph)
+    assert len(calls) < 1000
+
+
 def test_allowed_next_of_many_plans_equals_the_plain_loop():
     """With many plans allowed() filters them with numpy: it must give the plain loop's answer."""
     import random
