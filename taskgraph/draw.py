@@ -82,15 +82,17 @@ def _leaves(graph, n) -> list[str]:
     return sorted(out)
 
 
+def _gap(rows, down, k) -> int:
+    """Edge crossings between rows ``k - 1`` and ``k``."""
+    at = {n: i for i, n in enumerate(rows[k - 1])}
+    edges = [(i, at[d]) for i, n in enumerate(rows[k]) for d in down[n]]
+    return sum(1 for a, b in edges for c, d in edges if a < c and b > d)
+
+
 def _crossings(rows, down, around=None) -> int:
     """Edge crossings between neighbouring rows (only those touching row ``around`` if given)."""
-    total = 0
-    for k in range(1, len(rows)) if around is None else (around, around + 1):
-        if 0 < k < len(rows):
-            at = {n: i for i, n in enumerate(rows[k - 1])}
-            edges = [(i, at[d]) for i, n in enumerate(rows[k]) for d in down[n]]
-            total += sum(1 for a, b in edges for c, d in edges if a < c and b > d)
-    return total
+    gaps = range(1, len(rows)) if around is None else (around, around + 1)
+    return sum(_gap(rows, down, k) for k in gaps if 0 < k < len(rows))
 
 
 def _sweeps(rows, down, up, count):
@@ -100,26 +102,47 @@ def _sweeps(rows, down, up, count):
             yield sweep, k, down if sweep % 2 == 0 else up
 
 
-def _order(start, down, up, labels):
-    """Barycentre sweeps from a few starting orders, then neighbour swaps.
+def _inversions(row, labels) -> int:
+    ranks = [labels[n] for n in row if n in labels]
+    return sum(a > b for i, a in enumerate(ranks) for b in ranks[i + 1:])
+
+
+def _swept(start, down, up, labels):
+    """The best order that barycentre sweeps from a few starting orders reach.
 
     Fewest crossings win; ties go to the order closest to label order (fewest inversions).
     """
-    def key(rows, k=None):
-        ranks = [[labels[n] for n in row if n in labels] for row in (rows if k is None else [rows[k]])]
-        inversions = sum(a > b for r in ranks for i, a in enumerate(r) for b in r[i + 1:])
-        return _crossings(rows, down, k), inversions
-
+    # A sweep changes one row at a time, so the crossings and inversions are kept per gap and
+    # per row and only those of the changed row recounted (a 120-layer chain: 0.3 s, not 13 s).
+    # Mirroring every row keeps the crossings and turns each row's inversions into the rest of
+    # its pairs (labels are unique).
+    pairs = sum(m * (m - 1) // 2 for m in (sum(n in labels for n in r) for r in start))
     rng, best, best_key = random.Random(0), start, (math.inf, math.inf)
     for attempt in range(8):  # the first attempt starts from label order, the others shuffled
         rows = [rng.sample(r, len(r)) if attempt else list(r) for r in start]
+        gaps = [0] + [_gap(rows, down, k) for k in range(1, len(rows))]
+        inv = [_inversions(r, labels) for r in rows]
         for sweep, k, nbr in _sweeps(rows, down, up, 12):
             index = {n: i for i, n in enumerate(rows[k - 1] if sweep % 2 == 0 else rows[k + 1])}
             old = {n: i for i, n in enumerate(rows[k])}
             rows[k].sort(key=lambda n: sum(index[m] for m in nbr[n]) / len(nbr[n]) if nbr[n] else old[n])
-            for cand in (rows, [r[::-1] for r in rows]):  # a mirror image crosses as often
-                if (c := key(cand)) < best_key:
-                    best, best_key = [list(r) for r in cand], c
+            for j in (k, k + 1):
+                if 0 < j < len(rows):
+                    gaps[j] = _gap(rows, down, j)
+            inv[k] = _inversions(rows[k], labels)
+            crossings, inverted = sum(gaps), sum(inv)
+            for mirror, c in ((False, (crossings, inverted)), (True, (crossings, pairs - inverted))):
+                if c < best_key:
+                    best, best_key = [r[::-1] if mirror else list(r) for r in rows], c
+    return best
+
+
+def _order(start, down, up, labels):
+    """:func:`_swept`, then neighbour swaps that take out crossings (or inversions) one row at a time."""
+    def key(rows, k):
+        return _crossings(rows, down, k), _inversions(rows[k], labels)
+
+    best = _swept(start, down, up, labels)
     for _, k in itertools.product(range(2), range(len(best))):  # then two passes of neighbour swaps
         for i in range(len(best[k]) - 1):
             before, row = key(best, k), best[k]

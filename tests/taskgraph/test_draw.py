@@ -205,3 +205,40 @@ def test_dot_escapes_quotes_and_backslashes_in_free_text():
     labels = [m[1:-1] for m in quoted.findall(dot)]
     decoded = [re.sub(r"\\(.)", r"\1", x) for x in labels]
     assert 'Say "hi" \\ there' in decoded
+
+
+def plain_order(start, down, up, labels):
+    """The barycentre sweeps of draw._order, counting every crossing and inversion afresh each time."""
+    from taskgraph.draw import _crossings, _sweeps
+
+    def key(rows):
+        ranks = [[labels[n] for n in row if n in labels] for row in rows]
+        return _crossings(rows, down), sum(a > b for r in ranks for i, a in enumerate(r) for b in r[i + 1:])
+
+    rng, best, best_key = random.Random(0), start, (float("inf"), float("inf"))
+    for attempt in range(8):
+        rows = [rng.sample(r, len(r)) if attempt else list(r) for r in start]
+        for sweep, k, nbr in _sweeps(rows, down, up, 12):
+            index = {n: i for i, n in enumerate(rows[k - 1] if sweep % 2 == 0 else rows[k + 1])}
+            old = {n: i for i, n in enumerate(rows[k])}
+            rows[k].sort(key=lambda n: sum(index[m] for m in nbr[n]) / len(nbr[n]) if nbr[n] else old[n])
+            for cand in (rows, [r[::-1] for r in rows]):
+                if key(cand) < best_key:
+                    best, best_key = [list(r) for r in cand], key(cand)
+    return best
+
+
+def test_the_sweeps_keep_the_order_a_full_recount_finds(card_graph, tea_graph, monkeypatch):
+    """draw._swept recounts only the row a sweep changed: it must pick the order that a full
+    recount of every candidate picks."""
+    from taskgraph import draw
+
+    chain = tg.parse("task c\n" + "".join(f"action a{i}\n" for i in range(12))
+                     + "".join(f"a{i} <- a{i - 1} & a{i // 2}\n" for i in range(1, 12)) + "goal <- a11\n")
+    for graph in [*graphs(card_graph, tea_graph), chain]:
+        calls = []
+        monkeypatch.setattr(draw, "_order", lambda *a, _f=draw._order, _calls=calls: _calls.append(a) or _f(*a))
+        draw.layout(graph)
+        monkeypatch.undo()
+        (start, down, up, labels), = calls
+        assert draw._swept(start, down, up, labels) == plain_order(start, down, up, labels), graph.name
