@@ -69,8 +69,14 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _printable(text) -> str:
+    from taskgraph.errors import printable  # a message may quote a file's bytes: never echo a control byte
+
+    return printable(str(text))
+
+
 def _one_line(message, category, filename, lineno, file=None, line=None) -> None:
-    print(f"aog: warning: {message}", file=sys.stderr if file is None else file)
+    print(_printable(f"aog: warning: {message}"), file=sys.stderr if file is None else file)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,12 +99,12 @@ def main(argv: list[str] | None = None) -> int:
             raise
         code = getattr(exc, "exit_code", None)
         if code is not None:  # the packages' own errors carry their exit code and a full message
-            print(str(exc), file=sys.stderr)
+            print(_printable(exc), file=sys.stderr)
             return code
         if isinstance(exc, OSError):
             where = f"{exc.filename}: " if exc.filename else ""
-            print(f"{where}error: {exc.strerror or exc}", file=sys.stderr)
+            print(_printable(f"{where}error: {exc.strerror or exc}"), file=sys.stderr)
             return ExitCode.INVALID
-        print(f"aog: internal error: {type(exc).__name__}: {exc}\n(rerun with --traceback and report it)",
+        print(_printable(f"aog: internal error: {type(exc).__name__}: {exc}\n(rerun with --traceback and report it)"),
               file=sys.stderr)
         return ExitCode.FAILURE

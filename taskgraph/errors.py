@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import unicodedata
 from dataclasses import dataclass
 
 __all__ = [
     "Diagnostic",
+    "printable",
     "TaskGraphError",
     "AogError",
     "AogSyntaxError",
@@ -16,6 +18,26 @@ __all__ = [
 
 
 _MAX_SHOWN = 100  # characters of a source line shown in a diagnostic
+
+
+def printable(text: str) -> str:
+    """``text`` with each control or format character but newline as one visible character, so
+    an echoed line cannot drive the terminal (an escape sequence, a bell, a bidi override) and
+    a caret stays under its column: C0 controls and DEL as their Unicode control pictures
+    (U+2400...), other spaces as a space, the rest as U+FFFD."""
+    if text.isprintable():
+        return text
+    out = []
+    for c in text:
+        if c.isprintable() or c == "\n":
+            out.append(c)
+        elif c < " " or c == "\x7f":
+            out.append(chr(0x2400 + (ord(c) if c < " " else 0x21)))
+        elif unicodedata.category(c) == "Zs":  # a no-break space, ...
+            out.append(" ")
+        else:
+            out.append("\ufffd")
+    return "".join(out)
 
 
 @dataclass(frozen=True)
@@ -43,11 +65,11 @@ class Diagnostic:
             head = f"{self.filename}:{self.line}:{self.column}: {self.severity}: {self.message}"
         if len(head) > 4 * _MAX_SHOWN:  # a message quoting a huge name
             head = head[: 4 * _MAX_SHOWN] + "..."
-        out = [head]
+        out = [printable(head)]
         if self.line is not None and self.source_line is not None:
             number = f"{self.line:>4}"
             gutter = " " * len(number)
-            text = self.source_line.expandtabs(1)
+            text = printable(self.source_line.expandtabs(1))
             start = max((self.column or 1) - 1, 0)
             width = max((self.end_column or (start + 2)) - 1 - start, 1)
             if len(text) > _MAX_SHOWN:  # show a window of a long line around the caret
@@ -59,7 +81,7 @@ class Diagnostic:
             out.append(f"{gutter} | {' ' * start}{'^' * width}")
         if self.hint:
             hint = self.hint if len(self.hint) <= 4 * _MAX_SHOWN else self.hint[: 4 * _MAX_SHOWN] + "..."
-            out.append(f"  hint: {hint}")
+            out.append(f"  hint: {printable(hint)}")
         return "\n".join(out)
 
 

@@ -72,30 +72,31 @@ def _count(n: int, noun: str) -> str:
 def run(args) -> int:
     import taskgraph as tg
     from taskgraph.algorithms import MAX_DONE_SETS
+    from taskgraph.errors import printable
 
     results, failed = [], False
     for path in args.files:
         try:
             graph = tg.load(path)
         except tg.TaskGraphError as exc:
-            print(exc, file=sys.stderr)
+            print(printable(str(exc)), file=sys.stderr)
             failed = True
             found = [d.render() for d in getattr(exc, "diagnostics", [])] or [str(exc)]
             results.append({"file": str(path), "ok": False, "errors": found})
             continue
         warnings = [w.render() for w in graph.graph.graph.get("warnings", [])] + _decoder_warning(graph, path)
         for warning in warnings:
-            print(warning, file=sys.stderr)
+            print(printable(warning), file=sys.stderr)
         info = {"file": str(path), "ok": True, **summary(graph), "warnings": warnings}
         results.append(info)
         if not args.json:
             executions = (_count(info["executions"], "execution") if info["executions"] is not None else
                           f"executions not counted (more than {MAX_DONE_SETS} sets of done actions)")
-            print(
+            print(printable(
                 f"{path}: ok: task {info['task']!r}, {_count(len(info['actions']), 'action')} "
                 f"({len(info['recurring'])} recurring), {_count(len(info['subtasks']), 'subtask')}, "
                 f"{_count(info['plans'], 'plan')}, {executions}"
-            )
+            ))
     if args.json:
         print(json.dumps(results[0] if len(args.files) == 1 else results, indent=2))
     return 2 if failed else 0

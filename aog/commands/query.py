@@ -54,6 +54,7 @@ def render_state(graph, tracker) -> str:
 
 def run(args) -> int:
     import taskgraph as tg
+    from taskgraph.errors import printable
 
     graph = tg.load(args.file)
     tracker = tg.ProgressTracker(graph, strict=False)
@@ -66,5 +67,5 @@ def run(args) -> int:
     if args.json:
         print(json.dumps({"task": graph.name, "done": list(tracker.history), **tracker.state()}, indent=2))
     else:
-        print(render_state(graph, tracker))
+        print(printable(render_state(graph, tracker)))  # descriptions are the file's text
     return 0

@@ -114,6 +114,13 @@ def test_query_readable_summary(capsys):
     assert code == 0 and "progress  [###" in out and "next      bring_back" in out and "[ ] Form the base" in out
 
 
+def test_query_shows_the_control_bytes_of_descriptions_as_visible_characters(tmp_path, capsys):
+    path = tmp_path / "t.aog"
+    path.write_text('task t "desc\x1b[31m"\naction a\nsubtask s "sub\x1b]0;title\x07" <- a\ngoal <- s\n')
+    code, out, _ = run(capsys, "query", str(path), "--done", "a")
+    assert code == 0 and "task      t: desc\u241b[31m\n" in out and "[x] sub\u241b]0;title\u2407" in out
+
+
 def test_draw_dot(tmp_path, capsys):
     out_file = tmp_path / "g.dot"
     code, out, _ = run(capsys, "draw", str(CARD_TASK), "--dot", "-o", str(out_file))

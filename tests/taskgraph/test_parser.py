@@ -492,3 +492,27 @@ def test_resolve_refuses_huge_numbers_with_an_unknown_action_error(card_graph):
     for huge in (10**5000, "9" * 5000):
         with pytest.raises(tg.UnknownActionError, match="is not an action of task 'card_making'"):
             card_graph.resolve(huge)
+
+
+def test_an_echoed_line_shows_control_bytes_as_visible_characters_under_their_column(tmp_path):
+    """A file's escape sequences, bell, C1 controls and bidi overrides must not reach the terminal."""
+    path = tmp_path / "x.aog"
+    path.write_bytes('task t "\x1b[2J\x07\x9b31m\u202eok\x7f" foo\naction a\ngoal <- a\n'.encode())
+    with pytest.raises(tg.AogSyntaxError) as info:
+        tg.load(path)
+    head, source, caret, *_ = str(info.value).split("\n")
+    assert head.startswith(f"{path}:1:24: error: unexpected 'foo'")
+    assert source == '   1 | task t "\u241b[2J\u2407\ufffd31m\ufffdok\u2421" foo'
+    assert caret.index("^") == source.index("foo")
+    assert tg.errors.printable("a\tb\u00a0c\nd\u2028") == "a\u2409b c\nd\ufffd"
+
+
+def test_the_cli_echoes_no_control_byte_of_a_path(tmp_path, capsys):
+    from aog.cli import main
+
+    missing = tmp_path / "no\x1b[2J.aog"
+    assert main(["check", str(missing)]) == 2
+    assert "no\u241b[2J.aog: error: cannot read the file" in capsys.readouterr().err
+    assert main(["train", str(missing), "--demos", str(tmp_path), "--out", str(tmp_path / "m.safetensors")]) == 2
+    err = capsys.readouterr().err
+    assert "\x1b" not in err and "\u241b[2J.aog" in err
