@@ -7,6 +7,7 @@ has not seen) when the file has it, else on ``valid`` (and say so).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import time
 import warnings
 from pathlib import Path
@@ -53,6 +54,15 @@ def _import_splits(path):
     return train, valid, test
 
 
+def _file_digest(path) -> dict:
+    digest, size = hashlib.sha256(), 0
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            digest.update(chunk)
+            size += len(chunk)
+    return {"bytes": size, "sha256": digest.hexdigest()}
+
+
 def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, train=None, quiet: bool = False,
                      log=None, table2: bool = True, exact: bool = False) -> dict:
     """Train the three models of Table 1 for each seed and evaluate them.
@@ -74,7 +84,8 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
     -------
     dict
         ``{"table1": {row: {metric: mean}}, "spread": {row: {metric: std}}, "runs": [...],
-        "evaluated_on": "test" | "valid", "seconds": s, "paper": PAPER_TABLE1, ...}``
+        "evaluated_on": "test" | "valid", "seconds": s, "paper": PAPER_TABLE1,
+        "data": {"file", "bytes", "sha256"}, "software": {...}, ...}``
     """
     import taskgraph as tg
 
@@ -82,6 +93,7 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
     from .data import make_windows
     from .errors import ConfigError, DataError
     from .evaluate import evaluate_model
+    from .io import software_versions
     from .train import train_model
 
     if not isinstance(seeds, int) or seeds < 1:
@@ -94,6 +106,7 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
         raise ConfigError(f"Table 2 adapts with k = {', '.join(map(str, TABLE2_STEPS))} steps, which needs a horizon "
                           f"of at least {max(TABLE2_STEPS)}; the config's is {config.horizon} (or skip Table 2)")
     train_eps, valid_eps, test_eps = _import_splits(data_path)  # an empty split is refused there
+    data = {"file": str(data_path), **_file_digest(data_path)}  # which file gave these numbers
     evaluated_on = "test" if test_eps else "valid"
     eval_eps = test_eps if test_eps else valid_eps
     for need, what in ((config.min_history, "Table 1"), (config.n_history, "the full-history table")):
@@ -138,6 +151,8 @@ def reproduce_table1(data_path, *, graph=None, seeds: int = 1, config=None, trai
         "seeds": seeds,
         "episodes": {"train": len(train_eps), "valid": len(valid_eps), "test": len(test_eps or [])},
         "paper": PAPER_TABLE1,
+        "data": data,
+        "software": software_versions(),
         "config": {"model": dataclasses.asdict(config), "train": dataclasses.asdict(train)},
         "runs": runs,
     }

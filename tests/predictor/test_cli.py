@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
@@ -189,6 +190,9 @@ def test_reproduce_end_to_end_on_a_small_kinect_file(tmp_path, capsys, with_test
     assert set(table["multi"]) == {"accuracy", "mse_cm2"}
     assert 0 <= table["multi"]["accuracy"] <= 1 and table["multi"]["mse_cm2"] > 0
     assert result["seconds"] > 0 and len(result["runs"]) == 3 * seeds and result["seeds"] == seeds
+    raw = data.read_bytes()
+    assert result["data"] == {"file": str(data), "bytes": len(raw), "sha256": hashlib.sha256(raw).hexdigest()}
+    assert set(result["software"]) >= {"aog-hrc", "torch"}
     assert set(result["table1_full_history"]["multi"]) == {"accuracy", "mse_cm2"}
     if seeds > 1:
         assert "+-" in out and result["spread"]["multi"]["accuracy"] >= 0
