@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import re
 import warnings
 from pathlib import Path
 
@@ -114,9 +115,12 @@ def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:
         if np.abs(cm[finite]).max() > MAX_KINECT_CM:
             raise DatasetError(f"{where}: a position of {np.abs(cm[finite]).max():.4g} cm is out of range "
                                f"(more than {MAX_KINECT_CM:g} cm from the camera); the file's units are cm")
+        if isinstance(action, (float, np.floating)) and math.isfinite(action) and float(action).is_integer():
+            action = int(action)  # a label saved as a float (3.0): numpy and pandas turn integers into floats
         if isinstance(action, bool) or not isinstance(action, (int, np.integer)):
+            shown = str(action) if isinstance(action, (float, np.generic)) else repr(action)  # nan, not np.float64(nan)
             got = (f"an array of shape {np.shape(action)}" if isinstance(action, np.ndarray)
-                   else f"{type(action).__name__} {action!r:.40}")
+                   else f"{type(action).__name__} {shown:.40}")
             raise DatasetError(f"{where}: action must be one integer label per clip; got {got}")
         if not _INT64.min <= int(action) <= _INT64.max:
             raise DatasetError(f"{where}: action {int(action)} is out of range: labels are 64-bit integers (the "
@@ -191,7 +195,7 @@ def import_csv(
 
     ``t`` is in seconds, strictly increasing within an episode; ``x,y,z`` are in ``units``
     (``m``, ``cm`` or ``mm``), converted to metres; ``label`` is an action's name or integer
-    label. An optional ``episode`` column splits the rows into episodes (in order of first
+    label (``3.0`` is label 3: how pandas writes an integer column with a gap). An optional ``episode`` column splits the rows into episodes (in order of first
     appearance); an optional ``valid`` column (1/0, true/false) marks frames where the sensor
     lost the wrist, whose x,y,z may be empty or NaN. Other columns are ignored. Every episode
     gets ``kind``, ``subject`` (default: the file's stem) and ``session``; the source is
@@ -281,8 +285,9 @@ def import_csv(
                     xyz.append(value)
                 text = cell["label"]
                 if text not in resolved:
-                    try:  # a name, or an integer label in ASCII digits
-                        resolved[text] = graph.labels[graph.resolve(text)]
+                    try:  # a name, or an integer label in ASCII digits (3.0 too: how pandas writes a label column)
+                        integral = re.fullmatch(r"\s*([0-9]+)\.0*\s*", text)
+                        resolved[text] = graph.labels[graph.resolve(integral[1] if integral else text)]
                     except KeyError as exc:  # taskgraph.UnknownActionError
                         raise DatasetError(f"{where}: label {text!r}: {exc}") from None
                 key = cell.get("episode", "")

@@ -80,6 +80,10 @@ def test_kinect_test_split_is_actor_b(tmp_path):
          r"train/0: trajectory must be \(T, 3\) with T >= 1; got \(3, 2\)"),
         ({"train": {"traj": [np.zeros((3, 3))], "action": ["cut"]}},
          r"train/0: action must be one integer label per clip; got str 'cut'"),
+        ({"train": {"traj": [np.zeros((3, 3))], "action": [3.5]}},
+         r"train/0: action must be one integer label per clip; got float 3.5"),
+        ({"train": {"traj": [np.zeros((3, 3))], "action": [np.float64("nan")]}},
+         r"train/0: action must be one integer label per clip; got float64 nan"),
         ({"train": {"traj": [np.zeros((3, 3))], "action": [np.full(3, 9)]}},  # a label per frame
          r"train/0: action must be one integer label per clip; got an array of shape \(3,\)$"),
         ({"train": {"traj": [], "action": []}}, r"fake.pkl: error: the 'train' split holds no clips"),
@@ -234,11 +238,22 @@ def test_csv_separated_by_semicolons_or_tabs(tmp_path, card_graph, sep):
         ("t,x,y,z,label\n0,0,0,0,\u0661\n",
          r"demo\.csv:2: error: label '\u0661': '\u0661' is not an action of task 'card_making'"),
         ("t,x,y,z,label\n0,0,0,0,-1\n", r"demo\.csv:2: error: label '-1': '-1' is not an action of task"),
+        ("t,x,y,z,label\n0,0,0,0,3.5\n", r"demo\.csv:2: error: label '3.5': '3.5' is not an action of task"),
+        ("t,x,y,z,label\n0,0,0,0,3e0\n", r"demo\.csv:2: error: label '3e0': '3e0' is not an action of task"),
     ],
 )
 def test_bad_csv(tmp_path, card_graph, text, message):
     with pytest.raises(DatasetError, match=message):
         import_csv(write_csv(tmp_path, text), card_graph)
+
+
+def test_integral_float_labels_are_the_integer_labels(tmp_path, card_graph):
+    """numpy and pandas save integer labels as floats once a column has a gap: 3.0 is label 3."""
+    (episode,) = import_csv(write_csv(tmp_path, "t,x,y,z,label\n0,0,0,0,3.0\n0.05,0,0,0,3.\n"), card_graph)
+    assert episode.labels.tolist() == [3, 3] and episode.labels.dtype == np.int64
+    traj = np.array([[1.0, 2.0, 80.0], [1.5, 2.0, 79.0]])
+    path = _fake_kinect(tmp_path, {"train": {"traj": [traj, traj], "action": [np.float64(5.0), 7.0]}})
+    assert [e.labels.tolist() for e in import_kinect(path, "train")] == [[5, 5], [7, 7]]
 
 
 @pytest.mark.filterwarnings("error")  # no numpy overflow warning either
