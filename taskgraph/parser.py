@@ -409,19 +409,42 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
                 rep.token(tok, f"recurring action {tok.value!r} cannot be used in an expression",
                           hint="it takes no part in preconditions, subtasks or the goal")
 
+    # Strings, and cycles among the names: reported with the problems above, not once they are fixed.
+    texts = {id(st): _unescape(st.text, rep) for st in stmts if st.kind in ("task", "action", "subtask")}
+
+    def name_token(node: str):
+        """Where an action's precondition or a subtask is declared (its name in that statement)."""
+        if node in preconds:
+            return preconds[node].name
+        return next(s.name for s in stmts if s.kind == "subtask" and s.name.value == node)
+
+    requires = nx.DiGraph()  # name -> the actions and subtasks that name it
+    requires.add_nodes_from(declared)
+    for st, _ in exprs:
+        if st.kind != "goal" and st.expr.depth <= MAX_NESTING:
+            requires.add_edges_from((t.value, st.name.value) for t in st.expr.refs() if t.value in declared)
+    for comp in nx.strongly_connected_components(requires):
+        if len(comp) == 1 and not requires.has_edge(next(iter(comp)), next(iter(comp))):
+            continue
+        named = [u for u, _ in nx.find_cycle(requires.subgraph(comp))][::-1]
+        named = named[named.index(min(named)):] + named[: named.index(min(named))]
+        head = named[0]
+        what = "a subtask" if declared[head][0] == "subtask" else "an action"
+        rep.token(name_token(head), "cycle: " + " <- ".join(named + [head]),
+                  hint=f"{what} cannot (indirectly) require itself")
     if rep.errors:
-        raise AogValidationError(rep.errors)
+        raise AogValidationError(sorted(rep.errors, key=lambda d: (d.line, d.column)))  # in file order
 
     # Build the DiGraph.
     task = tasks[0]
-    g = nx.DiGraph(name=task.name.value, description=_unescape(task.text, rep))
+    g = nx.DiGraph(name=task.name.value, description=texts[id(task)])
     for order, st in enumerate(stmts):
         if st.kind == "action":
             g.add_node(st.name.value, kind=NodeKind.ACTION, label=labels[st.name.value],
-                       description=_unescape(st.text, rep), line=st.name.line,
+                       description=texts[id(st)], line=st.name.line,
                        recurring=st.name.value in recurring, triggers=tuple(recurring.get(st.name.value, ())))
         elif st.kind == "subtask":
-            g.add_node(st.name.value, kind=NodeKind.SUBTASK, description=_unescape(st.text, rep),
+            g.add_node(st.name.value, kind=NodeKind.SUBTASK, description=texts[id(st)],
                        line=st.name.line, order=order)
     g.add_node(GOAL, kind=NodeKind.GOAL, line=goals[0].keyword.line)
     counter = iter(range(1, 1 << 30))
@@ -437,28 +460,6 @@ def _build(stmts: list[_Stmt], rep: _Reporter) -> AndOrGraph:
 
     for st, _ in exprs:
         g.add_edge(add_expr(st.expr), GOAL if st.kind == "goal" else st.name.value)
-    if rep.errors:  # escapes
-        raise AogValidationError(rep.errors)
-
-    def name_token(node: str):
-        """Where an action's precondition or a subtask is declared (its name in that statement)."""
-        if node in preconds:
-            return preconds[node].name
-        return next(s.name for s in stmts if s.kind == "subtask" and s.name.value == node)
-
-    # Cycles: report each strongly connected group once, naming its actions and subtasks.
-    for comp in nx.strongly_connected_components(g):
-        if len(comp) == 1 and not g.has_edge(next(iter(comp)), next(iter(comp))):
-            continue
-        cycle = [u for u, _ in nx.find_cycle(g.subgraph(comp))][::-1]  # edges point to dependents
-        named = [n for n in cycle if g.nodes[n]["kind"] in (NodeKind.ACTION, NodeKind.SUBTASK)]
-        named = named[named.index(min(named)):] + named[: named.index(min(named))]
-        head = named[0]
-        tok = name_token(head)
-        what = "a subtask" if g.nodes[head]["kind"] == NodeKind.SUBTASK else "an action"
-        rep.token(tok, "cycle: " + " <- ".join(named + [head]), hint=f"{what} cannot (indirectly) require itself")
-    if rep.errors:
-        raise AogValidationError(rep.errors)
     g.graph["warnings"] = rep.warnings
     g.graph["source"] = rep.filename  # before the plans below, whose errors name the file
     graph = AndOrGraph(g)

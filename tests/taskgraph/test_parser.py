@@ -251,6 +251,13 @@ def test_every_problem_is_reported_at_once():
         tg.parse(src, "x.aog")
     lines = [(d.line, d.message) for d in info.value.diagnostics]
     assert lines == [(3, "'a' is declared twice"), (4, "unknown name 'b' in the goal")]
+    # A bad escape and a cycle too: before, they were reported only once the others were fixed.
+    src = 'task t "a \\q"\naction a\naction b\na <- b & c\nb <- a\ngoal <- a\n'
+    with pytest.raises(tg.AogValidationError) as info:
+        tg.parse(src, "x.aog")
+    lines = [(d.line, d.column, d.message) for d in info.value.diagnostics]  # in file order
+    assert lines == [(1, 11, "unknown escape '\\q' in a string"), (4, 1, "cycle: a <- b <- a"),
+                     (4, 10, "unknown name 'c' in the precondition of 'a'")]
 
 
 def test_error_attributes_are_one_based_and_span_the_token():
