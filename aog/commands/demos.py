@@ -135,6 +135,7 @@ def run(args) -> int:
 
     import taskgraph as tg
     from envs.dataset import DatasetError, EpisodeRejected, load_dataset, summarize, validate_episode
+    from taskgraph.errors import printable
 
     graph = tg.load(args.task) if args.task else None
     if args.plot and not args.plot.lower().endswith((".png", ".svg", ".pdf")):
@@ -155,7 +156,7 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(info, indent=2))
     else:
-        print(render_summary(info))
+        print(printable(render_summary(info)))  # subjects and sessions are the dataset's text
         if args.plot:
             print(f"wrote {args.plot}")
     return 1 if info.get("invalid") else 0  # as aog record does when it refuses an episode

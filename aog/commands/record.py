@@ -157,6 +157,7 @@ def run(args) -> int:
 
     import taskgraph as tg
     from envs.dataset import DatasetError, EpisodeRejected, episode_seconds, open_writer, validate_episode
+    from taskgraph.errors import printable
 
     _check_options(args)
     graph = tg.load(args.task)
@@ -189,7 +190,7 @@ def run(args) -> int:
             validate_episode(graph, episode, allow_partial=args.allow_partial)
         except EpisodeRejected as exc:
             refused += 1
-            print(f"refused episode {number} ({episode.source or 'no source'}): {exc.reason}", file=sys.stderr)
+            print(printable(f"refused episode {number} ({episode.source or 'no source'}): {exc.reason}"), file=sys.stderr)
         else:
             accepted.append(episode)
     if refused and args.strict:

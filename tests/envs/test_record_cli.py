@@ -64,6 +64,16 @@ def test_record_csv_all_accepted(tmp_path, card_graph, capsys):
     assert ds.manifest["frame"] == "unspecified"
 
 
+def test_demos_shows_the_control_bytes_of_a_subject_as_visible_characters(tmp_path, card_graph, capsys):
+    path = tmp_path / "one.csv"
+    path.write_text(csv_text(card_graph, {"e1": execution(card_graph, 3)}))
+    assert main(["record", TASK, "--from-csv", str(path), "--subject", "sub\x1b[31m", "--out", str(tmp_path / "ds")]) == 0
+    capsys.readouterr()
+    assert main(["demos", str(tmp_path / "ds")]) == 0
+    out = capsys.readouterr().out
+    assert "\x1b" not in out and "sub\u241b[31m" in out
+
+
 def test_record_warns_when_a_csv_in_cm_is_read_as_metres(tmp_path, card_graph, capsys):
     path = tmp_path / "cm.csv"
     path.write_text("t,x,y,z,label\n" + "".join(f"{i / 20},{40 + i},{-20},{150},take_card\n" for i in range(6)))
