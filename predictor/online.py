@@ -87,6 +87,12 @@ class EpisodeTrace:
     error_cm2: np.ndarray  # (T,) error of the prediction scored at each frame, NaN where none
     ms: np.ndarray  # (T,)
     meta: dict = field(default_factory=dict)
+    predicted: np.ndarray | None = None  # (T,) bool: the frame had a prediction (None: every frame had)
+
+    def scored(self) -> np.ndarray:
+        """Boolean (T,): the frames whose intentions are scored, those with a prediction. On the
+        others ``raw`` is 0 by convention, and scoring it would credit the task's action 0."""
+        return np.ones(len(self.truth), dtype=bool) if self.predicted is None else np.asarray(self.predicted, bool)
 
 
 def action_frames(episodes, graph, *, at_least: float = 9.0) -> np.ndarray:
@@ -570,6 +576,7 @@ class OnlinePipeline:
             error_cm2=np.array([np.nan if o.error_cm2 is None else o.error_cm2 for o in outs]),
             ms=np.array([o.ms for o in outs]),
             meta=dict(episode.meta),
+            predicted=np.array([o.trajectory is not None for o in outs], dtype=bool),
         )
 
 

@@ -62,14 +62,15 @@ def _errors_since_switch(traces) -> dict:
     is late (which a decoder cannot undo: it has only the classifier's word that a switch happened),
     one whose errors lie later confuses actions (which the graph can undo where it forbids them).
     """
-    since = np.concatenate([frames_since_switch(t.truth) for t in traces])
+    scored = np.concatenate([t.scored() for t in traces])
+    since = np.concatenate([frames_since_switch(t.truth) for t in traces])[scored]
     which = np.digitize(since, SINCE_SWITCH_BINS) - 1  # (T,) bin index
     edges = list(SINCE_SWITCH_BINS)
     out = {"bins": [[a, b - 1] for a, b in itertools.pairwise(edges)] + [[edges[-1], None]],
            "frames": np.bincount(which, minlength=len(edges)).tolist()}
-    truth = np.concatenate([t.truth for t in traces])
+    truth = np.concatenate([t.truth for t in traces])[scored]
     for kind in ("raw", "masked", "filtered"):
-        wrong = np.concatenate([getattr(t, kind) for t in traces]) != truth
+        wrong = np.concatenate([getattr(t, kind) for t in traces])[scored] != truth
         out[kind] = np.bincount(which[wrong], minlength=len(edges)).tolist()
     return out
 
@@ -85,6 +86,14 @@ def early_errors(metrics: dict) -> str:
             f"mostly the previous one): {', '.join(parts)}")
 
 
+def _held(outputs: np.ndarray, scored: np.ndarray) -> np.ndarray:
+    """``outputs`` with each frame that was not scored holding the last scored output (-1 before the
+    first): what an output says between its predictions, for the switch latency."""
+    index = np.where(scored, np.arange(len(outputs)), -1)
+    np.maximum.accumulate(index, out=index)
+    return np.where(index >= 0, outputs[np.maximum(index, 0)], -1)
+
+
 def _first_quarter(truth: np.ndarray) -> np.ndarray:
     """Boolean (T,): frames in the first quarter of their action segment."""
     out = np.zeros(len(truth), dtype=bool)
@@ -98,25 +107,30 @@ def whole_task_metrics(traces, graph) -> dict:
     actions, switch latency and recovery, over a list of :class:`~predictor.online.EpisodeTrace`;
     ``errors_by_frames_since_switch`` counts each output's errors by frames since the true switch.
 
+    The intentions are scored on the frames with a prediction (``frames_scored`` of ``frames``), the
+    same frames for the raw, masked and filtered outputs; the progress error on every frame.
+
     Progress error is |expected - true progress| times the size of the largest plan: a number of actions.
     """
     import taskgraph as tg
 
     plan_size = max(len(p) for p in tg.plans(graph))
-    truth = np.concatenate([t.truth for t in traces])
-    quarter = np.concatenate([_first_quarter(t.truth) for t in traces])
-    out = {"frames": len(truth), "episodes": len(traces)}
+    scored = np.concatenate([t.scored() for t in traces])
+    truth = np.concatenate([t.truth for t in traces])[scored]
+    quarter = np.concatenate([_first_quarter(t.truth) for t in traces])[scored]
+    out = {"frames": len(scored), "episodes": len(traces), "frames_scored": int(scored.sum())}
     out["intention_accuracy"] = {}
     out["intention_accuracy_first_quarter"] = {}
     out["switch_latency_by_output"] = {}
     out["switches_missed"] = {}
     for kind in ("raw", "masked", "filtered"):
-        pred = np.concatenate([getattr(t, kind) for t in traces])
-        out["intention_accuracy"][kind] = float(np.mean(pred == truth))
-        out["intention_accuracy_first_quarter"][kind] = float(np.mean(pred[quarter] == truth[quarter]))
+        pred = np.concatenate([getattr(t, kind) for t in traces])[scored]
+        out["intention_accuracy"][kind] = float(np.mean(pred == truth)) if truth.size else None
+        out["intention_accuracy_first_quarter"][kind] = (float(np.mean(pred[quarter] == truth[quarter]))
+                                                         if quarter.any() else None)
         lat, missed = [], 0
         for t in traces:
-            a, b = switch_latency(t.truth, getattr(t, kind))
+            a, b = switch_latency(t.truth, _held(getattr(t, kind), t.scored()))
             lat += a
             missed += b
         out["switch_latency_by_output"][kind] = float(np.mean(lat)) if lat else None
@@ -130,7 +144,8 @@ def whole_task_metrics(traces, graph) -> dict:
     out["ms_per_frame"] = {"median": float(np.median(ms)), "p90": float(np.percentile(ms, 90))}
     rec = [r for r in (recovery_frames(t) for t in traces) if r is not None]
     out["recovery_frames"] = float(np.mean(rec)) if rec else None
-    raw_err = 1 - out["intention_accuracy"]["raw"]
-    out["filtered_error_ratio"] = (1 - out["intention_accuracy"]["filtered"]) / raw_err if raw_err > 0 else None
+    accuracy = out["intention_accuracy"]
+    raw_err = None if accuracy["raw"] is None else 1 - accuracy["raw"]
+    out["filtered_error_ratio"] = (1 - accuracy["filtered"]) / raw_err if raw_err else None
     out["errors_by_frames_since_switch"] = _errors_since_switch(traces)
     return out

@@ -236,13 +236,18 @@ def _report(r: dict) -> str:
     acc, q = r["intention_accuracy"], r["intention_accuracy_first_quarter"]
     lat = r["switch_latency_by_output"]
     lines = [
-        f"{r['episodes']} episode{'' if r['episodes'] == 1 else 's'}, {r['frames']} frames, adaptation {r['adapt']}"
+        f"{r['episodes']} episode{'' if r['episodes'] == 1 else 's'}, {r['frames']} frames "
+        f"({r['frames_scored']} with a prediction, where intentions are scored), adaptation {r['adapt']}"
         + (f" (k={r['steps']}, {r['block']} blocks)" if r["adapt"] == "nrls" else ""),
         f"{'intention':<12}{'accuracy':>10}{'1st quarter':>13}{'switch latency':>16}",
     ]
+
+    def shown(value, spec: str, unit: str = "") -> str:
+        return "-" if value is None else f"{value:{spec}}{unit}"
+
     for kind in ("raw", "masked", "filtered"):
-        latency = "-" if lat[kind] is None else f"{lat[kind]:.1f} fr"
-        lines.append(f"{kind:<12}{acc[kind]:>10.3f}{q[kind]:>13.3f}{latency:>16}")
+        lines.append(f"{kind:<12}{shown(acc[kind], '.3f'):>10}{shown(q[kind], '.3f'):>13}"
+                     f"{shown(lat[kind], '.1f', ' fr'):>16}")
     ratio = r["filtered_error_ratio"]
     lines.append(f"filtered errors / raw errors: {'-' if ratio is None else f'{ratio:.2f}'}")
     lines.append(early_errors(r))

@@ -256,6 +256,36 @@ def test_errors_are_binned_by_frames_since_the_true_switch(card_graph):
     assert "first 5 frames" in line and "raw 10 of 16 (62%)" in line and "filtered 6 of 6 (100%)" in line
 
 
+def test_intentions_are_scored_only_on_frames_with_a_prediction(card_graph):
+    """Before the history fills, and after a lost frame, raw is 0 by convention: those frames must
+    not credit action 0 (take_card) nor count against another."""
+    truth = np.array([0] * 6 + [1] * 10)
+    predicted = np.ones(16, bool)
+    predicted[:3] = predicted[8:10] = False  # no prediction: at the start, and a loss in the second action
+    raw = np.where(predicted, truth, 0)
+    raw[10] = 3  # one real error
+    filtered = truth.copy()
+    filtered[6] = 0  # late by one frame
+    zeros = np.zeros(16)
+    trace = EpisodeTrace(truth, raw, truth.copy(), filtered, zeros, zeros, np.full(16, np.nan), zeros,
+                         predicted=predicted)
+    m = whole_task_metrics([trace], card_graph)
+    assert m["frames"] == 16 and m["frames_scored"] == 11
+    assert m["intention_accuracy"]["raw"] == 10 / 11 and m["intention_accuracy"]["filtered"] == 10 / 11
+    assert m["filtered_error_ratio"] == 1.0
+    assert sum(m["errors_by_frames_since_switch"]["raw"]) == 1
+    # A switch to action 0 on a frame without a prediction: raw's conventional 0 there is no catch.
+    truth = np.array([1] * 6 + [0] * 10)
+    raw = truth.copy()  # 0 on frame 6, by the convention for a frame without a prediction
+    late = EpisodeTrace(truth, raw, truth.copy(), truth.copy(), zeros, zeros, np.full(16, np.nan), zeros,
+                        predicted=np.arange(16) != 6)
+    assert whole_task_metrics([late], card_graph)["switch_latency_by_output"]["raw"] == 1
+    unscored = EpisodeTrace(truth, raw, truth.copy(), filtered, zeros, zeros, np.full(16, np.nan), zeros,
+                            predicted=np.zeros(16, bool))
+    m = whole_task_metrics([unscored], card_graph)
+    assert m["frames_scored"] == 0 and m["intention_accuracy"]["raw"] is None and m["filtered_error_ratio"] is None
+
+
 def test_action_frames(card_graph):
     from envs.episode import Episode
 
