@@ -190,7 +190,8 @@ def load_model(path, graph=None):
     Returns
     -------
     (MultiTaskPredictor, dict)
-        The model in eval mode and its header.
+        The model in eval mode and its header; ``model.frame_rate`` is the header's ``fps``
+        (None when it has none).
 
     Raises
     ------
@@ -226,4 +227,6 @@ def load_model(path, graph=None):
     except (KeyError, TypeError, ValueError, RuntimeError, PredictorError) as exc:
         raise ModelFileError(f"{path}: error: the header's config does not match its tensors ({exc})") from exc
     model.eval()
+    fps = header.get("fps")  # the rate the model counts time in: OnlinePipeline's default
+    model.frame_rate = float(fps) if isinstance(fps, (int, float)) and not isinstance(fps, bool) and fps > 0 else None
     return model, header

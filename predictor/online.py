@@ -28,6 +28,8 @@ import numpy as np
 from .adapt.base import MAX_REACH_M
 from .errors import DataError, check_predictor
 
+DEFAULT_FPS = 20.0  # the public recordings' rate, for a model without one in its file
+COAST_SECONDS = 10.0  # the default coast_frames, in seconds: a loss longer than this holds the task
 #: what the options' refusal shows as an example
 EXAMPLE_OPTIONS = {"adapt_options": '{"block": "neuron"}', "decoder_options": '{"duration": header["action_frames"]}'}
 
@@ -153,11 +155,12 @@ class OnlinePipeline:
     coast_frames : int >= 0
         A frame without a prediction (tracking lost, or the history refilling after it) is no
         evidence: the decoded intention and the progress hold. When predictions come back, the task
-        is taken to have gone on through the frames missed, up to this many (default 200: 10 s at
-        20 Hz), and held for the rest: the person may have stepped away (0 holds always). Before
-        the stream's first prediction nothing goes on: nobody has started.
+        is taken to have gone on through the frames missed, up to this many (default: 10 s, 200
+        frames at 20 Hz), and held for the rest: the person may have stepped away (0 holds always).
+        Before the stream's first prediction nothing goes on: nobody has started.
     fps : float > 0
-        The model's frame rate (``header["fps"]``; default 20), for :meth:`feed`.
+        The model's frame rate, for :meth:`feed` and the default ``coast_frames``. Default: the
+        rate :func:`~predictor.io.load_model` read from the model file (``header["fps"]``), else 20.
     fill_frames : int >= 0
         :meth:`feed` interpolates across a gap of at most this many frames between sensor frames
         (default 2: 0.1 s at 20 Hz, a dropped USB frame or two); a longer gap is lost frames.
@@ -193,8 +196,8 @@ class OnlinePipeline:
 
     def __init__(self, model, graph, *, adapt="nrls", k: int = 5, adapt_options: dict | None = None,
                  decoder_options: dict | None = None, intention: str = "trained", max_jump_m: float | None = 0.3,
-                 relock: int = 3, repeat: bool = False, coast_frames: int = 200, fps: float = 20.0,
-                 fill_frames: int = 2):
+                 relock: int = 3, repeat: bool = False, coast_frames: int | None = None,
+                 fps: float | None = None, fill_frames: int = 2):
         import taskgraph as tg
 
         from .adapt import Adaptor, make_adaptor
@@ -249,11 +252,15 @@ class OnlinePipeline:
         if isinstance(relock, bool) or not isinstance(relock, (int, np.integer)) or relock < 1:
             raise DataError(f"relock must be an integer >= 1; got {relock!r}")
         self.max_jump_m, self.relock = max_jump_m, int(relock)
+        if fps is None:
+            fps = getattr(model, "frame_rate", None) or DEFAULT_FPS
+        if isinstance(fps, bool) or not isinstance(fps, (int, float, np.integer, np.floating)) or not 0 < fps < np.inf:
+            raise DataError(f"fps must be a frame rate > 0 (the model's: header['fps']); got {fps!r}")
+        if coast_frames is None:
+            coast_frames = round(COAST_SECONDS * fps)
         if isinstance(coast_frames, bool) or not isinstance(coast_frames, (int, np.integer)) or coast_frames < 0:
             raise DataError(f"coast_frames must be an integer >= 0; got {coast_frames!r}")
         self.coast_frames = int(coast_frames)
-        if isinstance(fps, bool) or not isinstance(fps, (int, float, np.integer, np.floating)) or not 0 < fps < np.inf:
-            raise DataError(f"fps must be a frame rate > 0 (the model's: header['fps']); got {fps!r}")
         if isinstance(fill_frames, bool) or not isinstance(fill_frames, (int, np.integer)) or fill_frames < 0:
             raise DataError(f"fill_frames must be an integer >= 0; got {fill_frames!r}")
         self.fps, self.fill_frames = float(fps), int(fill_frames)

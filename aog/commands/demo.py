@@ -185,8 +185,8 @@ def run(args) -> int:
     _say(f"== 4. streamed {len(test_eps)} whole-task episodes ({metrics['none']['frames']} frames) of {streamed}\n")
     _say(_table(metrics))
     timeline = outputs["timeline.png"]
-    plot_timeline(runs["nrls"][0], runs["none"][0], graph, timeline,
-                  title=f"{graph.name}: new person, NRLS-PAA k=5 (neuron blocks) vs none")
+    plot_timeline(runs["nrls"][0], runs["none"][0], graph, timeline, fps=pipe.fps,
+                  title=f"{graph.name}: new person, NRLS-PAA k=5 (neuron blocks) vs none, episode 1 of {len(test_eps)}")
     errors = outputs["adaptation_error.png"]
     labels = {"none": "without adaptation", "nrls": "NRLS-PAA k=5"}
     plot_running_errors({labels[name]: np.concatenate([t.error_cm2 for t in traces]) for name, traces in runs.items()},

@@ -214,7 +214,9 @@ def run(args) -> int:
         result["without_adaptation"] = {k: base[k] for k in ("intention_accuracy", "mse_cm2", "progress_mae_actions")}
     report = sys.stderr if args.json == "-" else sys.stdout  # stdout then holds the JSON alone
     print(_report(result), file=report)
-    plot_timeline(traces[0], baseline[0] if baseline else None, graph, plot, title=f"{graph.name}: {result['source']}")
+    shown = f", episode 1 of {len(traces)}" if len(traces) > 1 else ""
+    plot_timeline(traces[0], baseline[0] if baseline else None, graph, plot,
+                  title=f"{graph.name}: {result['source']}{shown}", fps=pipe.fps)
     print(f"wrote {plot}", file=report)
     if args.json == "-":
         sys.stdout.write(to_json(result))
@@ -283,7 +285,8 @@ def _live(pipe, episodes, graph, speed, repeat=False):
 
     errors: list[float] = []
     traces = []
-    frame_time = 0.0 if speed <= 0 else 1.0 / (20.0 * speed)
+    frame_time = 0.0 if speed <= 0 else 1.0 / (pipe.fps * speed)  # the model's rate: the recording's
+    clock = {"due": time.perf_counter()}
 
     def view(ep_i, t, out, ep):
         truth = graph.resolve(int(ep.labels[t]))
@@ -304,7 +307,12 @@ def _live(pipe, episodes, graph, speed, repeat=False):
                                  f"{100 * out.progress_with_current:5.1f}%)"),
                      ProgressBar(total=1.0, completed=out.progress, width=50))
 
-    console = Console()
+    class PipeConsole(Console):
+        def on_broken_pipe(self) -> None:  # rich exits with 1: let aog report a closed pipe (141)
+            self.quiet = True
+            raise BrokenPipeError
+
+    console = PipeConsole()
     # a pipe or a file gets no redraws (Live would glue its last frame to the next line)
     live = Live(console=console, refresh_per_second=10, transient=False) if console.is_terminal else None
     with live if live is not None else contextlib.nullcontext():
@@ -317,8 +325,9 @@ def _live(pipe, episodes, graph, speed, repeat=False):
                 if live is not None and (t % 2 == 0 or t == ep.frames - 1):
                     live.update(view(ep_i, t, out, ep))
                 last[:] = [out]
-                if frame_time:
-                    time.sleep(frame_time)
+                if frame_time:  # the next frame is due one frame time after this one was: compute time included
+                    clock["due"] = max(clock["due"] + frame_time, time.perf_counter() - frame_time)
+                    time.sleep(max(0.0, clock["due"] - time.perf_counter()))
 
             traces.append(pipe.run_episode(ep, on_frame=on_frame, reset=not (repeat and ep_i)))
             if live is None and last:
@@ -327,8 +336,21 @@ def _live(pipe, episodes, graph, speed, repeat=False):
     return traces
 
 
-def plot_timeline(trace, baseline, graph, path, title="") -> None:
-    """True vs decoded (and raw) action over time, progress vs truth, and the trajectory error."""
+def moving_mean(err, width: int = 15):
+    """At each scored (finite) frame, the mean over the scored frames within ``width // 2`` frames
+    either side; NaN elsewhere. Unscored frames and the ends are left out, not counted as zero."""
+    import numpy as np
+
+    ok = np.isfinite(err)
+    kernel = np.ones(width)
+    total = np.convolve(np.where(ok, err, 0.0), kernel, mode="same")
+    count = np.convolve(ok.astype(float), kernel, mode="same")
+    return np.where(ok, total / np.maximum(count, 1), np.nan)
+
+
+def plot_timeline(trace, baseline, graph, path, title="", fps: float = 20.0) -> None:
+    """True vs decoded (and raw, where it predicted) action over time, progress vs truth, and the
+    trajectory error (a moving average of the scored frames over 15 frames)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -341,7 +363,8 @@ def plot_timeline(trace, baseline, graph, path, title="") -> None:
     fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True, gridspec_kw={"height_ratios": [3, 1.5, 1.5]})
     ax = axes[0]
     ax.plot(frames, trace.truth, color="black", lw=3, alpha=0.35, label="true", drawstyle="steps-post")
-    ax.plot(frames, trace.raw, ".", color="tab:orange", ms=2.5, label="raw classifier")
+    scored = trace.scored()
+    ax.plot(frames[scored], trace.raw[scored], ".", color="tab:orange", ms=2.5, label="raw classifier")
     ax.plot(frames, trace.filtered, color="tab:blue", lw=1.3, label="decoded (graph filter)", drawstyle="steps-post")
     ax.set_yticks(range(len(graph.actions)), [f"{i} {a}" for i, a in enumerate(graph.actions)], fontsize=7)
     ax.set_ylabel("action")
@@ -355,21 +378,12 @@ def plot_timeline(trace, baseline, graph, path, title="") -> None:
     ax.legend(loc="upper left", fontsize=8)
     ax = axes[2]
 
-    def smooth(err):
-        ok = np.isfinite(err)
-        out = np.full(len(err), np.nan)
-        vals = err[ok]
-        if len(vals):
-            kernel = np.ones(min(15, len(vals))) / min(15, len(vals))
-            out[ok] = np.convolve(vals, kernel, mode="same")
-        return out
-
     if baseline is not None:
-        ax.plot(frames, smooth(baseline.error_cm2), color="tab:red", lw=1.2, label="without adaptation")
-    ax.plot(frames, smooth(trace.error_cm2), color="tab:blue", lw=1.2,
+        ax.plot(frames, moving_mean(baseline.error_cm2), color="tab:red", lw=1.2, label="without adaptation")
+    ax.plot(frames, moving_mean(trace.error_cm2), color="tab:blue", lw=1.2,
             label="with adaptation" if baseline is not None else "trajectory error")
     ax.set_ylabel("error (cm$^2$)")
-    ax.set_xlabel("frame (20 Hz)")
+    ax.set_xlabel(f"frame ({fps:g} Hz)")
     ax.set_yscale("log")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()

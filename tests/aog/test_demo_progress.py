@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import stat
 
+import numpy as np
 import pytest
 
 from aog.cli import main
@@ -217,3 +218,71 @@ def test_progress_refuses_a_seed_past_the_bound_of_train_and_demo(capsys):
         main(["progress", str(CARD_TASK), "--model", "m.pt", "--synthetic", "brisk", "--seed", str(2**64)])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "argument --seed: expected an integer in 0..9223372036854775807" in err
+
+
+def test_the_timeline_error_is_a_moving_mean_of_the_scored_frames_only():
+    """No zeros padded at the ends (a constant 50 cm^2 was drawn as 26.7 there), none for unscored frames."""
+    from aog.commands.progress import moving_mean
+
+    err = np.full(40, 50.0)
+    err[[0, 10, 11]] = np.nan
+    out = moving_mean(err)
+    assert np.isnan(out[[0, 10, 11]]).all() and np.allclose(out[np.isfinite(err)], 50.0)
+    ramp = np.arange(10.0)
+    slow = [np.mean(ramp[max(0, i - 2): i + 3]) for i in range(10)]  # the mean within 2 frames either side
+    assert np.allclose(moving_mean(ramp, width=5), slow)
+
+
+def test_live_playback_runs_at_the_model_rate_with_compute_time_included(monkeypatch, capsys):
+    """--speed 1 plays a 30 Hz recording in its own time (it slept 1/20 s a frame on top of the work)."""
+    from types import SimpleNamespace
+
+    import taskgraph as tg
+    from aog.commands import progress
+
+    graph = tg.load(CARD_TASK)
+    now = [0.0]
+    slept = []
+    monkeypatch.setattr(progress.time, "perf_counter", lambda: now[0])
+
+    def sleep(seconds):
+        slept.append(seconds)
+        now[0] += seconds
+
+    monkeypatch.setattr(progress.time, "sleep", sleep)
+    out = SimpleNamespace(error_cm2=None, raw_intention=0, intention=0, progress=0.0, progress_with_current=0.0)
+
+    def run_episode(ep, on_frame, reset):
+        for t in range(ep.frames):
+            now[0] += 0.01  # 10 ms of work a frame
+            on_frame(out, t)
+
+    pipe = SimpleNamespace(fps=30.0, tracker=SimpleNamespace(subtasks_satisfied=lambda: []), run_episode=run_episode)
+    ep = SimpleNamespace(frames=90, labels=np.zeros(90, int), subject="s")
+    progress._live(pipe, [ep], graph, speed=1.0)
+    assert now[0] == pytest.approx(3.0, abs=0.05)  # 90 frames at 30 Hz
+    assert max(slept) == pytest.approx(1 / 30 - 0.01)
+    assert "episode" in capsys.readouterr().out
+
+
+def test_live_into_a_pipe_closed_early_exits_141(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import taskgraph as tg
+    from predictor.config import PredictorConfig
+    from predictor.io import model_header, save_model
+    from predictor.model import MultiTaskPredictor
+
+    graph = tg.load(CARD_TASK)
+    model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8), len(graph.actions)).eval()
+    save_model(tmp_path / "m.pt", model, model_header(graph, model))
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    proc = subprocess.Popen([sys.executable, "-m", "aog", "progress", str(CARD_TASK), "--model", str(tmp_path / "m.pt"),
+                             "--synthetic", "brisk", "--chain", "1", "--adapt", "none", "--live", "--plot",
+                             str(tmp_path / "t.png")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    proc.stdout.close()  # rich's console exited with 1 on a closed pipe
+    err = proc.stderr.read()
+    assert proc.wait(timeout=300) == 141, err

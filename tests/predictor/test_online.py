@@ -359,6 +359,25 @@ def test_repeat_is_given_to_the_pipeline(card_graph, tiny_model):
         OnlinePipeline(tiny_model, card_graph, adapt="none", decoder_options={"repeat": True})
 
 
+def test_the_pipeline_counts_time_at_the_rate_of_the_model_file(card_graph, tiny_model, tmp_path):
+    """A 30 Hz model fed at 30 Hz steps every reading (the default of 20 Hz dropped a third of them),
+    and coasts 10 s of its own frames."""
+    from predictor.io import load_model, model_header, save_model
+
+    save_model(tmp_path / "m30.pt", tiny_model, model_header(card_graph, tiny_model, fps=30.0))
+    save_model(tmp_path / "m.pt", tiny_model, model_header(card_graph, tiny_model))
+    m30, _ = load_model(tmp_path / "m30.pt", card_graph)
+    plain, _ = load_model(tmp_path / "m.pt", card_graph)
+    assert m30.frame_rate == 30.0 and plain.frame_rate is None
+    pipe = OnlinePipeline(m30, card_graph, adapt="none")
+    assert (pipe.fps, pipe.coast_frames) == (30.0, 300)
+    stepped = sum(pipe.feed([0.1, 0.2, 0.9 + 0.001 * i], i / 30.0) is not None for i in range(60))
+    assert stepped == 60 and pipe.dropped == 0
+    assert (OnlinePipeline(plain, card_graph, adapt="none").fps, OnlinePipeline(tiny_model, card_graph).coast_frames) \
+        == (20.0, 200)
+    assert OnlinePipeline(m30, card_graph, adapt="none", fps=20, coast_frames=7).coast_frames == 7
+
+
 def test_the_pair_load_model_returns_is_named_where_a_model_is_expected(card_graph, tiny_model, episode, tmp_path):
     from predictor.adapt import make_adaptor, run_stream
     from predictor.adapt.base import AdaptorError
