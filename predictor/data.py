@@ -34,6 +34,7 @@ __all__ = [
     "augment_episode",
     "episode_velocities",
     "episode_windows",
+    "has_position",
     "history_window",
     "make_windows",
     "run_starts",
@@ -114,17 +115,24 @@ def _class_indices(episode, graph, where: str) -> np.ndarray:
     return lookup[labels]
 
 
+def has_position(positions: np.ndarray) -> np.ndarray:
+    """Boolean (...,) over (..., 3) positions: finite, and not exactly (0, 0, 0), which trackers
+    report for a joint they do not see (the online pipeline counts such a frame lost too)."""
+    return np.isfinite(positions).all(-1) & positions.any(-1)
+
+
 def episode_windows(positions: np.ndarray, valid: np.ndarray, n: int, m: int, min_history: int):
     """Window arrays of one episode's (T, 3) track: history, future, mask and the last observed frames.
 
-    Windows whose history or future touches an invalid (lost) frame are left out.
+    Windows whose history or future touches an invalid (lost) frame are left out: one marked
+    invalid, or without a position (:func:`has_position`).
     """
     T = positions.shape[0]
     last = np.arange(min_history - 1, T - m)  # (W,) last observed frame of each window
     if last.size == 0:
         return (np.zeros((0, n, 6), np.float32), np.zeros((0, m, 3), np.float32),
                 np.zeros((0, n), bool), last.astype(np.int64))
-    good = valid & np.isfinite(positions).all(-1)  # (T,)
+    good = valid & has_position(positions)  # (T,)
     starts = run_starts(good)  # (T,)
     vel = episode_velocities(positions, starts)  # (T, 3)
     first = np.maximum(last - n + 1, starts[last])  # (W,) first real frame: the window's, or its run's
@@ -191,7 +199,7 @@ def history_window(positions: np.ndarray, t: int, n: int, valid: np.ndarray | No
     if positions.ndim != 2 or positions.shape[1] != 3 or not 0 <= t < positions.shape[0]:
         raise DataError(f"positions must be (T, 3) and 0 <= t < T; got {positions.shape} and t={t}")
     good = np.ones(t + 1, bool) if valid is None else np.asarray(valid[: t + 1], bool)
-    good = good & np.isfinite(positions[: t + 1]).all(-1)
+    good = good & has_position(positions[: t + 1])
     starts = run_starts(good)  # (t+1,)
     vel = episode_velocities(positions[: t + 1], starts)  # (t+1, 3)
     idx = t + np.arange(-n + 1, 1)  # (n,)
@@ -339,7 +347,7 @@ def augment_episode(episode, rng: np.random.Generator, aug):
 
     if episode.frames == 0:
         return episode
-    valid = np.asarray(episode.valid, bool)
+    valid = np.asarray(episode.valid, bool) & has_position(episode.positions).all(-1)  # (T,) (0, 0, 0) is lost
     pos = _filled(episode.positions.astype(np.float64), valid)  # (T, J, 3); lost frames stay marked lost
     T = pos.shape[0]
     labels = np.asarray(episode.labels)

@@ -213,8 +213,13 @@ def run(args) -> int:
     if sum(invalid):
         what = "are marked invalid by the CSV's 'valid' column" if args.from_csv else (
             "hold no finite position and are marked invalid")
-        print(f"note: {sum(invalid)} of {frames} frames, in {sum(n > 0 for n in invalid)} episodes, {what}",
-              file=sys.stderr)
+        episodes_with = sum(n > 0 for n in invalid)
+        print(f"note: {sum(invalid)} of {frames} frames, in {episodes_with} episode{'' if episodes_with == 1 else 's'}, "
+              f"{what}", file=sys.stderr)
+    at_origin = sum(int((e.valid & ~e.positions[:, 0].any(-1)).sum()) for e in accepted)
+    if at_origin:  # what trackers send for a joint they do not see
+        print(f"note: {at_origin} frames marked valid are at exactly (0, 0, 0); training, evaluation and the "
+              "online pipeline count them as lost", file=sys.stderr)
     seconds = sum(episode_seconds(e, fps) for e in accepted)  # as 'aog demos' counts them: T frames last T / fps
     refusal = f"; refused {refused} (reasons above)" if refused else ""
     if not accepted:

@@ -546,8 +546,12 @@ def test_record_notes_csv_frames_marked_invalid_in_the_words_of_the_csv(tmp_path
     path.write_text("t,x,y,z,label,valid\n0,0.5,0,0,0,1\n0.05,0.5,0,0,0,0\n0.1,,,,0,0\n0.15,0.5,0,0,0,1\n")
     assert main(["record", TASK, "--from-csv", str(path), "--kind", "action", "--out", str(tmp_path / "ds")]) == 0
     err = capsys.readouterr().err
-    assert "note: 2 of 4 frames, in 1 episodes, are marked invalid by the CSV's 'valid' column" in err
-    assert "finite" not in err
+    assert "note: 2 of 4 frames, in 1 episode, are marked invalid by the CSV's 'valid' column" in err
+    assert "finite" not in err and "(0, 0, 0)" not in err
+    path.write_text("t,x,y,z,label,valid\n0,0.5,0,0,0,1\n0.05,0,0,0,0,1\n0.1,0,0,0,0,1\n0.15,0.5,0,0,0,1\n")
+    assert main(["record", TASK, "--from-csv", str(path), "--kind", "action", "--out", str(tmp_path / "d2")]) == 0
+    err = capsys.readouterr().err
+    assert "note: 2 frames marked valid are at exactly (0, 0, 0); training, evaluation and the online pipeline" in err
 
 
 def test_demos_plot_legend_of_many_actions_stays_on_the_figure(tmp_path, monkeypatch):

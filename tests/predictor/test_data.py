@@ -78,6 +78,22 @@ def test_after_an_invalid_frame_windows_start_again_like_a_new_stream(small_grap
     np.testing.assert_allclose(w.history[i][0], w.history[i][1] * [1, 1, 1, 0, 0, 0], atol=1e-7)
 
 
+def test_a_frame_at_exactly_the_origin_is_a_lost_frame_as_online(small_graph):
+    """Trackers send (0, 0, 0) for a joint they do not see: offline windows skip it as the pipeline does
+    (a helper's 30 Hz recording with a few such rows scored 714 cm^2 offline, 44 online)."""
+    from predictor.data import history_window
+
+    valid = np.ones(14, bool)
+    valid[5] = False
+    lost = make_windows([make_episode([0] * 14, valid=valid)], small_graph, n=3, m=2)
+    ep = make_episode([0] * 14)
+    ep.positions[5] = 0.0
+    origin = make_windows([ep], small_graph, n=3, m=2)
+    assert origin.frame.tolist() == lost.frame.tolist() == [2, 8, 9, 10, 11]
+    assert history_window(ep.positions[:, 0], 5, 3)[1].sum() == 0  # lost: no real frame
+    assert history_window(ep.positions[:, 0], 7, 3)[1].tolist() == [False, True, True]
+
+
 def test_unknown_labels_name_the_episode_and_the_task(small_graph):
     with pytest.raises(DataError, match=r"episode 0 \(test:0\): label\(s\) \[7\] are not actions of task 'small'"):
         make_windows([make_episode([7] * 20)], small_graph)
@@ -194,7 +210,8 @@ def _reaches(actions: int, frames: int = 15):
 
     tau = np.linspace(0.0, 1.0, frames)
     bulge = np.sin(np.pi * tau)
-    legs = [np.stack([0.2 * (i + tau), 0.02 * bulge, 0.03 * bulge], axis=1) for i in range(actions)]
+    legs = [np.stack([0.1 + 0.2 * (i + tau), 0.02 * bulge, 0.03 * bulge], axis=1)  # off (0, 0, 0): a lost frame
+            for i in range(actions)]
     labels = np.repeat(np.arange(actions) % 4, frames)
     total = actions * frames
     return Episode(positions=np.concatenate(legs)[:, None, :].astype(np.float32), labels=labels,
@@ -263,3 +280,11 @@ def test_a_lost_frame_never_spreads_nan_into_valid_frames(lost):
     flat = augment_episode(ep, np.random.default_rng(0), AugmentConfig(**NO_AUG))  # no perturbation
     np.testing.assert_array_equal(flat.positions[valid], ep.positions[valid])
     assert flat.valid.tolist() == valid.tolist()
+
+
+def test_augmentation_keeps_a_frame_at_the_origin_lost():
+    """Noise and rigid motion would move a tracker's (0, 0, 0) off the origin, into the training data."""
+    ep = make_episode([0] * 20 + [1] * 20, seed=4)
+    ep.positions[12] = 0.0
+    out = augment_episode(ep, np.random.default_rng(0), AugmentConfig(**{**NO_AUG, "noise_m": 0.01}))
+    assert out.frames == ep.frames and not out.valid[12] and out.valid.sum() == 39
