@@ -13,6 +13,7 @@ episodes against the task graph's order of actions: :func:`envs.dataset.validate
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import os
 import re
@@ -33,6 +34,8 @@ __all__ = [
     "KINECT_SUBJECTS",
     "MAX_CSV_SECONDS",
     "UNIT_SCALE",
+    "csv_frame_rate",
+    "fill_gaps",
     "import_csv",
     "import_kinect",
 ]
@@ -325,3 +328,54 @@ def import_csv(
             source=f"csv:{path.name}" + (f"#{key}" if "episode" in col else ""),
         ))
     return episodes
+
+
+#: fill_gaps fills a gap of at most this many seconds; a longer one (the person left, the recording
+#: paused) stays as it is, and the caller says so
+MAX_FILL_SECONDS = 60.0
+
+
+def fill_gaps(episode: Episode, fps: float, longer_than: float = 1.5) -> tuple[Episode, int, int]:
+    """``episode`` with a lost frame for each frame missing from its times, as a dataset counts time
+    in frames of ``fps``: where two readings lie more than ``longer_than`` periods apart (a CSV that
+    leaves out the rows of lost frames), ``round(gap * fps) - 1`` frames go between them, marked
+    invalid, with NaN positions, times one period apart and the label of the nearer reading.
+
+    Returns the episode (the same object when nothing is missing), the frames added, and the gaps
+    longer than :data:`MAX_FILL_SECONDS` left as they were.
+    """
+    t = episode.timestamps
+    gaps = np.diff(t) * fps  # (T-1,) in periods
+    where = np.flatnonzero((gaps > longer_than) & (np.diff(t) <= MAX_FILL_SECONDS))
+    too_long = int(np.count_nonzero(np.diff(t) > MAX_FILL_SECONDS))
+    if not where.size:
+        return episode, 0, too_long
+    missing = np.maximum(np.rint(gaps[where]).astype(np.int64) - 1, 1)  # (G,) frames each gap lacks
+    at = np.repeat(where + 1, missing)  # insert before the reading after the gap
+    step = np.concatenate([np.arange(1, k + 1) for k in missing])  # (N,) periods after the reading before
+    before = np.repeat(where, missing)
+    stamps = t[before] + step / fps
+    nearer_after = stamps - t[before] > t[before + 1] - stamps
+    labels = np.where(nearer_after, episode.labels[before + 1], episode.labels[before])
+    nan = np.full((len(at), *episode.positions.shape[1:]), np.nan, np.float32)
+    filled = dataclasses.replace(
+        episode,
+        positions=np.insert(episode.positions, at, nan, axis=0),
+        labels=np.insert(episode.labels, at, labels),
+        valid=np.insert(episode.valid, at, False),
+        timestamps=np.insert(t, at, stamps),
+        meta=dict(episode.meta),
+    )
+    return filled, len(at), too_long
+
+
+def csv_frame_rate(episodes) -> float | None:
+    """The frame rate the episodes' times give: the inverse of their median interval, as a whole
+    number of Hz when within 1 % of one (a 30 Hz sensor's jitter gives 29.94), else to 4 significant
+    digits; None when no episode has two frames."""
+    intervals = np.concatenate([np.diff(e.timestamps) for e in episodes]) if episodes else np.zeros(0)
+    if not intervals.size:
+        return None
+    rate = 1.0 / float(np.median(intervals))
+    whole = float(round(rate))
+    return whole if whole and abs(rate / whole - 1.0) <= 0.01 else float(f"{rate:.4g}")

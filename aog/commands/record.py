@@ -74,7 +74,8 @@ def add_arguments(parser) -> None:
                         help="CSV episodes are whole executions (task, the default) or one action's clips")
     parser.add_argument("--session", metavar="NAME", help="session name of the CSV's episodes (default 0)")
     parser.add_argument("--fps", type=_positive_float, metavar="HZ",
-                        help="nominal frame rate for a new dataset (default: the existing dataset's, else 20); "
+                        help="nominal frame rate for a new dataset (default: the existing dataset's; else, for a "
+                        "CSV, the rate its times give; else 20). Rows missing from a CSV's times become lost frames; "
                         "synthetic episodes and the public Kinect recordings are 20 Hz, and another rate is refused")
     parser.add_argument("--frame", metavar="NAME",
                         help="coordinate frame name for a new dataset (default: the existing dataset's, else "
@@ -148,7 +149,38 @@ def _settings(args) -> tuple[float, str]:
         manifest = read_manifest(args.out)
         fps = manifest["fps"] if fps is None else fps
         frame = manifest["frame"] if frame is None else frame
-    return (20.0 if fps is None else fps), (frame or ("unspecified" if args.from_csv else "kinect_camera"))
+    if fps is None and not args.from_csv:
+        fps = 20.0
+    return fps, (frame or ("unspecified" if args.from_csv else "kinect_camera"))  # fps None: a new CSV dataset's
+
+
+def _csv_rate(episodes, fps, args) -> tuple[float, bool]:
+    """The frame rate of a CSV's dataset: ``fps`` when known (with a warning where the CSV's times
+    disagree), else the rate its times give; and whether the times agree with it."""
+    from envs.dataset import DatasetError
+    from envs.importers import csv_frame_rate
+
+    found = csv_frame_rate(episodes)
+    if fps is None:
+        if found is None:  # one frame per episode: nothing to tell the rate from
+            return 20.0, True
+        if found < 1.0:
+            raise DatasetError(f"{args.from_csv}: error: the CSV's frames come a median {1 / found:.4g} s apart "
+                               f"({found:g} Hz): if its t column is in milliseconds, give seconds; else pass --fps")
+        if found != 20.0:  # the rate every other source has: no news
+            print(f"note: the CSV's times give {found:g} Hz (from their median frame interval): recording at that "
+                  "rate (pass --fps to say otherwise)", file=sys.stderr)
+        return found, True
+    if found is not None and abs(fps / found - 1.0) > 0.1:
+        where = "--fps" if args.fps is not None else f"the dataset {args.out}"
+        if abs(fps / (found * 1000) - 1.0) <= 0.1:  # intervals 1000 times too long
+            raise DatasetError(f"{args.from_csv}: error: the CSV's median frame interval is {1 / found:.4g} s, but "
+                               f"{where} says {fps:g} Hz: its t column looks like milliseconds, give seconds")
+        print(f"aog record: warning: the CSV's median frame interval {1 / found:.4g} s does not match {fps:g} Hz "
+              f"({where}): record it into a new dataset (whose rate its times give), or resample it to {fps:g} Hz",
+              file=sys.stderr)
+        return fps, False
+    return fps, True
 
 
 def run(args) -> int:
@@ -157,6 +189,7 @@ def run(args) -> int:
 
     import taskgraph as tg
     from envs.dataset import DatasetError, EpisodeRejected, episode_seconds, open_writer, validate_episode
+    from envs.importers import MAX_FILL_SECONDS, fill_gaps
     from taskgraph.errors import printable
 
     _check_options(args)
@@ -173,13 +206,26 @@ def run(args) -> int:
             where = "--fps" if args.fps is not None else f"the dataset {args.out}"
             raise DatasetError(f"aog record: error: {where} says {fps:g} Hz, but {what} at {rate:g} Hz: a model "
                                f"trained on them would be told the wrong rate")
-    writer = open_writer(args.out, graph, fps=fps, frame=frame)  # refuses a bad DIR before any work; writes nothing
+    # refuses a bad DIR before any work; writes nothing (a new CSV dataset's rate comes from the CSV)
+    writer = open_writer(args.out, graph, fps=fps if fps is not None else 20.0, frame=frame)
     episodes = load_source(graph, args)
+    added_to: dict[int, int] = {}  # id(episode) -> lost frames added where the CSV's times skip some
+    fps = writer.header["fps"]
     if args.from_csv and episodes:
-        intervals = np.concatenate([np.diff(e.timestamps) for e in episodes])
-        if intervals.size and abs(float(np.median(intervals)) * fps - 1.0) > 0.1:  # a Python float: no overflow warning
-            print(f"aog record: warning: the CSV's median frame interval {np.median(intervals):.4g} s does not "
-                  f"match {fps:g} Hz; pass --fps for a new dataset", file=sys.stderr)
+        fps, timed = _csv_rate(episodes, args.fps if args.fps is not None else _settings(args)[0], args)
+        if writer.header["fps"] != fps:
+            writer = open_writer(args.out, graph, fps=fps, frame=frame)
+        filled = [fill_gaps(e, fps) if timed else (e, 0, 0) for e in episodes]  # times at another rate: as they are
+        episodes = [e for e, _, _ in filled]
+        added_to = {id(e): n for e, n, _ in filled}
+        added, long_gaps = sum(added_to.values()), sum(g for _, _, g in filled)
+        if added:
+            print(f"note: {added} frames missing from the CSV's times (gaps of more than 1.5 frames) are recorded as "
+                  "lost frames", file=sys.stderr)
+        if long_gaps:
+            print(f"aog record: warning: {long_gaps} gaps of more than {MAX_FILL_SECONDS:g} s in the CSV's times are "
+                  "left as they are: the frames on each side follow each other; split the episode there",
+                  file=sys.stderr)
         reach = np.concatenate([np.linalg.norm(e.positions[e.valid], axis=-1).ravel() for e in episodes])
         if reach.size and np.median(reach) > 10.0:  # further than a room: likely cm or mm read as m
             print(f"aog record: warning: the wrist's median distance from the origin is {np.median(reach):.4g} m; if the "
@@ -209,7 +255,7 @@ def run(args) -> int:
                 writer.append(episode)
                 bar.update(1)
     frames = sum(e.frames for e in accepted)
-    invalid = [int((~e.valid).sum()) for e in accepted]
+    invalid = [int((~e.valid).sum()) - added_to.get(id(e), 0) for e in accepted]  # those the source marked
     if sum(invalid):
         what = "are marked invalid by the CSV's 'valid' column" if args.from_csv else (
             "hold no finite position and are marked invalid")

@@ -247,11 +247,11 @@ def test_progress_live_into_a_pipe_prints_clean_lines_without_waiting(files, tmp
     lines = out.splitlines()
     assert lines[0].startswith("episode       1/1  frame 80/80")  # only the last frame, once
     assert out.count("frame ") == 1
-    assert "1 episode, 80 frames, adaptation none" in lines  # the report starts on its own line
+    assert any(line.startswith("1 episode, 80 frames (") for line in lines)  # the report starts on its own line
     assert sleeps == []  # stdout is not a terminal: no frame rate unless --speed is given
     code, _, err = run(capsys, *args, "--speed", "2")
     assert code == 0, err
-    assert sleeps == [1 / 40] * 80
+    assert len(sleeps) == 80  # a frame rate (its timing: test_live_playback_runs_at_the_model_rate_...)
 
 
 # 9: option checks

@@ -541,6 +541,66 @@ def test_record_and_demos_report_the_same_duration(tmp_path, capsys):
     assert "2 episodes, 20 frames, 1.0 s at 20 Hz" in capsys.readouterr().out
 
 
+def test_a_csv_s_rate_comes_from_its_times_and_skipped_rows_become_lost_frames(tmp_path, capsys):
+    """A 30 Hz CSV was recorded as 20 Hz after one warning; rows a tracker left out joined the
+    frames on each side of the gap; times in ms were recorded as 77301 s of data."""
+    rows = [0, 1, 2, 3, 6, 7, 8, 9]  # frames 4 and 5 left out
+    jitter = [0.0, 0.0002, -0.0003, 0.0001, 0.0, -0.0002, 0.0003, 0.0]
+    path = tmp_path / "k30.csv"
+    path.write_text("t,x,y,z,label\n" + "".join(f"{f / 30 + j:.4f},0.5,0.1,{0.8 + 0.01 * f},0\n"
+                                                 for f, j in zip(rows, jitter)))
+    assert main(["record", TASK, "--from-csv", str(path), "--kind", "action", "--out", str(tmp_path / "ds")]) == 0
+    err = capsys.readouterr().err
+    assert "note: the CSV's times give 30 Hz" in err and "note: 2 frames missing from the CSV's times" in err
+    assert "marked invalid by the CSV's 'valid' column" not in err  # the CSV marked none
+    ds = load_dataset(tmp_path / "ds")
+    assert ds.manifest["fps"] == 30.0
+    (ep,) = ds
+    assert ep.frames == 10 and ep.valid.tolist() == [True] * 4 + [False] * 2 + [True] * 4
+    np.testing.assert_allclose(ep.timestamps[4:6], [rows[3] / 30 + jitter[3] + k / 30 for k in (1, 2)])
+    ms = tmp_path / "ms.csv"
+    ms.write_text("t,x,y,z,label\n" + "".join(f"{1000 * f / 30:.3f},0.5,0.1,0.8,0\n" for f in range(6)))
+    for extra in ([], ["--fps", "30"]):
+        assert main(["record", TASK, "--from-csv", str(ms), "--kind", "action", "--out", str(tmp_path / "m"),
+                     *extra]) == 2
+        assert "milliseconds, give seconds" in capsys.readouterr().err
+    assert not (tmp_path / "m").exists()
+    assert main(["record", TASK, "--from-csv", str(path), "--kind", "action", "--fps", "20",
+                 "--out", str(tmp_path / "d20")]) == 0  # asked for: a warning, and the times left as they are
+    assert "does not match 20 Hz (--fps)" in capsys.readouterr().err and load_dataset(tmp_path / "d20")[0].frames == 8
+
+
+def test_fill_gaps_against_a_loop_over_the_readings():
+    from envs.episode import Episode
+    from envs.importers import MAX_FILL_SECONDS, fill_gaps
+
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        fps = float(rng.choice([20.0, 30.0, 90.0]))
+        steps = rng.choice([1, 1, 1, 2, 3, 7], size=rng.integers(2, 30)) + rng.uniform(-0.2, 0.2, size=1)
+        t = np.concatenate([[5.0], 5.0 + np.cumsum(steps) / fps])
+        labels = np.sort(rng.integers(0, 3, size=len(t)))
+        ep = Episode(np.ones((len(t), 1, 3)), labels, np.ones(len(t), bool), t)
+        stamps, marks, valid = [t[0]], [labels[0]], [True]
+        for i in range(1, len(t)):
+            gap = (t[i] - t[i - 1]) * fps
+            if gap > 1.5 and t[i] - t[i - 1] <= MAX_FILL_SECONDS:
+                for k in range(1, max(int(np.rint(gap)) - 1, 1) + 1):
+                    stamps.append(t[i - 1] + k / fps)
+                    marks.append(labels[i] if k / fps > t[i] - stamps[-1] else labels[i - 1])
+                    valid.append(False)
+            stamps.append(t[i])
+            marks.append(labels[i])
+            valid.append(True)
+        out, added, too_long = fill_gaps(ep, fps)
+        np.testing.assert_allclose(out.timestamps, stamps)
+        assert out.labels.tolist() == marks and out.valid.tolist() == valid and too_long == 0
+        assert added == len(stamps) - len(t)
+        assert np.isnan(out.positions[~out.valid]).all() and (np.diff(out.timestamps) > 0).all()
+    long = Episode(np.ones((2, 1, 3)), [0, 0], [True, True], [0.0, 2 * MAX_FILL_SECONDS])
+    assert fill_gaps(long, 20.0)[1:] == (0, 1)
+
+
 def test_record_notes_csv_frames_marked_invalid_in_the_words_of_the_csv(tmp_path, capsys):
     path = tmp_path / "gaps.csv"
     path.write_text("t,x,y,z,label,valid\n0,0.5,0,0,0,1\n0.05,0.5,0,0,0,0\n0.1,,,,0,0\n0.15,0.5,0,0,0,1\n")
