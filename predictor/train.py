@@ -61,19 +61,19 @@ def predict_windows(model, windows: Windows, batch_size: int = 2048):
         raise ConfigError(f"batch_size must be an integer >= 1; got {batch_size!r}")
 
     history, _, _, mask = windows.tensors()
-    probs, trajs = [], []
+    K, H = model.num_actions, model.config.horizon
+    # Filled in place: small per-batch outputs kept between a batch's large temporaries fragment the
+    # heap (the process grew to 2 GB on 200 synthetic episodes at batch 2048; 0.45 GB this way).
+    probs, trajs = np.empty((len(windows), K), np.float32), np.empty((len(windows), H, 3), np.float32)
     was_training = model.training
     model.eval()
     with torch.no_grad():
         for start in range(0, len(windows), batch_size):
             out = model(history[start : start + batch_size], mask[start : start + batch_size])
-            probs.append(out.probs.numpy())
-            trajs.append(out.trajectory.numpy())
+            probs[start : start + len(out.probs)] = out.probs.numpy()
+            trajs[start : start + len(out.probs)] = out.trajectory.numpy()
     model.train(was_training)
-    K, H = model.num_actions, model.config.horizon
-    if not probs:
-        return np.zeros((0, K), np.float32), np.zeros((0, H, 3), np.float32)
-    return np.concatenate(probs), np.concatenate(trajs)
+    return probs, trajs
 
 
 def score_windows(model, windows: Windows, batch_size: int = 2048) -> dict:
@@ -85,7 +85,7 @@ def score_windows(model, windows: Windows, batch_size: int = 2048) -> dict:
     history, future, labels, mask = windows.tensors()
     totals = {"loss": 0.0, "ce": 0.0, "l2": 0.0}
     correct, n = 0, len(windows)
-    sq = []
+    predicted = np.empty((n, *windows.future.shape[1:]), np.float32)  # in place, as in predict_windows
     was_training = model.training
     model.eval()
     with torch.no_grad():
@@ -98,11 +98,11 @@ def score_windows(model, windows: Windows, batch_size: int = 2048) -> dict:
             totals["ce"] += float(terms.ce) * b
             totals["l2"] += float(terms.l2) * b
             correct += int((out.logits.argmax(-1) == labels[sl]).sum())
-            sq.append(out.trajectory.numpy())
+            predicted[start : start + b] = out.trajectory.numpy()
     model.train(was_training)
     result = {k: v / max(n, 1) for k, v in totals.items()}
     result["accuracy"] = correct / max(n, 1)
-    result["mse_cm2"] = mse_cm2(np.concatenate(sq), windows.future) if sq else float("nan")
+    result["mse_cm2"] = mse_cm2(predicted, windows.future) if n else float("nan")
     return result
 
 
