@@ -208,7 +208,7 @@ def _build_tables(graph: AndOrGraph, max_states: int) -> DecoderTables:
     for j, r in enumerate(recurring):
         allowed[1 + j, :, graph.index[r]] = True  # a trigger was just left: its recurring action alone
     handoff = (owed[None, :] * n + next_done).ravel()
-    progress = np.array([alg.progress(graph, d) for d in done_sets], dtype=np.float64)
+    progress = alg.progress_of(graph, done_sets)
     for arr in (progress, next_done, owed, allowed, handoff):
         arr.setflags(write=False)
     return DecoderTables(tuple(done_sets), progress, next_done, owed, allowed, handoff)

@@ -233,3 +233,20 @@ def test_allowed_next_of_many_plans_equals_the_plain_loop():
         for a in rng.sample(fast.steps, rng.randint(0, len(fast.steps))):
             done |= fast.bit[a]
         assert fast.allowed(done) == slow.allowed(done)
+
+
+def test_progress_of_many_done_sets_equals_progress_of_each():
+    """The numpy path (steps in 64 bits) and the plain one (more steps) against tg.progress."""
+    import random
+
+    from taskgraph.algorithms import progress_of
+
+    choices = tg.parse("task t\n" + "".join(f"action a{i}\naction b{i}\n" for i in range(6)) + "action c\n"
+                       "c <- a0 | b1\ngoal <- " + " & ".join(f"(a{i} | b{i})" for i in range(6)) + " & c\n")
+    wide = tg.parse("task w\n" + "".join(f"action x{i}\n" for i in range(70)) + "goal <- (x0 & x1) | ("
+                    + " & ".join(f"x{i}" for i in range(2, 70)) + ")\n")  # 70 steps: past 64 bits
+    rng = random.Random(1)
+    for graph in (choices, wide):
+        actions = list(graph.actions)
+        done_sets = [rng.sample(actions, rng.randint(0, len(actions))) for _ in range(200)] + [[]]
+        assert progress_of(graph, done_sets).tolist() == [tg.progress(graph, d) for d in done_sets]
