@@ -18,6 +18,7 @@ import json
 import math
 import os
 import re
+import time
 import zipfile
 import zlib
 from collections.abc import Iterator
@@ -335,10 +336,17 @@ class DatasetWriter:
     """Appends episodes to a dataset folder; use :func:`open_writer` to make one.
 
     Each :meth:`append` writes the episode file atomically, then rewrites ``dataset.yaml``
-    atomically, so the dataset loads after every append and after an interruption at any
-    point. Nothing is written before the first append; :meth:`close` of a new dataset that
-    received no episode writes an empty one. One writer per dataset at a time.
+    atomically to list it, so the dataset loads after every append and after an interruption
+    at any point. Past :attr:`LIST_AT_ONCE` entries the manifest is rewritten at most every
+    :attr:`LIST_EVERY_S` seconds (a rewrite per episode made recording quadratic: 1.7 GB
+    written for 4000 small episodes) and always on leaving the ``with`` block or
+    :meth:`close`; a kill then loses at most that last half second of episodes. Nothing is
+    written before the first append; :meth:`close` of a new dataset that received no episode
+    writes an empty one. One writer per dataset at a time.
     """
+
+    LIST_AT_ONCE = 200  # entries up to which every append is listed at once (a rewrite costs little)
+    LIST_EVERY_S = 0.5
 
     def __init__(self, path: Path, header: dict, entries: list[dict], exists: bool):
         self.path = path
@@ -351,6 +359,9 @@ class DatasetWriter:
         self._lines = [_entry_line(e, f"{where} {number}") for number, e in enumerate(self.entries)]
         numbers = [int(m.group(1)) for e in self.entries if (m := _EPISODE_FILE.match(Path(e["file"]).name))]
         self._next = max(numbers, default=-1) + 1
+        self._listed = len(self._lines)  # entries the manifest on disk lists
+        self._listed_at = -math.inf  # time.monotonic() of the last manifest write
+        self._known = {e["sha256"] for e in self.entries if "sha256" in e}
 
     def __enter__(self) -> Self:
         return self
@@ -358,10 +369,13 @@ class DatasetWriter:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
             self.close()
+        elif self._exists and self._listed < len(self._lines):  # interrupted: list what was written
+            self._write_manifest()
 
     def _write_manifest(self) -> None:
         body = "episodes:\n" + "".join(self._lines) if self._lines else "episodes: []\n"
         write_text(self.path / MANIFEST_NAME, self._header_text + body)
+        self._listed, self._listed_at = len(self._lines), time.monotonic()
 
     def append(self, episode: Episode, *, validate: bool = False, graph=None, allow_partial: bool = False) -> dict:
         """Write one episode; return its manifest entry.
@@ -404,21 +418,24 @@ class DatasetWriter:
         self.entries.append(entry)
         self._lines.append(line)
         self._next += 1
-        self._write_manifest()  # the manifest last: the episode exists once it is listed
+        self._known.add(entry["sha256"])
+        if len(self._lines) <= self.LIST_AT_ONCE or time.monotonic() - self._listed_at >= self.LIST_EVERY_S:
+            self._write_manifest()  # the manifest last: the episode exists once it is listed
         self.appended += 1
         return entry
 
     def holds(self, episode: Episode) -> bool:
         """Whether the dataset already lists an episode file with exactly these bytes (by ``sha256``)."""
-        known = {e["sha256"] for e in self.entries if "sha256" in e}
-        return bool(known) and hashlib.sha256(_episode_bytes(episode)).hexdigest() in known
+        return bool(self._known) and hashlib.sha256(_episode_bytes(episode)).hexdigest() in self._known
 
     def close(self) -> None:
-        """Make sure the dataset exists (an empty one if nothing was appended)."""
+        """List every episode appended, and make sure the dataset exists (an empty one if nothing was appended)."""
         if not self._exists:
             self.path.mkdir(parents=True, exist_ok=True)
-            self._write_manifest()
             self._exists = True
+            self._write_manifest()
+        elif self._listed < len(self._lines):
+            self._write_manifest()
 
 
 def _is_temp(name: str) -> bool:

@@ -144,6 +144,32 @@ def test_append_keeps_every_earlier_episode(tmp_path, card_graph):
         assert (path / "episodes" / name).read_bytes() == data
 
 
+def test_a_large_dataset_s_manifest_is_rewritten_every_half_second_not_every_episode(tmp_path, card_graph,
+                                                                                       monkeypatch):
+    """A rewrite per episode made recording quadratic (1.7 GB written for 4000 small episodes)."""
+    from envs import dataset
+
+    now = [0.0]
+    monkeypatch.setattr(dataset.time, "monotonic", lambda: now[0])
+    monkeypatch.setattr(dataset.DatasetWriter, "LIST_AT_ONCE", 3)
+    writes = []
+    plain = dataset.DatasetWriter._write_manifest
+    monkeypatch.setattr(dataset.DatasetWriter, "_write_manifest", lambda self: writes.append(len(self._lines))
+                        or plain(self))
+    with open_writer(tmp_path / "ds", card_graph) as writer:
+        for i in range(10):
+            writer.append(action_episode(i % 12, seed=i))
+            now[0] += 0.2  # an episode every 0.2 s
+        assert writes == [0, 1, 2, 3, 6, 9]  # at once up to 3 entries, then every 0.5 s
+        assert len(load_dataset(tmp_path / "ds", card_graph)) == 9
+    assert writes[-1] == 10 and len(load_dataset(tmp_path / "ds", card_graph)) == 10  # the with block lists all
+    with pytest.raises(KeyboardInterrupt), open_writer(tmp_path / "ds", card_graph) as writer:
+        writer.append(action_episode(0, seed=20))
+        writer.append(action_episode(1, seed=21))
+        raise KeyboardInterrupt
+    assert len(load_dataset(tmp_path / "ds", card_graph)) == 12  # interrupted: what was written is listed
+
+
 def test_append_refuses_other_settings(tmp_path, card_graph):
     with open_writer(tmp_path / "ds", card_graph) as writer:
         writer.append(action_episode(0))
