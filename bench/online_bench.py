@@ -71,11 +71,12 @@ def run_bench(frames: int = 600, threads=(1, 2), block: str = "neuron", k: int =
 
 def format_table(result: dict) -> str:
     lines = [f"{'threads':>7} {'block':<7} {'k':>2} {'median ms':>10} {'p90 ms':>8} {'frames/s':>9}"
-             f" {'predict':>8} {'adapt':>7} {'decode':>7}"]
+             f" {'predict':>8} {'adapt':>7} {'decode':>7}  target"]
     for r in result["results"]:
+        met = "met" if r["fps"] >= result["target_fps"] else "MISSED"
         lines.append(f"{r['threads']:>7} {r['block']:<7} {r['k']:>2} {r['median_ms']:>10.2f} {r['p90_ms']:>8.2f}"
                      f" {r['fps']:>9.0f} {r['predict_median_ms']:>8.2f} {r['adapt_median_ms']:>7.2f}"
-                     f" {r['decode_median_ms']:>7.3f}")
+                     f" {r['decode_median_ms']:>7.3f}  {met}")
     lines.append(f"target: >= {result['target_fps']:.0f} frames/s (median ms per part in the last columns)")
     return "\n".join(lines)
 

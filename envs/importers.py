@@ -52,8 +52,8 @@ UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 CSV_COLUMNS = ("t", "x", "y", "z", "label")
 _CSV_OPTIONAL = ("episode", "valid")
 MAX_CSV_SECONDS = 1e10  # ~317 years: room for Unix times in seconds; past it, t is not seconds
-_TRUE = {"1", "true", "yes", "y", "t"}
-_FALSE = {"0", "false", "no", "n", "f"}
+_TRUE = {"1", "1.0", "true", "yes", "y", "t"}  # 1.0: pandas writes a column with a gap as floats
+_FALSE = {"0", "0.0", "false", "no", "n", "f"}
 
 
 def import_kinect(path: str | os.PathLike, split: str) -> list[Episode]:

@@ -374,8 +374,11 @@ def plot_training_curve(history: list[dict], path, title: str = "") -> None:
     axes[2].set_title("validation MSE (cm$^2$)")
     axes[2].set_yscale("log")
     best = min(history, key=lambda r: r["val_loss"])["epoch"] if history else None
+    from matplotlib.ticker import MaxNLocator
+
     for ax in axes:
         ax.set_xlabel("epoch")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # no epoch 1.5
         ax.grid(alpha=0.3)
         if best is not None:
             ax.axvline(best, color="0.5", ls=":", lw=1)

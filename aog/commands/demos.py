@@ -91,7 +91,8 @@ def plot_dataset(dataset, path, *, joint: int = 0) -> None:
             for run in runs:
                 if run.size >= 2 and episode.valid[run[0]]:
                     pieces.setdefault(label, []).append(xyz[run])
-    fig = plt.figure(figsize=(15, 5), constrained_layout=True)
+    fig = plt.figure(figsize=(16, 5), constrained_layout=True)
+    fig.get_layout_engine().set(wspace=0.08)  # room between the 3D panel's y label and the x-y panel's
     ax3 = fig.add_subplot(1, 3, 1, projection="3d")
     axy = fig.add_subplot(1, 3, 2)
     axz = fig.add_subplot(1, 3, 3)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from . import output_file
 
 HELP = "evaluate a trained predictor on demonstrations: accuracy, MSE (cm^2), per-action accuracy, plots"
@@ -30,7 +32,7 @@ def add_arguments(parser) -> None:
                         "(default: the model's folder)")
     parser.add_argument("--min-history", dest="min_history", type=int,
                         help="real frames a window needs, 1 to the model's history length (default: the model's)")
-    parser.add_argument("--quiet", action="store_true", help="print nothing but the results")
+    parser.add_argument("-q", "--quiet", action="store_true", help="print nothing but the results")
     group = parser.add_argument_group("online adaptation (streams the episodes in order: predict, score, update)")
     group.add_argument("--adapt", metavar="METHODS", help="comma list of nrls, rls, sgd, adam, none: one row per "
                        "method and k, each beside no adaptation on the same stream (the options below apply only "
@@ -127,8 +129,6 @@ def _check_outputs(args, *plots) -> None:
 def _emit(args, public: dict, table: str, written: list[str]) -> None:
     """``--json -``: the JSON alone on stdout; else the table, and the JSON file if asked. Then, on stderr,
     what was written."""
-    import sys
-
     from predictor.evaluate import to_json
     from taskgraph.atomic import write_text
 
@@ -144,8 +144,6 @@ def _emit(args, public: dict, table: str, written: list[str]) -> None:
 
 
 def run(args) -> int:
-    import sys
-
     from predictor.errors import DataError
     from predictor.evaluate import evaluate_model, format_report, plot_confusion, plot_paths, public_result
 
@@ -177,15 +175,24 @@ def run(args) -> int:
 
 
 def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", params=None, progress=False,
-                    intention="adapted", variance_bound=1.0, min_history=None):
+                    intention="adapted", variance_bound=1.0, min_history=None, log=None):
     """One row per (method, k) on the same stream, each with its change against no adaptation.
 
     A figure that is undefined (a mean over no samples) is None. Raises :class:`DataError` when the
-    episodes give no window to score.
+    episodes give no window to score. ``log``, when given, is called with a line after each row.
     """
+    import time
+
     from predictor.adapt.stream import run_stream
     from predictor.errors import DataError
     from predictor.evaluate import finite_or_none
+
+    total = 1 + sum(len(steps) for m in methods if m != "none")
+    start = time.perf_counter()
+
+    def done(what: str) -> None:
+        if log is not None:
+            log(f"{len(streams)}/{total} streamed: {what} ({time.perf_counter() - start:.0f} s so far)")
 
     baseline = run_stream(model, episodes, graph, "none", k=1, min_history=min_history)
     if not baseline.samples:
@@ -194,6 +201,7 @@ def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", p
                         f"{(cfg.min_history if min_history is None else min_history) + cfg.horizon} frames")
     rows = [finite_or_none(dict(baseline.summary(), method="none", k=None, block=None))]
     streams = {"none": baseline}
+    done("no adaptation")
     for method in methods:
         if method == "none":
             continue
@@ -208,7 +216,16 @@ def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", p
                                 **options)
             rows.append(finite_or_none(dict(result.summary(baseline), method=method, k=k, block=options.get("block"))))
             streams[f"{method} k={k}"] = result
+            done(f"{method} k={k}")
     return rows, streams
+
+
+def _progress_lines(args):
+    """Where stderr is not a terminal (no progress bars), a line after each streamed setting: a long
+    comparison says it is alive (unless --quiet)."""
+    if args.quiet or sys.stderr.isatty():
+        return None
+    return lambda line: print(f"aog evaluate: {line}", file=sys.stderr, flush=True)
 
 
 def run_adaptation(args) -> int:
@@ -244,7 +261,7 @@ def run_adaptation(args) -> int:
         rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, steps,
                                         block=args.block or "neuron", params=args.params, progress=not args.quiet,
                                         intention=args.intention or "adapted", variance_bound=bound,
-                                        min_history=args.min_history)
+                                        min_history=args.min_history, log=_progress_lines(args))
     except DataError as exc:
         raise DataError(f"{args.demos}: error: {exc}") from exc
     plot_running_errors({name: result.sq_error_cm2 for name, result in streams.items()}, plot,

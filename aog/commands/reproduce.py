@@ -31,7 +31,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--epochs", type=positive_int, help="at most this many epochs per model")
     parser.add_argument("--threads", type=thread_count, help="torch threads, at most the CPUs this process may use "
                         "(default: torch's choice)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars or per-model lines")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars or per-model lines")
     parser.add_argument("--exact", action="store_true", help="Table 2 with the dense P of Algorithm 1 (slow) "
                         "instead of the real-time neuron-decoupled P")
     parser.add_argument("--no-table2", action="store_true", help="skip Table 2 (online adaptation)")

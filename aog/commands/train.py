@@ -84,7 +84,7 @@ def add_arguments(parser) -> None:
     group.add_argument("--augment", action=argparse.BooleanOptionalAction, default=None,
                        help="perturb training episodes each epoch: shift, rotation, scaling, time warping, bent "
                        "arcs, moved items (default: on)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar or progress lines on stderr (errors "
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar or progress lines on stderr (errors "
                         "and warnings still print there); the results still go to stdout")
 
 
@@ -126,6 +126,7 @@ def sidecar(model_path, suffix: str):
 
 
 def run(args) -> int:
+    import numpy as np
     import yaml
 
     import taskgraph as tg
@@ -168,6 +169,12 @@ def run(args) -> int:
         for note in notes:
             if note is not None and not args.quiet:
                 print(f"aog train: {note}", file=sys.stderr)
+    seen = {int(label) for ep in episodes for label in np.unique(ep.labels[ep.valid])}
+    unseen = [a for a in graph.actions if graph.labels[a] not in seen]
+    if unseen and not args.chain and not args.quiet:  # --chain says it in its own note
+        print(f"aog train: note: {args.demos} has no frame of action(s) {', '.join(unseen)}: the model will not "
+              "learn to recognise them, and the graph decoder gives them the mean duration of the others",
+              file=sys.stderr)
     if not args.quiet:
         print(f"training a {config.mode} model for task {graph.name!r} on {len(episodes)} episodes from {args.demos}"
               + (f" ({args.chain} chained from its clips)" if args.chain else ""), file=sys.stderr)

@@ -312,6 +312,9 @@ class NoAdaptor(Adaptor):
     def __init__(self, model, **kwargs):
         super().__init__(model, copy_model=kwargs.pop("copy_model", False), **kwargs)
 
+    def describe(self) -> dict:
+        return {"method": self.name, "intention": "trained"}  # nothing adapted: the trained classifier's
+
     def update(self, history_window, observed_future_k, mask=None) -> bool:
         as_window(history_window, mask)
         as_observed(observed_future_k)

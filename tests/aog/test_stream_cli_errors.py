@@ -124,6 +124,8 @@ def test_evaluate_adapt_json_dash_is_stdout(files, tmp_path, monkeypatch, capsys
     rows = strict_json(out)["rows"]  # stdout holds the JSON and nothing else
     assert [r["method"] for r in rows] == ["none", "rls"]
     assert not (tmp_path / "-").exists() and "wrote" in err
+    # stderr is not a terminal: no progress bar, a line per streamed setting instead
+    assert "aog evaluate: 1/2 streamed: no adaptation (" in err and "aog evaluate: 2/2 streamed: rls k=5 (" in err
 
 
 def test_progress_json_dash_is_stdout(files, tmp_path, monkeypatch, capsys):

@@ -395,3 +395,8 @@ def test_train_chain_says_which_unrecorded_alternative_its_episodes_leave_out(tm
     assert code == 0, err
     assert (f"aog train: note: {tmp_path / 'clips'} has no usable clip of action(s) c: the chained episodes "
             "follow only executions without them") in err
+    assert "has no frame of action" not in err  # --chain says it in its own words
+    code, _, err = run(capsys, "train", task, "--demos", tmp_path / "clips", "--out", tmp_path / "m2.pt",
+                       *[f for f in TINY if f != "--quiet"])
+    assert code == 0 and (f"aog train: note: {tmp_path / 'clips'} has no frame of action(s) c: the model will not "
+                          "learn to recognise them") in err

@@ -249,8 +249,10 @@ def test_bad_csv(tmp_path, card_graph, text, message):
 
 def test_integral_float_labels_are_the_integer_labels(tmp_path, card_graph):
     """numpy and pandas save integer labels as floats once a column has a gap: 3.0 is label 3."""
-    (episode,) = import_csv(write_csv(tmp_path, "t,x,y,z,label\n0,0,0,0,3.0\n0.05,0,0,0,3.\n"), card_graph)
+    (episode,) = import_csv(write_csv(tmp_path, "t,x,y,z,label,valid\n0,0,0,0,3.0,1.0\n0.05,0,0,0,3.,0.0\n"),
+                            card_graph)
     assert episode.labels.tolist() == [3, 3] and episode.labels.dtype == np.int64
+    assert episode.valid.tolist() == [True, False]  # a valid column of floats too
     traj = np.array([[1.0, 2.0, 80.0], [1.5, 2.0, 79.0]])
     path = _fake_kinect(tmp_path, {"train": {"traj": [traj, traj], "action": [np.float64(5.0), 7.0]}})
     assert [e.labels.tolist() for e in import_kinect(path, "train")] == [[5, 5], [7, 7]]

@@ -40,6 +40,10 @@ def test_bench_online_streams_as_many_frames_as_asked(capsys):
     online = load_benchmark("online_bench")
     result = online.run_bench(frames=900, threads=(1,), warmup=5)  # longer than one synthetic episode
     assert result["results"][0]["frames"] == 900
+    row = dict(result["results"][0])
+    for fps, word in ((150.0, "  met"), (50.0, "  MISSED")):  # each row says whether it meets the target
+        table = online.format_table({**result, "results": [{**row, "fps": fps}]})
+        assert table.splitlines()[1].endswith(word)
 
 
 @pytest.mark.parametrize("argv, message", [

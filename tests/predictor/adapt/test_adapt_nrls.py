@@ -371,6 +371,9 @@ def test_intention_from_trained_weights(tiny_predictor, tiny_config):
             assert ad.update(x, y[:2] + 0.02)
     with torch.no_grad():
         trained = tiny_predictor(X)
+    from predictor.adapt import make_adaptor
+
+    assert make_adaptor("none", tiny_predictor, intention="adapted").describe()["intention"] == "trained"  # as is
     for which, ad in ads.items():
         out = ad.predict(X)
         assert ad.describe()["intention"] == which
