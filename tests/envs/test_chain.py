@@ -94,3 +94,42 @@ def test_a_clip_of_a_label_the_task_lacks_is_refused_not_left_out(card_graph):
     with pytest.raises(StreamError, match=r"^kinect.pkl \(split 'train'\): error: episode .*: label\(s\) \[99\] are "
                                           r"not actions of task 'card_making'"):
         chain_episodes(stray, card_graph, count=1, seed=0, where="kinect.pkl (split 'train')")
+
+
+def test_only_clips_of_two_or_more_valid_frames_are_chained():
+    graph = tg.parse("task t\naction a\naction b\naction c\nb <- a\nc <- b\ngoal <- c\n", "abc.aog")
+    base = clips(graph)
+    b = graph.labels["b"]
+    one_frame = [c for c in base if c.labels[0] != b] + [Episode(np.ones((1, 3)), [b], [True], [0.0], kind="action")]
+    with pytest.raises(StreamError, match=r"no usable clip \(>= 2 frames, all valid\) of action\(s\) b"):
+        chain_episodes(one_frame, graph, count=1, seed=0)
+    holey = [c for c in base if c.labels[0] != b]
+    pos = np.ones((4, 3))
+    pos[2] = np.nan
+    holey.append(Episode(pos, [b] * 4, [True, True, False, True], np.arange(4) / 20, kind="action"))
+    with pytest.raises(StreamError, match=r"of action\(s\) b"):
+        chain_episodes(holey, graph, count=1, seed=0)
+
+
+def test_chained_clips_join_without_a_repeated_frame_and_name_every_subject(card_graph):
+    mixed = clips(card_graph)
+    for clip in mixed[::2]:
+        clip.subject = "actorB"
+    (ep,) = chain_episodes(mixed, card_graph, count=1, seed=2)
+    steps = np.linalg.norm(np.diff(ep.positions[:, 0], axis=0), axis=1)
+    assert steps.min() > 0  # each later clip drops its first frame: the hand's position is not repeated
+    assert ep.subject == "actorA+actorB" and ep.meta == {}  # nothing left out: no 'left_out' key
+    from envs.chain import left_out_note
+
+    assert left_out_note([ep], "clips") is None
+
+
+def test_an_off_graph_action_goes_between_two_actions_and_never_between_a_trigger_and_its_recurring(card_graph):
+    from envs.chain import _insert_off_graph
+
+    rng = np.random.default_rng(0)
+    for seed in range(200):
+        execution = tg.sample_execution(card_graph, seed)
+        out, at = _insert_off_graph(card_graph, execution, rng)
+        assert 1 <= at < len(execution) and out[:at] + out[at + 1:] == execution
+        assert execution[at - 1] not in card_graph.recur_after

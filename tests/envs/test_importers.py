@@ -254,8 +254,9 @@ def test_integral_float_labels_are_the_integer_labels(tmp_path, card_graph):
     assert episode.labels.tolist() == [3, 3] and episode.labels.dtype == np.int64
     assert episode.valid.tolist() == [True, False]  # a valid column of floats too
     traj = np.array([[1.0, 2.0, 80.0], [1.5, 2.0, 79.0]])
-    path = _fake_kinect(tmp_path, {"train": {"traj": [traj, traj], "action": [np.float64(5.0), 7.0]}})
-    assert [e.labels.tolist() for e in import_kinect(path, "train")] == [[5, 5], [7, 7]]
+    path = _fake_kinect(tmp_path, {"train": {"traj": [traj, traj, traj],
+                                             "action": [np.float64(5.0), 7.0, np.float32(2.0)]}})
+    assert [e.labels.tolist() for e in import_kinect(path, "train")] == [[5, 5], [7, 7], [2, 2]]
 
 
 @pytest.mark.filterwarnings("error")  # no numpy overflow warning either

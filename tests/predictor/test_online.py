@@ -745,3 +745,55 @@ def test_an_error_inside_feed_leaves_the_stream_usable(card_graph, tiny_model, e
         pipe.feed(readings[30], 30 / 20)
     monkeypatch.setattr(pipe.adaptor, "update", real)
     assert pipe.feed(readings[31], 31 / 20).frame == 31
+
+
+def test_feed_paths_a_mutation_hunt_found_untested(card_graph, tiny_model, episode):
+    """Each case here once survived a change to feed() that alters what a caller sees."""
+    # A gap too long to bridge that ends between two frames: the frames in it are lost, not dropped.
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    pipe.feed([0.1, 0.2, 1.0], 0.0)
+    out = pipe.feed([0.1, 0.2, 1.0], 0.52)
+    assert out.frame == 10 and out.lost and pipe.dropped == 0
+    # A glitch on its frame is stepped as a jump and never interpolated from (15 Hz: most frames are).
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    readings = _line(30, 15)
+    readings[3] += [1.0, 0.0, 0.0]
+    outs = [pipe.feed(p, k / 15) for k, p in enumerate(readings[:6])]
+    assert outs[-1].frame == 6 and not outs[-1].lost and pipe.jumps == 1
+    # Readings that never came, then a glitch on its own frame: the frame count does not slip.
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    readings = _line(30, 20)
+    for f in range(10):
+        pipe.feed(readings[f], f / 20)
+    assert pipe.feed(readings[15] + [1.0, 0.0, 0.0], 0.75).frame == 15
+    # A first reading without a position is not interpolated from.
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    assert pipe.feed(None, 0.0, valid=False).lost
+    out = pipe.feed([0.4, 0.2, 1.0], 0.1)
+    assert out.frame == 2 and pipe.interpolated == 0
+    # Before the stream's first prediction nothing goes on through a gap: as step() with lost frames.
+    positions = short(episode, 40).positions[:, 0].astype(np.float64)
+    reference, pipe = _stream(tiny_model, card_graph, [])[0], _stream(tiny_model, card_graph, [])[0]
+    expected = [reference.step(positions[0])] + [reference.step(None, valid=False) for _ in range(99)]
+    expected += [reference.step(p) for p in positions[1:]]
+    outs = [pipe.feed(positions[0], 0.0)] + [pipe.feed(p, (f + 99) / 20) for f, p in enumerate(positions[1:], 1)]
+    for a, b in zip(outs[1:], expected[100:], strict=True):
+        _outputs_equal(a, b)
+        np.testing.assert_allclose(a.posterior, b.posterior, rtol=0, atol=1e-9)
+    # An unsigned integer is a stamp.
+    assert OnlinePipeline(tiny_model, card_graph, adapt="none").feed([0.1, 0.2, 1.0], np.uint64(5)).frame == 0
+
+
+@pytest.mark.parametrize("stamps, warned", [
+    (np.repeat(np.arange(15) / 20, 2), 0),  # every stamp twice: a run never reaches 10 equal ones
+    (np.sort(np.concatenate([np.arange(12) * 0.35, np.arange(12) * 0.35 + 0.05])), 0),  # a gap every other one
+    (np.array([0.0] * 11 + [0.05, 0.1] + [0.15] * 11), 1),  # two runs of equal stamps: warned once a stream
+])
+def test_stamp_warnings_need_ten_in_a_row_and_come_once(card_graph, tiny_model, stamps, warned):
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for f, t in enumerate(stamps):
+            pipe.feed(_line(len(stamps), 20)[f], t)
+    assert len([w for w in caught if "10 readings in a row" in str(w.message)]) == warned, \
+        [str(w.message) for w in caught]

@@ -512,6 +512,12 @@ def test_an_echoed_line_shows_control_bytes_as_visible_characters_under_their_co
     assert source == '   1 | task t "\u241b[2J\u2407\ufffd31m\ufffdok\u2421" foo'
     assert caret.index("^") == source.index("foo")
     assert tg.errors.printable("a\tb\u00a0c\nd\u2028") == "a\u2409b c\nd\ufffd"
+    with pytest.raises(tg.AogValidationError) as info:  # the file's name and a hint are shown alike
+        tg.parse("task t\naction a\ngoal <- b\n", "x\x1b[2J.aog")
+    assert str(info.value).startswith("x\u241b[2J.aog:3:9: error: unknown name 'b'")
+    shown = tg.errors.Diagnostic("f.aog", "bad", 1, 2, 3, source_line="\tfoo", hint="did you mean 'a\x1b[2J'?").render()
+    assert "\x1b" not in shown and shown.endswith("hint: did you mean 'a\u241b[2J'?")
+    assert "   1 |  foo\n" in shown  # a tab is a column, not a control picture
 
 
 def test_the_cli_echoes_no_control_byte_of_a_path(tmp_path, capsys):

@@ -138,6 +138,16 @@ def test_avoiding_a_recurring_action_avoids_its_triggers(tea):
     assert tg.count_executions(tea) == 4  # the avoided counts are memoised apart
 
 
+def test_sampling_with_avoid_never_walks_into_a_dead_end():
+    # Avoiding a: b and c are still allowed, but lead nowhere; only d and e complete the task.
+    g = tg.parse("task t\naction a\naction b\naction c\naction d\naction e\ngoal <- (a & b & c) | (d & e)\n")
+    draws = Counter(tuple(tg.sample_execution(g, seed, avoid=["a"])) for seed in range(60))
+    assert set(draws) == {("d", "e"), ("e", "d")}
+    chain = tg.parse("task t\naction a\naction b\nb <- a\ngoal <- a & b\n")  # every execution needs b
+    with pytest.raises(tg.TaskGraphError, match="has no complete execution without b"):
+        tg.sample_execution(chain, 0, avoid=["b"])
+
+
 def test_sample_inserts_recurring_after_each_trigger(card_graph):
     run = tg.sample_execution(card_graph, 5)
     for i, a in enumerate(run):
@@ -193,6 +203,9 @@ def test_counting_past_the_done_set_limit_is_refused_naming_the_file(tmp_path, m
     graph = tg.load(path)
     with pytest.raises(tg.TaskGraphError, match=rf"^{path}: error: task 't' reaches more than 100 sets of done"):
         tg.count_executions(graph)
+    monkeypatch.setattr(algorithms, "MAX_DONE_SETS", 255)  # one short of the 256: refused
+    with pytest.raises(tg.TaskGraphError, match="reaches more than 255 sets of done"):
+        tg.count_executions(tg.load(path))
     monkeypatch.setattr(algorithms, "MAX_DONE_SETS", 256)
     graph = tg.load(path)
     assert tg.count_executions(graph) == 40320  # 8!

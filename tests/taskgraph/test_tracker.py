@@ -128,6 +128,7 @@ def test_sample_execution_takes_a_numpy_generator_and_refuses_junk(card_graph):
     a = tg.sample_execution(card_graph, np.random.default_rng(5))
     assert a == tg.sample_execution(card_graph, np.random.default_rng(5))
     assert tg.sample_execution(card_graph, 7) == tg.sample_execution(card_graph, random.Random(7))
+    assert tg.sample_execution(card_graph, 0) == tg.sample_execution(card_graph, random.Random(0))  # 0 is a seed
     with pytest.raises(tg.TaskGraphError, match="rng must be"):
         tg.sample_execution(card_graph, "a")
 
