@@ -134,18 +134,21 @@ def episode_windows(positions: np.ndarray, valid: np.ndarray, n: int, m: int, mi
                 np.zeros((0, n), bool), last.astype(np.int64))
     good = valid & has_position(positions)  # (T,)
     starts = run_starts(good)  # (T,)
-    vel = episode_velocities(positions, starts)  # (T, 3)
     first = np.maximum(last - n + 1, starts[last])  # (W,) first real frame: the window's, or its run's
+    fut_idx = last[:, None] + np.arange(1, m + 1)  # (W, m)
+    keep = (last - first + 1 >= min_history) & good[fut_idx].all(1)  # every real frame is valid by construction
+    last, first, fut_idx = last[keep], first[keep], fut_idx[keep]
+    # Cast per frame, then gather per window, into one float32 array: the values of gathering in float64
+    # and casting, with a fifth of the temporaries (2.7 KB a frame of training data before).
+    pos = positions.astype(np.float32)  # (T, 3)
+    vel = episode_velocities(positions, starts).astype(np.float32)  # (T, 3)
     idx = last[:, None] + np.arange(-n + 1, 1)  # (W, n)
     mask = idx >= first[:, None]  # (W, n)
-    idx_c = np.maximum(idx, first[:, None])  # (W, n) padding repeats the first real frame
-    pos_h = positions[idx_c]  # (W, n, 3)
-    vel_h = np.where(mask[..., None], vel[idx_c], 0.0)  # (W, n, 3) the resting hand does not move
-    fut_idx = last[:, None] + np.arange(1, m + 1)  # (W, m)
-    future = positions[fut_idx]  # (W, m, 3)
-    span_ok = (last - first + 1 >= min_history) & good[fut_idx].all(1)  # every real frame is valid by construction
-    history = np.concatenate([pos_h, vel_h], axis=-1).astype(np.float32)  # (W, n, 6)
-    return history[span_ok], future[span_ok].astype(np.float32), mask[span_ok], last[span_ok].astype(np.int64)
+    np.maximum(idx, first[:, None], out=idx)  # padding repeats the first real frame
+    history = np.empty((len(last), n, 6), np.float32)  # (W, n, 6)
+    history[..., :3] = pos[idx]
+    history[..., 3:] = np.where(mask[..., None], vel[idx], np.float32(0.0))  # the resting hand does not move
+    return history, pos[fut_idx], mask, last.astype(np.int64)
 
 
 def make_windows(episodes, graph, n: int = 20, m: int = 10, *, min_history: int | None = None,
