@@ -162,6 +162,8 @@ def run(args) -> int:
         result = evaluate_model(model, dataset.episodes, graph, min_history=args.min_history, keep_predictions=True)
     except DataError as exc:  # e.g. episodes too short for a window
         raise DataError(f"{args.demos}: error: {exc}") from exc
+    result.update(fps=dataset.fps, horizon_frames=model.config.horizon,
+                  horizon_s=model.config.horizon / dataset.fps)  # what the frames mean in time
     written = []
     if result["accuracy"] is not None:
         plot_confusion(result, confusion_png, title=f"{graph.name} on {args.demos}: accuracy {result['accuracy']:.3f}")

@@ -204,7 +204,8 @@ def run(args) -> int:
     result.update({"task": graph.name, "model": str(args.model), "source": source,
                    "adapt": args.adapt, "steps": args.steps if adapting else None,
                    "block": adapt_options.get("block"),
-                   "intention_from": args.intention, "decoder": dict(args.decoder), "repeat": args.repeat})
+                   "intention_from": args.intention, "decoder": dict(args.decoder), "repeat": args.repeat,
+                   "fps": pipe.fps, "horizon_frames": model.config.horizon})  # what the frames mean in time
     baseline = None
     if adapting and not args.no_baseline:
         baseline, _ = stream("none", False)
@@ -238,8 +239,9 @@ def _report(r: dict) -> str:
     acc, q = r["intention_accuracy"], r["intention_accuracy_first_quarter"]
     lat = r["switch_latency_by_output"]
     lines = [
-        f"{r['episodes']} episode{'' if r['episodes'] == 1 else 's'}, {r['frames']} frames "
-        f"({r['frames_scored']} with a prediction, where intentions are scored), adaptation {r['adapt']}"
+        f"{r['episodes']} episode{'' if r['episodes'] == 1 else 's'}, {r['frames']} frames"
+        + (f" at {r['fps']:g} Hz" if "fps" in r else "")
+        + f" ({r['frames_scored']} with a prediction, where intentions are scored), adaptation {r['adapt']}"
         + (f" (k={r['steps']}, {r['block']} blocks)" if r["adapt"] == "nrls" else ""),
         f"{'intention':<12}{'accuracy':>10}{'1st quarter':>13}{'switch latency':>16}",
     ]
@@ -263,7 +265,8 @@ def _report(r: dict) -> str:
     base = r.get("without_adaptation")
     if base and base["mse_cm2"] is not None and r["mse_cm2"] is not None:
         mse += f" (without adaptation {base['mse_cm2']:.2f}, {100 * (r['mse_cm2'] / base['mse_cm2'] - 1):+.1f}%)"
-    lines.append(f"trajectory MSE: {mse}")
+    ahead = f" ({r['horizon_frames']} frames ahead: {r['horizon_frames'] / r['fps']:.2g} s)" if "fps" in r else ""
+    lines.append(f"trajectory MSE{ahead}: {mse}")
     ms = r["ms_per_frame"]
     lines.append(f"time per frame: median {ms['median']:.2f} ms, p90 {ms['p90']:.2f} ms")
     return "\n".join(lines)

@@ -249,7 +249,7 @@ def test_progress_live_into_a_pipe_prints_clean_lines_without_waiting(files, tmp
     lines = out.splitlines()
     assert lines[0].startswith("episode       1/1  frame 80/80")  # only the last frame, once
     assert out.count("frame ") == 1
-    assert any(line.startswith("1 episode, 80 frames (") for line in lines)  # the report starts on its own line
+    assert any(line.startswith("1 episode, 80 frames at 20 Hz (") for line in lines)  # the report on its own line
     assert sleeps == []  # stdout is not a terminal: no frame rate unless --speed is given
     code, _, err = run(capsys, *args, "--speed", "2")
     assert code == 0, err
@@ -389,7 +389,7 @@ def test_single_task_models_report_only_what_they_predict(files, single_task_mod
     assert rows["trajectory"]["accuracy"] is None and rows["trajectory"]["mse_cm2"] > 0
     code, out, err = run(capsys, "progress", CARD_TASK, "--model", single_task_models["intention"], "--episodes",
                          files["demos"], "--adapt", "none", "--json", "-", "--plot", tmp_path / "t.png")
-    assert code == 0 and strict_json(out)["mse_cm2"] is None and "trajectory MSE: -" in err
+    assert code == 0 and strict_json(out)["mse_cm2"] is None and "trajectory MSE (10 frames ahead: 0.5 s): -" in err
     code, _, err = run(capsys, "progress", CARD_TASK, "--model", single_task_models["trajectory"], "--episodes",
                        files["demos"], "--adapt", "none")
     assert code == 2 and "a trajectory-only model (mode trajectory) has no intention classifier" in err

@@ -84,8 +84,10 @@ def test_evaluate_prints_and_writes_json_and_plots(trained, card_demos, tmp_path
     code, out, err = run(capsys, "evaluate", trained, "--demos", card_demos / "test", "--json", out_json,
                          "--plots", tmp_path)
     assert code == 0, err
-    assert "intention accuracy:" in out and "trajectory MSE:" in out and "per-action accuracy:" in out
+    assert "intention accuracy:" in out and "per-action accuracy:" in out
+    assert "trajectory MSE over the next 10 frames (0.5 s at 20 Hz):" in out  # what the frames mean in time
     result = json.loads(out_json.read_text())
+    assert (result["fps"], result["horizon_frames"], result["horizon_s"]) == (20.0, 10, 0.5)
     assert 0.0 <= result["accuracy"] <= 1.0 and result["mse_cm2"] > 0
     assert set(result["per_action"]) == set(result["actions"]) and len(result["confusion"]) == 12
     for plot in result["plots"]:
