@@ -337,10 +337,11 @@ class DatasetWriter:
 
     Each :meth:`append` writes the episode file atomically, then rewrites ``dataset.yaml``
     atomically to list it, so the dataset loads after every append and after an interruption
-    at any point. Past :attr:`LIST_AT_ONCE` entries the manifest is rewritten at most every
-    :attr:`LIST_EVERY_S` seconds (a rewrite per episode made recording quadratic: 1.7 GB
-    written for 4000 small episodes) and always on leaving the ``with`` block or
-    :meth:`close`; a kill then loses at most that last half second of episodes. Nothing is
+    at any point. Past :attr:`LIST_AT_ONCE` entries the manifest is rewritten by an append at
+    most every :attr:`LIST_EVERY_S` seconds (a rewrite per episode made recording quadratic:
+    1.7 GB written for 4000 small episodes), and always on leaving the ``with`` block (an
+    exception included), on :meth:`close` and when the writer is dropped; a kill loses the
+    episodes appended since the last rewrite (at most half a second of steady appends). Nothing is
     written before the first append; :meth:`close` of a new dataset that received no episode
     writes an empty one. One writer per dataset at a time.
     """
@@ -371,6 +372,13 @@ class DatasetWriter:
             self.close()
         elif self._exists and self._listed < len(self._lines):  # interrupted: list what was written
             self._write_manifest()
+
+    def __del__(self) -> None:  # a writer dropped without close(): list what it wrote
+        try:
+            if getattr(self, "_exists", False) and self._listed < len(self._lines):
+                self._write_manifest()
+        except Exception:  # noqa: BLE001 - at interpreter exit the modules it needs may be gone
+            pass
 
     def _write_manifest(self) -> None:
         body = "episodes:\n" + "".join(self._lines) if self._lines else "episodes: []\n"

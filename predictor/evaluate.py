@@ -118,7 +118,7 @@ def format_report(result: dict) -> str:
     if result["accuracy"] is not None:
         lines.append(f"intention accuracy: {result['accuracy']:.4f}")
     if result["mse_cm2"] is not None:
-        ahead = (f" over the next {result['horizon_frames']} frames ({result['horizon_s']:.2g} s at {result['fps']:g} Hz)"
+        ahead = (f" over the next {result['horizon_frames']} frames ({result['horizon_s']:.3g} s at {result['fps']:g} Hz)"
                  if "fps" in result else "")
         lines.append(f"trajectory MSE{ahead}: {result['mse_cm2']:.3f} cm^2 (holding still: "
                      f"{result['hold_still_mse_cm2']:.3f})")

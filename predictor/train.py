@@ -272,7 +272,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
         steps = 0
         start = time.perf_counter()
         for epoch in bar:
-            windows = history = future = labels = mask = order = None  # the last epoch's, before the next are built
+            augmented = history = future = labels = mask = order = None  # the last epoch's, before the next are built
             windows = base
             if train.augment.enabled:
                 augmented = [augment_episode(ep, rng, train.augment) for ep in episodes]

@@ -119,7 +119,7 @@ class _Analysis:
     def progress_many(self, masks: list[int]) -> np.ndarray:
         """:meth:`progress` of each done set, with numpy over uint64 words when the steps fit in 64 bits
         (2^10 plans by 59049 done sets: 0.5 s instead of 9 s)."""
-        if len(self.steps) > 64 or not masks:
+        if len(self.steps) > 64 or not masks or not hasattr(np, "bitwise_count"):  # bitwise_count: numpy >= 2
             return np.array([self.progress(m) for m in masks], dtype=np.float64)
         words, sizes = np.array(self.plans, dtype=np.uint64), np.array(self.plan_sizes, dtype=np.float64)
         done = np.array(masks, dtype=np.uint64)

@@ -155,10 +155,9 @@ def run(args) -> int:
                           "classifier, so it gives no intentions to decode: train a multi-task (or intention) model")
     check_adaptation("progress", model, [args.steps] if adapting else [], args.params)
     source = args.episodes if args.episodes is not None else args.synthetic
-    if args.episodes is not None:
-        check_frame_rate(header, read_manifest(args.episodes)["fps"], args.episodes, args.model)
-    else:
-        check_frame_rate(header, SYNTHETIC_FPS, f"synthetic subject {args.synthetic!r}", args.model)
+    source_fps = read_manifest(args.episodes)["fps"] if args.episodes is not None else SYNTHETIC_FPS
+    check_frame_rate(header, source_fps, args.episodes if args.episodes is not None else
+                     f"synthetic subject {args.synthetic!r}", args.model)
     episodes = task_episodes(graph, source, count=args.chain, seed=args.seed, off_graph=args.off_graph,
                              dataset=args.episodes is not None)
     if (note := left_out_note(episodes, args.episodes)) is not None:
@@ -183,7 +182,8 @@ def run(args) -> int:
         try:
             pipe = OnlinePipeline(model, graph, adapt=adapt, k=args.steps if adapt != "none" else 1,
                                   adapt_options=adapt_options if adapt != "none" else {},
-                                  decoder_options=decoder_options, intention=args.intention, repeat=args.repeat)
+                                  decoder_options=decoder_options, intention=args.intention, repeat=args.repeat,
+                                  fps=header.get("fps") or source_fps)  # a model without a rate: the stream's
         except tg.TaskGraphError as exc:  # the decoder refuses the task's size or a --decoder value
             raise ConfigError(f"aog progress: error: the graph decoder of {args.task}: {exc}") from None
         if live:
@@ -205,7 +205,8 @@ def run(args) -> int:
                    "adapt": args.adapt, "steps": args.steps if adapting else None,
                    "block": adapt_options.get("block"),
                    "intention_from": args.intention, "decoder": dict(args.decoder), "repeat": args.repeat,
-                   "fps": pipe.fps, "horizon_frames": model.config.horizon})  # what the frames mean in time
+                   "fps": pipe.fps, "horizon_frames": model.config.horizon,
+                   "horizon_s": model.config.horizon / pipe.fps})  # what the frames mean in time
     baseline = None
     if adapting and not args.no_baseline:
         baseline, _ = stream("none", False)
@@ -265,7 +266,7 @@ def _report(r: dict) -> str:
     base = r.get("without_adaptation")
     if base and base["mse_cm2"] is not None and r["mse_cm2"] is not None:
         mse += f" (without adaptation {base['mse_cm2']:.2f}, {100 * (r['mse_cm2'] / base['mse_cm2'] - 1):+.1f}%)"
-    ahead = f" ({r['horizon_frames']} frames ahead: {r['horizon_frames'] / r['fps']:.2g} s)" if "fps" in r else ""
+    ahead = f" ({r['horizon_frames']} frames ahead: {r['horizon_s']:.3g} s)" if "fps" in r else ""
     lines.append(f"trajectory MSE{ahead}: {mse}")
     ms = r["ms_per_frame"]
     lines.append(f"time per frame: median {ms['median']:.2f} ms, p90 {ms['p90']:.2f} ms")
@@ -286,6 +287,8 @@ def _live(pipe, episodes, graph, speed, repeat=False):
     from rich.table import Table
     from rich.text import Text
 
+    from taskgraph.errors import printable  # rich drops a few control codes, not ESC
+
     errors: list[float] = []
     traces = []
     frame_time = 0.0 if speed <= 0 else 1.0 / (pipe.fps * speed)  # the model's rate: the recording's
@@ -294,7 +297,7 @@ def _live(pipe, episodes, graph, speed, repeat=False):
     def view(ep_i, t, out, ep):
         truth = graph.resolve(int(ep.labels[t]))
         table = Table.grid(padding=(0, 2))
-        table.add_row("episode", f"{ep_i + 1}/{len(episodes)}  frame {t + 1}/{ep.frames}  ({ep.subject})")
+        table.add_row("episode", f"{ep_i + 1}/{len(episodes)}  frame {t + 1}/{ep.frames}  ({printable(str(ep.subject))})")
         table.add_row("true action", truth)
         raw = graph.actions[out.raw_intention]
         table.add_row("raw", Text(raw, style="green" if raw == truth else "red"))
@@ -345,10 +348,12 @@ def moving_mean(err, width: int = 15):
     import numpy as np
 
     ok = np.isfinite(err)
-    kernel = np.ones(width)
-    total = np.convolve(np.where(ok, err, 0.0), kernel, mode="same")
-    count = np.convolve(ok.astype(float), kernel, mode="same")
-    return np.where(ok, total / np.maximum(count, 1), np.nan)
+    half = width // 2
+    sums = np.concatenate([[0.0], np.cumsum(np.where(ok, err, 0.0))])  # (T+1,) prefix sums
+    counts = np.concatenate([[0], np.cumsum(ok)])
+    lo = np.maximum(np.arange(len(err)) - half, 0)
+    hi = np.minimum(np.arange(len(err)) + half + 1, len(err))
+    return np.where(ok, (sums[hi] - sums[lo]) / np.maximum(counts[hi] - counts[lo], 1), np.nan)
 
 
 def plot_timeline(trace, baseline, graph, path, title="", fps: float = 20.0) -> None:

@@ -12,7 +12,8 @@ DESCRIPTION = (
     "Check every episode from one source against the task graph, then append the accepted ones to the\n"
     "dataset folder DIR (created if needed; an existing dataset must belong to the same task graph).\n"
     "Each file is written atomically and the manifest last, so an interrupted recording leaves a\n"
-    "dataset that loads, with every episode recorded before the interruption.\n"
+    "dataset that loads, with every episode recorded before the interruption (a kill may lose the\n"
+    "last half second of a long one).\n"
     "\n"
     "sources (exactly one):\n"
     "  --synthetic            whole-task episodes from a synthetic subject (--subject, --episodes, --seed);\n"
@@ -75,7 +76,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--session", metavar="NAME", help="session name of the CSV's episodes (default 0)")
     parser.add_argument("--fps", type=_positive_float, metavar="HZ",
                         help="nominal frame rate for a new dataset (default: the existing dataset's; else, for a "
-                        "CSV, the rate its times give; else 20). Rows missing from a CSV's times become lost frames; "
+                        "CSV, the rate its times give; else 20). Rows missing from a CSV's times become lost frames "
+                        "when its times agree with that rate; "
                         "synthetic episodes and the public Kinect recordings are 20 Hz, and another rate is refused")
     parser.add_argument("--frame", metavar="NAME",
                         help="coordinate frame name for a new dataset (default: the existing dataset's, else "
@@ -161,12 +163,12 @@ def _csv_rate(episodes, fps, args) -> tuple[float, bool]:
     from envs.importers import csv_frame_rate
 
     found = csv_frame_rate(episodes)
+    if found is not None and found < 1.0:  # no wrist tracker is this slow
+        raise DatasetError(f"{args.from_csv}: error: the CSV's frames come a median {1 / found:.4g} s apart "
+                           f"({found:g} Hz): if its t column is in milliseconds, give seconds")
     if fps is None:
         if found is None:  # one frame per episode: nothing to tell the rate from
             return 20.0, True
-        if found < 1.0:
-            raise DatasetError(f"{args.from_csv}: error: the CSV's frames come a median {1 / found:.4g} s apart "
-                               f"({found:g} Hz): if its t column is in milliseconds, give seconds; else pass --fps")
         if found != 20.0:  # the rate every other source has: no news
             print(f"note: the CSV's times give {found:g} Hz (from their median frame interval): recording at that "
                   "rate (pass --fps to say otherwise)", file=sys.stderr)
@@ -210,26 +212,23 @@ def run(args) -> int:
     writer = open_writer(args.out, graph, fps=fps if fps is not None else 20.0, frame=frame)
     episodes = load_source(graph, args)
     added_to: dict[int, int] = {}  # id(episode) -> lost frames added where the CSV's times skip some
-    fps = writer.header["fps"]
     if args.from_csv and episodes:
-        fps, timed = _csv_rate(episodes, args.fps if args.fps is not None else _settings(args)[0], args)
+        fps, timed = _csv_rate(episodes, fps, args)
         if writer.header["fps"] != fps:
             writer = open_writer(args.out, graph, fps=fps, frame=frame)
         filled = [fill_gaps(e, fps) if timed else (e, 0, 0) for e in episodes]  # times at another rate: as they are
         episodes = [e for e, _, _ in filled]
         added_to = {id(e): n for e, n, _ in filled}
-        added, long_gaps = sum(added_to.values()), sum(g for _, _, g in filled)
-        if added:
-            print(f"note: {added} frames missing from the CSV's times (gaps of more than 1.5 frames) are recorded as "
-                  "lost frames", file=sys.stderr)
+        long_gaps = sum(g for _, _, g in filled)
         if long_gaps:
-            print(f"aog record: warning: {long_gaps} gaps of more than {MAX_FILL_SECONDS:g} s in the CSV's times are "
-                  "left as they are: the frames on each side follow each other; split the episode there",
-                  file=sys.stderr)
+            print(f"aog record: warning: {long_gaps} gap{'s' if long_gaps != 1 else ''} of more than "
+                  f"{MAX_FILL_SECONDS:g} s in the CSV's times {'are' if long_gaps != 1 else 'is'} left as "
+                  "recorded: the frames on each side follow each other; split the episode there", file=sys.stderr)
         reach = np.concatenate([np.linalg.norm(e.positions[e.valid], axis=-1).ravel() for e in episodes])
         if reach.size and np.median(reach) > 10.0:  # further than a room: likely cm or mm read as m
             print(f"aog record: warning: the wrist's median distance from the origin is {np.median(reach):.4g} m; if the "
                   "file is in cm or mm, pass --units cm or --units mm", file=sys.stderr)
+    fps = writer.header["fps"]  # the dataset's rate, however it was found
     accepted, refused = [], 0
     for number, episode in enumerate(episodes):
         try:
@@ -255,6 +254,10 @@ def run(args) -> int:
                 writer.append(episode)
                 bar.update(1)
     frames = sum(e.frames for e in accepted)
+    added = sum(added_to.get(id(e), 0) for e in accepted)
+    if added:
+        print(f"note: {added} frames missing from the CSV's times (gaps of more than 1.5 frames) are recorded as "
+              "lost frames", file=sys.stderr)
     invalid = [int((~e.valid).sum()) - added_to.get(id(e), 0) for e in accepted]  # those the source marked
     if sum(invalid):
         what = "are marked invalid by the CSV's 'valid' column" if args.from_csv else (

@@ -231,6 +231,8 @@ def test_the_timeline_error_is_a_moving_mean_of_the_scored_frames_only():
     ramp = np.arange(10.0)
     slow = [np.mean(ramp[max(0, i - 2): i + 3]) for i in range(10)]  # the mean within 2 frames either side
     assert np.allclose(moving_mean(ramp, width=5), slow)
+    assert np.allclose(moving_mean(np.full(5, 50.0)), 50.0) and moving_mean(np.array([3.0])).tolist() == [3.0]
+    assert np.allclose(moving_mean(ramp[:4]), ramp[:4].mean())  # shorter than the width: one mean of all
 
 
 def test_live_playback_runs_at_the_model_rate_with_compute_time_included(monkeypatch, capsys):

@@ -168,6 +168,12 @@ def test_a_large_dataset_s_manifest_is_rewritten_every_half_second_not_every_epi
         writer.append(action_episode(1, seed=21))
         raise KeyboardInterrupt
     assert len(load_dataset(tmp_path / "ds", card_graph)) == 12  # interrupted: what was written is listed
+    writer = open_writer(tmp_path / "ds", card_graph)
+    writer.append(action_episode(2, seed=22))
+    writer.append(action_episode(3, seed=23))
+    assert len(load_dataset(tmp_path / "ds", card_graph)) == 13  # the first listed at once, the second not yet ...
+    del writer
+    assert len(load_dataset(tmp_path / "ds", card_graph)) == 14  # ... until the writer is dropped
 
 
 def test_append_refuses_other_settings(tmp_path, card_graph):

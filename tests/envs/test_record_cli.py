@@ -518,9 +518,8 @@ def test_record_csv_times_far_apart_or_absurd(tmp_path, capsys):
     path = tmp_path / "slow.csv"
     path.write_text("t,x,y,z,label\n0,0.5,0,0,0\n1e9,0.5,0,0,11\n")
     assert main(["record", TASK, "--from-csv", str(path), "--allow-partial", "--fps", "1e300",
-                 "--out", str(tmp_path / "ds"), "-q"]) == 0
-    out, err = capsys.readouterr()
-    assert "median frame interval 1e+09 s does not match 1e+300 Hz" in err and "(2 frames, 1000000000.0 s)" in out
+                 "--out", str(tmp_path / "ds"), "-q"]) == 2  # no wrist tracker samples once in 30 years
+    assert "slow.csv: error: the CSV's frames come a median 1e+09 s apart (1e-09 Hz)" in capsys.readouterr().err
     for t in ("1e308", "1.7e308"):
         path.write_text(f"t,x,y,z,label\n0,0.5,0,0,0\n{t},0.5,0,0,11\n")
         assert main(["record", TASK, "--from-csv", str(path), "--allow-partial", "--out", str(tmp_path / "x")]) == 2
@@ -568,6 +567,13 @@ def test_a_csv_s_rate_comes_from_its_times_and_skipped_rows_become_lost_frames(t
     assert main(["record", TASK, "--from-csv", str(path), "--kind", "action", "--fps", "20",
                  "--out", str(tmp_path / "d20")]) == 0  # asked for: a warning, and the times left as they are
     assert "does not match 20 Hz (--fps)" in capsys.readouterr().err and load_dataset(tmp_path / "d20")[0].frames == 8
+    ms20 = tmp_path / "ms20.csv"  # 20 Hz in ms, into that 20 Hz dataset: refused too, not 450 s of data
+    ms20.write_text("t,x,y,z,label\n" + "".join(f"{50 * f},0.5,0.1,0.8,0\n" for f in range(8)))
+    assert main(["record", TASK, "--from-csv", str(ms20), "--kind", "action", "--out", str(tmp_path / "d20")]) == 2
+    assert "milliseconds, give seconds" in capsys.readouterr().err and len(load_dataset(tmp_path / "d20")) == 1
+    path.write_text("t,x,y,z,label\n" + "".join(f"{f / 30:.4f},0.5,0.1,0.8,0\n" for f in (0, 1, 2, 3, 5000, 5001)))
+    assert main(["record", TASK, "--from-csv", str(path), "--kind", "action", "--out", str(tmp_path / "d30")]) == 0
+    assert "warning: 1 gap of more than 60 s in the CSV's times is left as recorded" in capsys.readouterr().err
 
 
 def test_fill_gaps_against_a_loop_over_the_readings():

@@ -248,7 +248,7 @@ def test_allowed_next_of_many_plans_equals_the_plain_loop():
         assert fast.allowed(done) == slow.allowed(done)
 
 
-def test_progress_of_many_done_sets_equals_progress_of_each():
+def test_progress_of_many_done_sets_equals_progress_of_each(monkeypatch):
     """The numpy path (steps in 64 bits) and the plain one (more steps) against tg.progress."""
     import random
 
@@ -263,3 +263,8 @@ def test_progress_of_many_done_sets_equals_progress_of_each():
         actions = list(graph.actions)
         done_sets = [rng.sample(actions, rng.randint(0, len(actions))) for _ in range(200)] + [[]]
         assert progress_of(graph, done_sets).tolist() == [tg.progress(graph, d) for d in done_sets]
+    import numpy as np
+
+    monkeypatch.delattr(np, "bitwise_count")  # numpy < 2 has none: the plain loop
+    done_sets = [["a0", "c"], ["b1"], []]
+    assert progress_of(choices, done_sets).tolist() == [tg.progress(choices, d) for d in done_sets]
