@@ -377,7 +377,7 @@ class DatasetWriter:
         try:
             if getattr(self, "_exists", False) and self._listed < len(self._lines):
                 self._write_manifest()
-        except Exception:  # noqa: BLE001 - at interpreter exit the modules it needs may be gone
+        except Exception:  # noqa: BLE001, S110 - at interpreter exit the modules it needs may be gone
             pass
 
     def _write_manifest(self) -> None:

@@ -259,7 +259,7 @@ def test_live_playback_runs_at_the_model_rate_with_compute_time_included(monkeyp
             now[0] += 0.01  # 10 ms of work a frame
             on_frame(out, t)
 
-    pipe = SimpleNamespace(fps=30.0, tracker=SimpleNamespace(subtasks_satisfied=lambda: []), run_episode=run_episode)
+    pipe = SimpleNamespace(fps=30.0, tracker=SimpleNamespace(subtasks_satisfied=list), run_episode=run_episode)
     ep = SimpleNamespace(frames=90, labels=np.zeros(90, int), subject="s")
     progress._live(pipe, [ep], graph, speed=1.0)
     assert now[0] == pytest.approx(3.0, abs=0.05)  # 90 frames at 30 Hz
