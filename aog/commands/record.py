@@ -175,9 +175,6 @@ def _csv_rate(episodes, fps, args) -> tuple[float, bool]:
         return found, True
     if found is not None and abs(fps / found - 1.0) > 0.1:
         where = "--fps" if args.fps is not None else f"the dataset {args.out}"
-        if abs(fps / (found * 1000) - 1.0) <= 0.1:  # intervals 1000 times too long
-            raise DatasetError(f"{args.from_csv}: error: the CSV's median frame interval is {1 / found:.4g} s, but "
-                               f"{where} says {fps:g} Hz: its t column looks like milliseconds, give seconds")
         print(f"aog record: warning: the CSV's median frame interval {1 / found:.4g} s does not match {fps:g} Hz "
               f"({where}): record it into a new dataset (whose rate its times give), or resample it to {fps:g} Hz",
               file=sys.stderr)
