@@ -370,15 +370,18 @@ class DatasetWriter:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
             self.close()
-        elif self._exists and self._listed < len(self._lines):  # interrupted: list what was written
-            self._write_manifest()
+        else:  # interrupted: list what was written
+            self._list_pending()
 
     def __del__(self) -> None:  # a writer dropped without close(): list what it wrote
         try:
-            if getattr(self, "_exists", False) and self._listed < len(self._lines):
-                self._write_manifest()
+            self._list_pending()
         except Exception:  # noqa: BLE001, S110 - at interpreter exit the modules it needs may be gone
             pass
+
+    def _list_pending(self) -> None:
+        if getattr(self, "_exists", False) and self._listed < len(self._lines):
+            self._write_manifest()
 
     def _write_manifest(self) -> None:
         body = "episodes:\n" + "".join(self._lines) if self._lines else "episodes: []\n"
@@ -442,8 +445,7 @@ class DatasetWriter:
             self.path.mkdir(parents=True, exist_ok=True)
             self._exists = True
             self._write_manifest()
-        elif self._listed < len(self._lines):
-            self._write_manifest()
+        self._list_pending()
 
 
 def _is_temp(name: str) -> bool:
