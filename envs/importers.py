@@ -345,9 +345,10 @@ def fill_gaps(episode: Episode, fps: float, longer_than: float = 1.5) -> tuple[E
     longer than :data:`MAX_FILL_SECONDS` left as they were.
     """
     t = episode.timestamps
-    gaps = np.diff(t) * fps  # (T-1,) in periods
-    where = np.flatnonzero((gaps > longer_than) & (np.diff(t) <= MAX_FILL_SECONDS))
-    too_long = int(np.count_nonzero(np.diff(t) > MAX_FILL_SECONDS))
+    dt = np.diff(t)  # (T-1,) seconds
+    gaps = dt * fps  # in periods
+    where = np.flatnonzero((gaps > longer_than) & (dt <= MAX_FILL_SECONDS))
+    too_long = int(np.count_nonzero(dt > MAX_FILL_SECONDS))
     if not where.size:
         return episode, 0, too_long
     missing = np.maximum(np.rint(gaps[where]).astype(np.int64) - 1, 1)  # (G,) frames each gap lacks

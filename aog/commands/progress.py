@@ -240,9 +240,8 @@ def _report(r: dict) -> str:
     acc, q = r["intention_accuracy"], r["intention_accuracy_first_quarter"]
     lat = r["switch_latency_by_output"]
     lines = [
-        f"{r['episodes']} episode{'' if r['episodes'] == 1 else 's'}, {r['frames']} frames"
-        + (f" at {r['fps']:g} Hz" if "fps" in r else "")
-        + f" ({r['frames_scored']} with a prediction, where intentions are scored), adaptation {r['adapt']}"
+        f"{r['episodes']} episode{'' if r['episodes'] == 1 else 's'}, {r['frames']} frames at {r['fps']:g} Hz "
+        f"({r['frames_scored']} with a prediction, where intentions are scored), adaptation {r['adapt']}"
         + (f" (k={r['steps']}, {r['block']} blocks)" if r["adapt"] == "nrls" else ""),
         f"{'intention':<12}{'accuracy':>10}{'1st quarter':>13}{'switch latency':>16}",
     ]
@@ -266,8 +265,7 @@ def _report(r: dict) -> str:
     base = r.get("without_adaptation")
     if base and base["mse_cm2"] is not None and r["mse_cm2"] is not None:
         mse += f" (without adaptation {base['mse_cm2']:.2f}, {100 * (r['mse_cm2'] / base['mse_cm2'] - 1):+.1f}%)"
-    ahead = f" ({r['horizon_frames']} frames ahead: {r['horizon_s']:.3g} s)" if "fps" in r else ""
-    lines.append(f"trajectory MSE{ahead}: {mse}")
+    lines.append(f"trajectory MSE ({r['horizon_frames']} frames ahead: {r['horizon_s']:.3g} s): {mse}")
     ms = r["ms_per_frame"]
     lines.append(f"time per frame: median {ms['median']:.2f} ms, p90 {ms['p90']:.2f} ms")
     return "\n".join(lines)
