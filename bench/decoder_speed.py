@@ -29,14 +29,20 @@ ROOT = Path(__file__).resolve().parents[1]
 MEDIAN_FRAMES = np.array([36, 30, 47, 31, 26, 135, 32, 99, 55, 26, 46, 24], dtype=float)
 
 
-def time_steps(graph, frames: int, rng, **options) -> dict:
+def time_steps(graph, frames: int, rng, cold: bool = False, **options) -> dict:
+    """Median and p90 ms of ``GraphDecoder.step``; ``cold``: with 64 MB of other memory traffic between
+    frames, as beside the adaptor in the online pipeline, which leaves the decoder's code and tables
+    out of the caches."""
     decoder = GraphDecoder(graph, **options)
     probs = rng.dirichlet(np.ones(len(graph.actions)), size=frames)
+    other = np.ones(8_000_000) if cold else None
     for p in probs[:50]:  # warm-up
         decoder.step(p)
     decoder.reset()
     times = np.empty(frames)
     for i, p in enumerate(probs):
+        if other is not None:
+            other += 1.0
         start = time.perf_counter()
         decoder.step(p)
         times[i] = time.perf_counter() - start
@@ -122,6 +128,9 @@ def main() -> None:
     for name, options in configs.items():
         t = report["speed"][name] = time_steps(graph, args.frames, rng, **options)
         print(f"  {name:<20} {t['states']:>6} states  median {t['median_ms']:.3f} ms  p90 {t['p90_ms']:.3f} ms")
+    t = report["speed"]["default, cold caches"] = time_steps(graph, args.frames, rng, cold=True)
+    print(f"  {'default, cold caches':<20} {t['states']:>6} states  median {t['median_ms']:.3f} ms  p90 "
+          f"{t['p90_ms']:.3f} ms  (64 MB of other memory traffic between frames, as beside the adaptor)")
 
     report["accuracy"] = {}
     durations = {"duration=33 (default)": {}, "per-action durations": {"duration": MEDIAN_FRAMES}}

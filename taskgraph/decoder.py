@@ -473,6 +473,15 @@ class GraphDecoder:
         self._initial = np.zeros((self.phases, n_done, k))  # (n, L, K)
         self._initial[0, 0] = self._move[0, 0]  # hand-off (empty set, nothing owed), first phase
         self._progress_next = t.progress[t.next_done]  # (L, K): progress counting the current action
+        # Tables of the frame's hot path, which runs beside the adaptor's memory traffic with cold
+        # caches, where each numpy call costs tens of microseconds: as few calls as possible.
+        self._advance_full = np.broadcast_to(self._advance, (self.phases, n_done, k)).copy()  # (n, L, K)
+        self._stay_full = np.broadcast_to(self.stay, (self.phases, n_done, k)).copy()  # (n, L, K)
+        self._stay_full[-1] += self._stay_back  # the last phase also keeps what cannot leave
+        self._move_by_set = np.ascontiguousarray(self._move.transpose(1, 0, 2))  # (L, O, K) for one matmul
+        self._progress_tables = np.stack([np.broadcast_to(t.progress[:, None], (n_done, k)).ravel(),
+                                          self._progress_next.ravel()], axis=1)  # (L*K, 2)
+        self._allow_cache: dict = {}  # mask state -> allowed (K,) as 0/1 floats
         self.reset()
 
     @property
@@ -509,27 +518,27 @@ class GraphDecoder:
                 f"probabilities must have shape ({k},), one per action of task {self.graph.name!r} in label "
                 f"order; got shape {p.shape}"
             )
-        if not np.all(np.isfinite(p)):
-            raise TaskGraphError(f"probabilities must be finite; got NaN or inf at frame {self.frames}: {p}")
-        if np.any(p < 0.0):
-            raise TaskGraphError(f"probabilities must be non-negative; got {p.min():g} at frame {self.frames}")
-        top = p.max()
-        if not top > 0.0:
+        low, top = p.min(), p.max()  # NaN in p makes both NaN
+        if not (low >= 0.0 and 0.0 < top < np.inf):
+            if not np.all(np.isfinite(p)):
+                raise TaskGraphError(f"probabilities must be finite; got NaN or inf at frame {self.frames}: {p}")
+            if low < 0.0:
+                raise TaskGraphError(f"probabilities must be non-negative; got {low:g} at frame {self.frames}")
             raise TaskGraphError(f"probabilities must not all be zero (frame {self.frames})")
-        p = p / top  # first: a sum of huge values would overflow
-        return p / p.sum()
+        p /= top  # first: a sum of huge values would overflow (p is real_array's own copy)
+        p /= p.sum()
+        return p
 
     def _predict(self, alpha: np.ndarray) -> np.ndarray:
         """One transition :math:`T(\\alpha)`: (n, L, K) -> (n, L, K), summing to 1 when alpha does."""
         n_done = alpha.shape[1]
-        last = alpha[-1]  # (L, K): only the last phase can leave the action
-        leaving = np.bincount(self._handoff, weights=(last * self._advance).ravel(),
+        moving = alpha * self._advance_full  # (n, L, K): leaving each phase
+        leaving = np.bincount(self._handoff, weights=moving[-1].ravel(),  # only the last phase leaves the action
                               minlength=self._n_handoffs)  # (O*L,) mass arriving at each hand-off
-        leaving = leaving.reshape(-1, n_done)  # (O, L)
-        pred = alpha * self.stay  # (n, L, K)
-        pred[1:] += alpha[:-1] * self._advance  # next phase of the same action
-        pred[-1] += last * self._stay_back
-        pred[0] += np.einsum("ol,olk->lk", leaving, self._move)  # first phase of the next action
+        pred = alpha * self._stay_full  # (n, L, K); the last phase keeps what has nowhere to go
+        pred[1:] += moving[:-1]  # next phase of the same action
+        # first phase of the next action: pred[0, l, k] += sum_o leaving[o, l] * move[o, l, k]
+        pred[0] += np.matmul(leaving.reshape(-1, 1, n_done).T, self._move_by_set)[:, 0]
         return pred
 
     def _allowed_after(self, state: tuple[int, int] | None) -> np.ndarray:
@@ -546,14 +555,17 @@ class GraphDecoder:
     def _masked(self, p: np.ndarray) -> tuple[np.ndarray, int]:
         """The hard mask of ``restrict_distribution`` (``keep`` = the current action) and its argmax."""
         state = self._best if self.mask == "filter" else self._masked_state
-        allow = self._allowed_after(state)
-        inside = np.where(allow, p, 0.0)
+        allow = self._allow_cache.get(state)
+        if allow is None:
+            allow = self._allow_cache[state] = self._allowed_after(state).astype(np.float64)
+        inside = p * allow
         total = inside.sum()
         masked = inside / total if total > 0 else allow / allow.sum()
-        m = int(np.argmax(masked))
+        m = int(masked.argmax())
         # A frame whose largest masked probability is shared (e.g. the uniform output a pipeline
         # gives before its history window fills) names no action: it neither votes nor breaks a run.
-        informative = np.count_nonzero(masked == masked[m]) == 1
+        values = masked.tolist()
+        informative = values.count(values[m]) == 1
         if self.mask == "own" and informative:
             current = None if state is None else state[1]
             if m == current:
@@ -598,24 +610,26 @@ class GraphDecoder:
         likelihood = (p + self.floor) * self._inv_prior  # (K,) scaled likelihood, before tempering
         emission = likelihood if self.weight == 1.0 else likelihood**self.weight
         pred = self._initial if self._alpha is None else self._predict(self._alpha)  # (n, L, K)
-        alpha = pred * emission  # (n, L, K)
-        total = alpha.sum()
-        if not (total > 0.0 and np.isfinite(total)):  # no state explains the frame: keep the prediction
+        predicted = pred.reshape(-1, self.num_actions).sum(axis=0)  # (K,) one-step prediction of the action
+        evidence = predicted * emission  # (K,) the new posterior of each action, before normalising
+        total = evidence.sum()  # = (pred * emission).sum(), without the (n, L, K) sum
+        if total > 0.0 and np.isfinite(total):
+            alpha = pred * (emission / total)  # (n, L, K)
+        else:  # no state explains the frame: keep the prediction
             self.skipped += 1
-            alpha, total = pred.copy(), pred.sum()
-        alpha /= total
+            total = predicted.sum()
+            evidence, alpha = predicted, pred / total
         self._alpha = alpha
         self.frames += 1
         joint = alpha.sum(axis=0) if self.phases > 1 else alpha[0]  # (L, K)
-        posterior = joint.sum(axis=0)  # (K,)
-        decision = self._decision(pred, likelihood, posterior)
-        intention = int(np.argmax(decision))
-        best = int(np.argmax(joint))
+        posterior = evidence / total  # (K,) = joint.sum(axis=0)
+        decision = self._decision(predicted, likelihood, posterior)
+        intention = int(decision.argmax())
+        best = int(joint.argmax())
         if self.repeat and self._best is not None:
             self._count_executions(self._best[0] * self.num_actions + self._best[1], best)
         self._best = divmod(best, self.num_actions)
-        progress = float(np.clip(joint.sum(axis=1) @ self.tables.progress, 0.0, 1.0))
-        with_current = float(np.clip(np.vdot(joint, self._progress_next), 0.0, 1.0))
+        progress, with_current = (min(max(v, 0.0), 1.0) for v in (joint.ravel() @ self._progress_tables).tolist())
         return DecodeResult(
             intention=intention,
             action=self.graph.actions[intention],
@@ -624,17 +638,17 @@ class GraphDecoder:
             masked=masked,
             raw=p,
             masked_intention=masked_intention,
-            raw_intention=int(np.argmax(p)),
+            raw_intention=int(p.argmax()),
             progress_with_current=with_current,
             done=self.tables.done_sets[self._best[0]],
             decision=decision,
         )
 
-    def _decision(self, pred: np.ndarray, likelihood: np.ndarray, posterior: np.ndarray) -> np.ndarray:
-        """The decision distribution (K,): one-step prediction of the action times ``likelihood ** decision_weight``."""
+    def _decision(self, predicted: np.ndarray, likelihood: np.ndarray, posterior: np.ndarray) -> np.ndarray:
+        """The decision distribution (K,): ``predicted``, the one-step prediction of the action before this
+        frame, times ``likelihood ** decision_weight``."""
         if self.decision_weight == self.weight:
             return posterior
-        predicted = pred.sum(axis=(0, 1))  # (K,) prediction of the current action, before this frame
         # Rescaled by its largest entry first: likelihood ** 2 of a spiky vector stays in range.
         decision = predicted * (likelihood / likelihood.max()) ** self.decision_weight
         total = decision.sum()
