@@ -25,9 +25,11 @@ __all__ = [
     "TrainConfig",
     "Windows",
     "evaluate_model",
+    "load_adaptation",
     "load_model",
     "make_windows",
     "mse_cm2",
+    "save_adaptation",
     "save_model",
     "train_model",
 ]
@@ -39,6 +41,7 @@ _WHERE = {
     "make_windows": "data", "Windows": "data",
     "train_model": "train", "evaluate_model": "evaluate",
     "save_model": "io", "load_model": "io", "mse_cm2": "metrics",
+    "save_adaptation": "io", "load_adaptation": "io",
 }
 
 

@@ -16,13 +16,15 @@ from pathlib import Path
 
 from .errors import ModelFileError
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "load_model", "model_header", "read_header", "save_model", "software_versions",
-           "tensor_digest"]
+__all__ = ["ADAPTATION_FORMAT", "FORMAT", "FORMAT_VERSION", "load_adaptation", "load_model", "model_header", "read_header",
+           "save_adaptation", "save_model", "software_versions", "tensor_digest"]
 
 FORMAT = "aog-hrc-predictor"
 FORMAT_VERSION = 1
 ZIP_MAGIC = b"PK\x03\x04"  # the first bytes of every file torch.save writes (a zip archive)
 _REQUIRED = ("task", "graph_hash", "actions", "labels")
+ADAPTATION_FORMAT = "aog-hrc-adaptation"  # a person's adapted weights, applied on top of the model they came from
+ADAPTATION_FORMAT_VERSION = 1
 
 
 def tensor_digest(tensors: dict) -> str:
@@ -110,44 +112,124 @@ def save_model(path, model, header: dict) -> None:
         torch.save({"header": text, "tensors": tensors}, tmp)
 
 
-def _read(path: Path) -> tuple[dict, dict]:
+class _Kind:
+    """What a file read by :func:`_read` should be, for its checks and messages."""
+
+    def __init__(self, format: str, version: int, name: str, short: str, writer: str, redo: str):
+        self.format, self.version, self.name, self.short, self.writer, self.redo = format, version, name, short, writer, redo
+
+
+_MODEL = _Kind(FORMAT, FORMAT_VERSION, "predictor model file", "model", "'aog train'", "Retrain it with 'aog train'")
+
+
+def _read(path: Path, kind: _Kind = _MODEL) -> tuple[dict, dict]:
     import torch
 
+    what, by = kind.name, kind.writer
     if path.is_dir():
-        raise ModelFileError(f"{path}: error: is a folder, not a model file (give the file 'aog train' wrote)")
+        raise ModelFileError(f"{path}: error: is a folder, not a {what} (give the file {by} wrote)")
     if not path.is_file():
-        raise ModelFileError(f"{path}: error: no such model file (train one with 'aog train')")
+        raise ModelFileError(f"{path}: error: no such {kind.short} file (write one with {by})")
     with open(path, "rb") as fh:
         magic = fh.read(4)
     if magic != ZIP_MAGIC:  # torch.save writes a zip archive; torch would try it as a legacy pickle
-        raise ModelFileError(f"{path}: error: not a readable predictor model file: a model file is a zip archive "
+        raise ModelFileError(f"{path}: error: not a readable {what}: a {kind.short} file is a zip archive "
                              f"(it starts with {ZIP_MAGIC!r}) and this one starts with {magic!r}. "
-                             "Pass the model written by 'aog train'.")
+                             f"Pass the file written by {by}.")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:  # weights_only met something other than tensors and plain data
         raise ModelFileError(f"{path}: error: refused: the file holds Python objects, not only tensors and a "
-                             "header, and loading those could run code. A model written by 'aog train' holds "
-                             "none; retrain it.") from exc
+                             f"header, and loading those could run code. A file written by {by} holds "
+                             f"none; {kind.redo[0].lower()}{kind.redo[1:]}.") from exc
     except Exception as exc:  # a truncated or damaged archive
-        raise ModelFileError(f"{path}: error: not a readable predictor model file; it may be truncated or "
+        raise ModelFileError(f"{path}: error: not a readable {what}; it may be truncated or "
                              f"corrupted ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}). "
-                             "Retrain it with 'aog train' or copy it again.") from exc
+                             f"{kind.redo} or copy it again.") from exc
     if not isinstance(blob, dict) or not isinstance(blob.get("header"), str) or not isinstance(blob.get("tensors"),
                                                                                                dict):
-        raise ModelFileError(f"{path}: error: not a predictor model file (expected a header and tensors; "
-                             "was it written by 'aog train'?)")
+        raise ModelFileError(f"{path}: error: not a {what} (expected a header and tensors; "
+                             f"was it written by {by}?)")
     try:
         header = json.loads(blob["header"])
     except json.JSONDecodeError as exc:
-        raise ModelFileError(f"{path}: error: the model header is not valid JSON ({exc}); the file is corrupted") from exc
+        raise ModelFileError(f"{path}: error: the header is not valid JSON ({exc}); the file is corrupted") from exc
     found = header.get("format") if isinstance(header, dict) else None
-    if found != FORMAT:
-        raise ModelFileError(f"{path}: error: not a predictor model file (format {found!r}, expected {FORMAT!r})")
-    if header.get("format_version") != FORMAT_VERSION:
-        raise ModelFileError(f"{path}: error: model format version {header.get('format_version')!r} is not "
-                             f"supported (this version reads {FORMAT_VERSION}); retrain it with 'aog train'")
+    if found != kind.format:
+        hint = ""
+        if found == FORMAT:
+            hint = ": it is a predictor model (give it to --model)"
+        elif found == ADAPTATION_FORMAT:
+            hint = ": it is a person's adapted weights (give it to --adapted, with the model they were adapted from)"
+        raise ModelFileError(f"{path}: error: not a {what} (format {found!r}, expected {kind.format!r}){hint}")
+    if header.get("format_version") != kind.version:
+        raise ModelFileError(f"{path}: error: {what} format version {header.get('format_version')!r} is not "
+                             f"supported (this version reads {kind.version}); {kind.redo[0].lower()}{kind.redo[1:]}")
+    if any(not hasattr(t, "shape") for t in blob["tensors"].values()):
+        raise ModelFileError(f"{path}: error: the tensors section holds something other than tensors")
+    if tensor_digest(blob["tensors"]) != header.get("tensor_digest"):
+        raise ModelFileError(f"{path}: error: the weights do not match the digest in the header; the file is "
+                             f"corrupted. {kind.redo} or copy it again.")
     return header, blob["tensors"]
+
+
+_ADAPTATION = _Kind(ADAPTATION_FORMAT, ADAPTATION_FORMAT_VERSION, "file of adapted weights", "weights",
+                    "'aog progress --save-adapted'", "Adapt again with 'aog progress --save-adapted'")
+
+
+def save_adaptation(path, adaptor, model_header: dict, **extra) -> None:
+    """Write the weights ``adaptor`` has adapted (a person's, after a stream) to ``path``, atomically.
+
+    Only the adapted tensors are written (:attr:`~predictor.adapt.Adaptor.changed`), with a header
+    naming the model they were adapted from (its task, graph hash and tensor digest, from
+    ``model_header``, the header :func:`load_model` returned), the method and the counts of updates.
+    The adaptor's own state (NRLS-PAA's covariance P, Adam's moments) is not: a later stream that
+    starts from these weights (:func:`load_adaptation`, ``make_adaptor(..., start=weights)``)
+    starts that state afresh, like a reset between episodes.
+    """
+    import torch
+
+    from taskgraph.atomic import atomic_path
+
+    names = sorted(getattr(adaptor, "changed", ()))
+    if not names:
+        raise ModelFileError(f"{getattr(adaptor, 'name', type(adaptor).__name__)} adapts no weight: there is "
+                             "nothing to save (adapt with nrls, rls, sgd or adam)")
+    missing = [k for k in ("task", "graph_hash", "tensor_digest") if k not in model_header]
+    if missing:
+        raise ModelFileError(f"save_adaptation needs the header of the model file the weights were adapted from "
+                             f"(load_model's); this one lacks {', '.join(missing)}")
+    state = adaptor.model.state_dict()
+    tensors = {name: state[name].detach().cpu().clone() for name in names}
+    header = {"format": ADAPTATION_FORMAT, "format_version": ADAPTATION_FORMAT_VERSION,
+              "task": model_header["task"], "graph_hash": model_header["graph_hash"],
+              "model_digest": model_header["tensor_digest"], "adaptor": adaptor.describe(),
+              "updates": int(adaptor.updates), "skipped": int(adaptor.skipped), **extra,
+              "tensor_digest": tensor_digest(tensors), "written_by": software_versions()}
+    try:
+        text = json.dumps(header, sort_keys=True)
+    except (TypeError, ValueError) as exc:
+        raise ModelFileError(f"the header of adapted weights must be JSON-serialisable: {exc}") from exc
+    with atomic_path(path) as tmp:
+        torch.save({"header": text, "tensors": tensors}, tmp)
+
+
+def load_adaptation(path, model_header: dict, model_path="the model") -> tuple[dict, dict]:
+    """Read a file of :func:`save_adaptation` made from the model whose header is ``model_header``.
+
+    Returns ``(weights, header)``: ``weights`` ``{name: Tensor}`` for ``make_adaptor(..., start=weights)``
+    (``OnlinePipeline(adapt_options={"start": weights})``). Raises :class:`ModelFileError` for a
+    missing, truncated or corrupted file, and for weights adapted from another model.
+    """
+    path = Path(path)
+    header, tensors = _read(path, _ADAPTATION)
+    if header.get("model_digest") != model_header.get("tensor_digest"):
+        raise ModelFileError(
+            f"{path}: error: these weights were adapted from another model (task {header.get('task')!r}, weights "
+            f"{str(header.get('model_digest'))[:19]}...) than {model_path} (task {model_header.get('task')!r}, "
+            f"weights {str(model_header.get('tensor_digest'))[:19]}...): give the model they were adapted from"
+        )
+    return tensors, header
 
 
 def same_frame_rate(a: float, b: float) -> bool:
@@ -209,11 +291,6 @@ def load_model(path, graph=None):
                              f"{type(graph).__name__} {graph!r:.60}")
     path = Path(path)
     header, tensors = _read(path)
-    if any(not hasattr(t, "shape") for t in tensors.values()):
-        raise ModelFileError(f"{path}: error: the tensors section holds something other than tensors")
-    if tensor_digest(tensors) != header.get("tensor_digest"):
-        raise ModelFileError(f"{path}: error: the weights do not match the digest in the header; the file is "
-                             "corrupted. Retrain it with 'aog train' or copy it again.")
     if graph is not None and header.get("graph_hash") not in graph.accepted_hashes:
         raise ModelFileError(
             f"{path}: error: this model was trained for task {header.get('task')!r} (graph "

@@ -23,6 +23,8 @@ EXAMPLES = [
     "aog progress tasks/card_making.aog --model card.pt --synthetic brisk --off-graph --adapt none",
     "aog progress tasks/card_making.aog --model card.pt --synthetic careful --decoder weight=0.1 --decoder floor=1e-3",
     "aog progress tasks/card_making.aog --model card.pt --synthetic lefty --chain 20 --repeat",
+    "aog progress tasks/card_making.aog --model card.pt --synthetic lefty --save-adapted lefty.pt",
+    "aog progress tasks/card_making.aog --model card.pt --synthetic lefty --seed 1 --adapted lefty.pt --adapt none",
 ]
 
 #: GraphDecoder options that ``--decoder KEY=VALUE`` may set (phases is a whole number, the rest numbers).
@@ -76,6 +78,13 @@ def add_arguments(parser) -> None:
                         help="NRLS-PAA covariance blocks (default neuron: real time)")
     parser.add_argument("--params", default=None, metavar="PATTERN",
                         help="weights adapted by nrls, sgd and adam (default encoder.weight_hh)")
+    parser.add_argument("--adapted", metavar="FILE",
+                        help="start from a person's adapted weights (written by --save-adapted from the same --model) "
+                        "instead of the trained ones; the adaptor's state (NRLS-PAA's P) starts afresh, and the "
+                        "run without adaptation still uses the trained weights")
+    parser.add_argument("--save-adapted", metavar="OUT", type=output_file,
+                        help="write the weights adapted over the stream to OUT at the end (a small file of the "
+                        "adapted tensors only; may be the --adapted file, which is then replaced atomically)")
     parser.add_argument("--intention", default="trained", choices=["trained", "adapted"],
                         help="intention from the trained weights (default; adaptation fits the trajectory only) "
                         "or from the adapted ones, as in the paper")
@@ -116,7 +125,7 @@ def run(args) -> int:
     from envs.synthetic import SUBJECTS
     from predictor.errors import ConfigError, ModelFileError
     from predictor.evaluate import to_json
-    from predictor.io import check_frame_rate, load_model
+    from predictor.io import check_frame_rate, load_adaptation, load_model, save_adaptation
     from predictor.online import OnlinePipeline
     from predictor.whole_task import whole_task_metrics
     from taskgraph.atomic import check_output, write_text
@@ -143,10 +152,15 @@ def run(args) -> int:
     if Path(plot).suffix.lower() not in ("", *SUFFIXES):
         raise ConfigError(f"aog progress: error: --plot: the timeline is written as {', '.join(SUFFIXES)} (or PNG "
                           f"without a suffix); got {plot!r}")
-    inputs = (args.task, args.model, args.episodes)
+    inputs = (args.task, args.model, args.episodes, args.adapted)
     for out in (plot, None if args.json == "-" else args.json):  # before any work, not after the stream
         if out:
             check_output(out, inputs)
+    if args.save_adapted:  # replacing the --adapted file is the point: the person's weights, updated
+        check_output(args.save_adapted, inputs[:3])
+        if args.adapt == "none" and not args.adapted:
+            raise ConfigError("aog progress: error: --save-adapted with --adapt none: nothing is adapted; choose "
+                              "an adaptation method")
     torch.set_num_threads(1)  # a per-frame update is a chain of tiny ops: one thread is fastest
     graph = tg.load(args.task)
     model, header = load_model(args.model, graph)
@@ -154,6 +168,7 @@ def run(args) -> int:
         raise ConfigError(f"{args.model}: error: a trajectory-only model (mode trajectory) has no intention "
                           "classifier, so it gives no intentions to decode: train a multi-task (or intention) model")
     check_adaptation("progress", model, [args.steps] if adapting else [], args.params)
+    start = load_adaptation(args.adapted, header, args.model)[0] if args.adapted else None
     source = args.episodes if args.episodes is not None else args.synthetic
     source_fps = read_manifest(args.episodes)["fps"] if args.episodes is not None else SYNTHETIC_FPS
     check_frame_rate(header, source_fps, args.episodes if args.episodes is not None else
@@ -178,10 +193,13 @@ def run(args) -> int:
         adapt_options["params"] = args.params
     speed = args.speed if args.speed is not None else (1.0 if sys.stdout.isatty() else 0.0)
 
-    def stream(adapt, live):
+    def stream(adapt, live, start=None):
+        options = adapt_options if adapt != "none" else {}
+        if start is not None:
+            options = {**options, "start": start}
         try:
             pipe = OnlinePipeline(model, graph, adapt=adapt, k=args.steps if adapt != "none" else 1,
-                                  adapt_options=adapt_options if adapt != "none" else {},
+                                  adapt_options=options,
                                   decoder_options=decoder_options, intention=args.intention, repeat=args.repeat,
                                   fps=header.get("fps") or source_fps)  # a model without a rate: the stream's
         except tg.TaskGraphError as exc:  # the decoder refuses the task's size or a --decoder value
@@ -191,7 +209,7 @@ def run(args) -> int:
         return [pipe.run_episode(ep, reset=not (args.repeat and i)) for i, ep in
                 enumerate(_bar(episodes, f"adapt={adapt}"))], pipe
 
-    traces, pipe = stream(args.adapt, args.live)
+    traces, pipe = stream(args.adapt, args.live, start)
     result = whole_task_metrics(traces, graph)
     if args.repeat:  # one stream: the executions the decoder counted, against those left behind
         result["executions_counted"] = pipe.executions
@@ -206,7 +224,8 @@ def run(args) -> int:
                    "block": adapt_options.get("block"),
                    "intention_from": args.intention, "decoder": dict(args.decoder), "repeat": args.repeat,
                    "fps": pipe.fps, "horizon_frames": model.config.horizon,
-                   "horizon_s": model.config.horizon / pipe.fps})  # what the frames mean in time
+                   "horizon_s": model.config.horizon / pipe.fps,  # what the frames mean in time
+                   "adapted_from": args.adapted, "updates": pipe.adaptor.updates, "skipped": pipe.adaptor.skipped})
     baseline = None
     if adapting and not args.no_baseline:
         baseline, _ = stream("none", False)
@@ -216,6 +235,12 @@ def run(args) -> int:
         result["without_adaptation"] = {k: base[k] for k in ("intention_accuracy", "mse_cm2", "progress_mae_actions")}
     report = sys.stderr if args.json == "-" else sys.stdout  # stdout then holds the JSON alone
     print(_report(result), file=report)
+    if args.save_adapted:
+        save_adaptation(args.save_adapted, pipe.adaptor, header, model_file=Path(args.model).name, source=source,
+                        episodes=len(episodes), frames=result["frames"], steps=args.steps if adapting else None,
+                        adapted_from=args.adapted and Path(args.adapted).name)
+        print(f"wrote {args.save_adapted} (the adapted {', '.join(sorted(pipe.adaptor.changed))}, "
+              f"{pipe.adaptor.updates} updates)", file=report)
     shown = f", episode 1 of {len(traces)}" if len(traces) > 1 else ""
     plot_timeline(traces[0], baseline[0] if baseline else None, graph, plot,
                   title=f"{graph.name}: {result['source']}{shown}", fps=pipe.fps)
@@ -242,7 +267,8 @@ def _report(r: dict) -> str:
     lines = [
         f"{r['episodes']} episode{'' if r['episodes'] == 1 else 's'}, {r['frames']} frames at {r['fps']:g} Hz "
         f"({r['frames_scored']} with a prediction, where intentions are scored), adaptation {r['adapt']}"
-        + (f" (k={r['steps']}, {r['block']} blocks)" if r["adapt"] == "nrls" else ""),
+        + (f" (k={r['steps']}, {r['block']} blocks)" if r["adapt"] == "nrls" else "")
+        + (f", starting from the adapted weights in {r['adapted_from']}" if r.get("adapted_from") else ""),
         f"{'intention':<12}{'accuracy':>10}{'1st quarter':>13}{'switch latency':>16}",
     ]
 

@@ -197,6 +197,8 @@ class Adaptor:
                 p.requires_grad_(False)  # torch.func differentiates explicitly; no autograd graph on the weights
         else:  # used as it is (NoAdaptor): never changed
             self.model = model
+        self._shared = not copy_model  # self.model is the caller's (until start_from copies it)
+        self._started: set[str] = set()  # weights set by start_from
         self.dtype = _model_dtype(self.model)
         self._initial = {n: p.detach().clone() for n, p in self.model.named_parameters()}
         self.skipped = 0
@@ -262,8 +264,53 @@ class Adaptor:
         """
         raise NotImplementedError
 
+    @property
+    def changed(self) -> set[str]:
+        """Names of the weights this adaptor may have changed: those it adapts, and those :meth:`start_from` set."""
+        return set(getattr(self, "names", ())) | self._started
+
+    def start_from(self, weights: dict) -> None:
+        """Start from a person's adapted weights (``predictor.io.load_adaptation``) instead of the trained ones.
+
+        ``weights`` ``{name: Tensor}`` are copied into the adapted model, and :meth:`reset` comes back
+        to them. With ``intention="trained"`` the intention still comes from the trained weights.
+        Raises :class:`AdaptorError` for a name the model lacks, another shape, or a non-finite value.
+        """
+        import torch
+
+        if not isinstance(weights, dict) or not weights:
+            raise AdaptorError(f"start_from takes the adapted weights {{name: tensor}} (load_adaptation); got "
+                               f"{type(weights).__name__} {weights!r:.60}")
+        params = dict(self.model.named_parameters())
+        for name, t in weights.items():
+            p = params.get(name)
+            if p is None:
+                raise AdaptorError(f"the adapted weights hold {name!r}, which this model lacks (its weights: "
+                                   f"{', '.join(params)}): they were adapted from another kind of model")
+            if not isinstance(t, torch.Tensor) or tuple(t.shape) != tuple(p.shape):
+                found = tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
+                raise AdaptorError(f"the adapted weight {name!r} must have this model's shape {tuple(p.shape)}; "
+                                   f"got {found}")
+            if not torch.isfinite(t).all():
+                raise AdaptorError(f"the adapted weight {name!r} holds NaN or inf")
+        if self._shared:  # the caller's model: adapt a copy, and keep the caller's for the trained intention
+            trained = self.model
+            self.model = copy.deepcopy(trained).eval()
+            for p in self.model.parameters():
+                p.requires_grad_(False)
+            if self.intention == "trained":
+                self._trained = trained
+            self._shared, self._mirror = False, None
+            params = dict(self.model.named_parameters())
+        with _no_grad():
+            for name, t in weights.items():
+                params[name].copy_(t.to(params[name].dtype))
+                self._initial[name] = params[name].detach().clone()
+        self._started |= set(weights)
+
     def reset(self) -> None:
-        """Restore the trained weights and the adaptor's initial state; zero the counters."""
+        """Restore the starting weights (the trained ones, or :meth:`start_from`'s) and the adaptor's initial
+        state; zero the counters."""
         with _no_grad():
             for n, p in self.model.named_parameters():
                 p.copy_(self._initial[n])
@@ -285,7 +332,10 @@ class Adaptor:
 
     def describe(self) -> dict:
         """The settings, as plain data (for result tables and JSON)."""
-        return {"method": self.name, "intention": self.intention}
+        return {"method": self.name, "intention": self.intention, **self._start_note()}
+
+    def _start_note(self) -> dict:
+        return {"started_from": sorted(self._started)} if self._started else {}
 
     def _skip(self) -> bool:
         self.skipped += 1
@@ -313,7 +363,7 @@ class NoAdaptor(Adaptor):
         super().__init__(model, copy_model=kwargs.pop("copy_model", False), **kwargs)
 
     def describe(self) -> dict:
-        return {"method": self.name, "intention": "trained"}  # nothing adapted: the trained classifier's
+        return {"method": self.name, "intention": "trained", **self._start_note()}  # the trained classifier's
 
     def update(self, history_window, observed_future_k, mask=None) -> bool:
         as_window(history_window, mask)
@@ -495,7 +545,8 @@ INTENTIONS = ("adapted", "trained")
 
 
 def make_adaptor(method: str, model, **options) -> Adaptor:
-    """Build an adaptor by name: ``none``, ``nrls``, ``rls``, ``sgd`` or ``adam``; options go to its class."""
+    """Build an adaptor by name: ``none``, ``nrls``, ``rls``, ``sgd`` or ``adam``; options go to its class,
+    but ``start`` (a person's adapted weights) goes to :meth:`Adaptor.start_from`."""
     if method not in ADAPTORS:
         raise AdaptorError(f"adaptation method must be one of {', '.join(ADAPTORS)}; got {method!r}")
     module_name, class_name = ADAPTORS[method]
@@ -505,10 +556,14 @@ def make_adaptor(method: str, model, **options) -> Adaptor:
         import importlib
 
         cls = getattr(importlib.import_module(f"predictor.adapt.{module_name}"), class_name)
+    start = options.pop("start", None)
     try:
-        return cls(model, **options)
+        adaptor = cls(model, **options)
     except TypeError as exc:
         raise AdaptorError(f"{method}: {exc}") from exc
+    if start is not None:
+        adaptor.start_from(start)
+    return adaptor
 
 
 #: method name -> (module, class)

@@ -288,3 +288,47 @@ def test_live_into_a_pipe_closed_early_exits_141(tmp_path):
     proc.stdout.close()  # rich's console exited with 1 on a closed pipe
     err = proc.stderr.read()
     assert proc.wait(timeout=300) == 141, err
+
+
+@pytest.mark.slow
+def test_progress_saves_a_persons_adapted_weights_and_starts_from_them(tmp_path, capsys):
+    import taskgraph as tg
+    from predictor.config import PredictorConfig
+    from predictor.io import model_header, save_model
+    from predictor.model import MultiTaskPredictor
+
+    graph = tg.load(CARD_TASK)
+    for seed, name in ((0, "m.pt"), (1, "other.pt")):
+        import torch
+
+        torch.manual_seed(seed)
+        model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8), len(graph.actions)).eval()
+        save_model(tmp_path / name, model, model_header(graph, model))
+    base = ["progress", str(CARD_TASK), "--model", str(tmp_path / "m.pt"), "--synthetic", "lefty", "--chain", "1"]
+    person = tmp_path / "lefty.pt"
+    assert main([*base, "--block", "tensor", "--no-baseline", "--save-adapted", str(person)]) == 0
+    out = capsys.readouterr().out
+    assert f"wrote {person} (the adapted encoder.weight_hh, " in out
+    runs = {}
+    for key, extra in (("trained", []), ("person", ["--adapted", str(person)])):
+        code = main([*base, "--seed", "1", "--adapt", "none", *extra, "--json", str(tmp_path / f"{key}.json")])
+        out, err = capsys.readouterr()
+        assert code == 0, err
+        assert (f"starting from the adapted weights in {person}" in out) == (key == "person")
+        runs[key] = json.loads((tmp_path / f"{key}.json").read_text())
+    assert runs["person"]["adapted_from"] == str(person) and runs["trained"]["adapted_from"] is None
+    assert runs["person"]["intention_accuracy"] == runs["trained"]["intention_accuracy"]  # intention: trained weights
+    assert runs["person"]["mse_cm2"] != pytest.approx(runs["trained"]["mse_cm2"], rel=1e-3)  # the path: the person's
+    # continuing: the person's file may be the output too, replaced atomically
+    assert main([*base, "--seed", "2", "--block", "tensor", "--no-baseline", "--adapted", str(person),
+                 "--save-adapted", str(person)]) == 0
+    capsys.readouterr()
+    code = main([*base, "--model", str(tmp_path / "other.pt"), "--adapted", str(person)])
+    err = capsys.readouterr().err
+    assert code == 2 and f"{person}: error: these weights were adapted from another model" in err
+    code = main([*base, "--adapted", str(tmp_path / "m.pt")])
+    err = capsys.readouterr().err
+    assert code == 2 and "it is a predictor model (give it to --model)" in err
+    code = main([*base, "--adapt", "none", "--save-adapted", str(tmp_path / "x.pt")])
+    err = capsys.readouterr().err
+    assert code == 2 and "--save-adapted with --adapt none: nothing is adapted" in err

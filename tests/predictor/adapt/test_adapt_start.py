@@ -1,0 +1,124 @@
+"""A person's adapted weights: saved after a stream, refused when they do not fit, and started from."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+import taskgraph as tg
+from predictor.adapt import AdaptorError, make_adaptor
+from predictor.config import PredictorConfig
+from predictor.errors import ModelFileError
+from predictor.io import load_adaptation, model_header, read_header, save_adaptation, save_model
+from predictor.model import MultiTaskPredictor
+
+from ...conftest import CARD_TASK
+from .conftest import random_window
+
+torch = pytest.importorskip("torch")
+
+
+@pytest.fixture
+def saved(tmp_path):
+    """A tiny card-task model on disk and its header as load_model gives it."""
+    graph = tg.load(CARD_TASK)
+    torch.manual_seed(0)
+    model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8, n_history=6, horizon=3, min_history=6),
+                               len(graph.actions)).eval()
+    save_model(tmp_path / "m.pt", model, model_header(graph, model))
+    return model, read_header(tmp_path / "m.pt")
+
+
+def _adapted(model, steps: int = 20, method: str = "nrls", **options):
+    """An adaptor after ``steps`` updates on random windows whose futures run away from the prediction."""
+    adaptor = make_adaptor(method, model, intention="trained", **options)
+    rng = np.random.default_rng(1)
+    for _ in range(steps):
+        hist, fut = random_window(rng, T=6, H=3, dtype=np.float32)
+        assert adaptor.update(hist, fut[:2] + 0.05)
+    return adaptor
+
+
+def test_started_weights_predict_like_the_adaptor_they_were_saved_from(saved, tmp_path):
+    model, header = saved
+    before = copy.deepcopy(model.state_dict())
+    adaptor = _adapted(model, block="tensor")
+    save_adaptation(tmp_path / "person.pt", adaptor, header, source="test")
+    weights, meta = load_adaptation(tmp_path / "person.pt", header)
+    assert set(weights) == {"encoder.weight_hh"} and meta["updates"] == 20 and meta["source"] == "test"
+    assert meta["model_digest"] == header["tensor_digest"] and meta["adaptor"]["method"] == "nrls"
+    hist, _ = random_window(np.random.default_rng(5), T=6, H=3, dtype=np.float32)
+    for method in ("none", "nrls"):
+        started = make_adaptor(method, model, intention="trained", start=weights)
+        traj, probs = started.predict_window(hist)
+        want_traj, _ = adaptor.predict_window(hist)
+        np.testing.assert_allclose(traj, want_traj, rtol=0, atol=1e-6)
+        trained_traj, trained_probs = make_adaptor("none", model).predict_window(hist)
+        np.testing.assert_allclose(probs, trained_probs, rtol=0, atol=1e-7)  # the intention stays the trained one
+        assert np.abs(traj - trained_traj).max() > 1e-4  # and the trajectory is not the trained one
+        assert started.describe()["started_from"] == ["encoder.weight_hh"]
+    for name, value in model.state_dict().items():  # the caller's model is never changed
+        assert torch.equal(value, before[name]), name
+
+
+def test_reset_comes_back_to_the_started_weights_and_adaptation_goes_on_from_them(saved):
+    model, _ = saved
+    person = _adapted(model, steps=10)
+    weights = {"encoder.weight_hh": person.model.encoder.weight_hh.detach().clone()}
+    started = _adapted(model, steps=0, start=weights)
+    assert torch.equal(started.model.encoder.weight_hh, weights["encoder.weight_hh"])
+    hist, fut = random_window(np.random.default_rng(2), T=6, H=3, dtype=np.float32)
+    assert started.update(hist, fut[:2] + 0.05)
+    assert not torch.equal(started.model.encoder.weight_hh, weights["encoder.weight_hh"])
+    started.reset()
+    assert torch.equal(started.model.encoder.weight_hh, weights["encoder.weight_hh"]) and started.updates == 0
+
+
+@pytest.mark.parametrize("weights, message", [
+    ({"encoder.weight_xx": torch.zeros(3)}, "weights hold 'encoder.weight_xx', which this model lacks"),
+    ({"encoder.weight_hh": torch.zeros(3, 3)}, r"must have this model's shape \(24, 8\); got \(3, 3\)"),
+    ({"encoder.weight_hh": torch.full((24, 8), float("nan"))}, "holds NaN or inf"),
+    ({}, "start_from takes the adapted weights"),
+])
+def test_weights_that_do_not_fit_the_model_are_refused(saved, weights, message):
+    model, _ = saved
+    with pytest.raises(AdaptorError, match=message):
+        make_adaptor("nrls", model, block="tensor", start=weights)
+
+
+def test_adapted_weights_files_are_refused_by_name(saved, tmp_path):
+    model, header = saved
+    adaptor = _adapted(model, steps=3, block="tensor")
+    path = tmp_path / "person.pt"
+    save_adaptation(path, adaptor, header)
+    other = dict(header, tensor_digest="sha256:" + "0" * 64, task="other")
+    with pytest.raises(ModelFileError, match=r"person.pt: error: these weights were adapted from another model "
+                                             r"\(task 'card_making'.*than m.pt \(task 'other'"):
+        load_adaptation(path, other, "m.pt")
+    with pytest.raises(ModelFileError, match=r"m.pt: error: not a file of adapted weights \(format "
+                                             r"'aog-hrc-predictor'.*it is a predictor model \(give it to --model\)"):
+        load_adaptation(tmp_path / "m.pt", header)
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(ModelFileError, match="cut.pt: error: not a readable file of adapted weights; it may be "
+                                             "truncated"):
+        load_adaptation(cut, header)
+    with pytest.raises(ModelFileError, match="no such weights file"):
+        load_adaptation(tmp_path / "missing.pt", header)
+    tensors, meta = load_adaptation(path, header)
+    tensors["encoder.weight_hh"] += 1.0  # one weight edited: the digest no longer matches
+    torch.save({"header": json.dumps(meta), "tensors": tensors}, tmp_path / "edited.pt")
+    with pytest.raises(ModelFileError, match="edited.pt: error: the weights do not match the digest"):
+        load_adaptation(tmp_path / "edited.pt", header)
+
+
+def test_an_adaptor_that_changes_nothing_has_nothing_to_save(saved, tmp_path):
+    model, header = saved
+    with pytest.raises(ModelFileError, match="none adapts no weight: there is nothing to save"):
+        save_adaptation(tmp_path / "x.pt", make_adaptor("none", model), header)
+    assert not (tmp_path / "x.pt").exists()
+    with pytest.raises(ModelFileError, match="lacks graph_hash, tensor_digest"):
+        save_adaptation(tmp_path / "x.pt", _adapted(model, steps=1, block="tensor"), {"task": "card_making"})
