@@ -22,7 +22,8 @@ DESCRIPTION = (
     "          and the encoder's W_hh (12288), k = 1, 2, 5, dense and decoupled P, 1 and 2 threads, the\n"
     "          memory of P, and a plain reference implementation timed in the same run (~3 min).\n"
     "  online  ms per frame of the full online step (prediction + NRLS-PAA + graph decoding + tracking)\n"
-    "          on a synthetic whole-task stream, 1 and 2 threads (target >= 100 frames per second)."
+    "          on a synthetic whole-task stream, 1 and 2 threads (target >= 100 frames per second);\n"
+    "          with --model and --task, of your own trained model, against its frame rate."
 )
 EXAMPLES = [
     "aog bench adapt",
@@ -30,6 +31,7 @@ EXAMPLES = [
     "aog bench adapt --sizes 192 --threads 1 --quick",
     "aog bench online",
     "aog bench online --threads 1 --frames 300 --json",
+    "aog bench online --model my_task.pt --task my_task.aog",
 ]
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -110,6 +112,10 @@ def _add_online(parser) -> None:
     parser.add_argument("--block", default="neuron", choices=("dense", "tensor", "neuron", "unit", "gate"),
                         help="NRLS-PAA covariance blocks (default neuron)")
     parser.add_argument("--steps", type=int, default=5, help="k (default 5)")
+    parser.add_argument("--model", metavar="MODEL",
+                        help="time this trained model (aog train) instead of an untrained card-task one, on a "
+                        "random walk of the wrist; needs --task")
+    parser.add_argument("--task", metavar="TASK.aog", help="the task --model was trained for")
 
 
 def _online_options(args) -> dict:
@@ -117,7 +123,10 @@ def _online_options(args) -> dict:
         raise _usage_error(args, f"--frames must be >= 1; got {args.frames}")
     if not 1 <= args.steps <= 10:
         raise _usage_error(args, f"--steps must be in 1..10; got {args.steps}")
-    return {"frames": args.frames, "threads": _threads(args), "block": args.block, "k": args.steps}
+    if (args.model is None) != (args.task is None):
+        raise _usage_error(args, "--model and --task go together: the model, and the task file it was trained for")
+    return {"frames": args.frames, "threads": _threads(args), "block": args.block, "k": args.steps,
+            "model_path": args.model, "task_path": args.task}
 
 
 #: subcommand -> (module in bench/, help, add-arguments function, options function: checks them, gives run_bench's)

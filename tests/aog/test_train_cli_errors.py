@@ -219,6 +219,8 @@ def no_benchmark(monkeypatch):
     (["adapt", "--threads", f"{usable_cpus() + 1}"],
      f"aog bench adapt: error: --threads must be at most {usable_cpus()}"),
     (["adapt", "--samples", "0"], "aog bench adapt: error: --samples must be >= 1; got 0\n"),
+    (["online", "--model", "m.pt"], "aog bench online: error: --model and --task go together"),
+    (["online", "--task", "t.aog"], "aog bench online: error: --model and --task go together"),
 ])
 def test_bench_refuses_bad_options_one_message_each(capsys, no_benchmark, argv, message):
     code, _, err = run(capsys, "bench", *argv)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -44,6 +45,30 @@ def test_bench_online_streams_as_many_frames_as_asked(capsys):
     for fps, word in ((150.0, "  met"), (50.0, "  MISSED")):  # each row says whether it meets the target
         table = online.format_table({**result, "results": [{**row, "fps": fps}]})
         assert table.splitlines()[1].endswith(word)
+
+
+def test_bench_online_times_a_trained_model_of_its_own_task(tmp_path, small_graph):
+    from predictor.config import PredictorConfig
+    from predictor.io import model_header, save_model
+    from predictor.model import MultiTaskPredictor
+
+    from ...conftest import SMALL_AOG
+
+    (tmp_path / "small.aog").write_text(SMALL_AOG)
+    model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8), len(small_graph.actions)).eval()
+    save_model(tmp_path / "m.pt", model, model_header(small_graph, model, fps=30))
+    online = load_benchmark("online_bench")
+    result = online.run_bench(frames=40, threads=(1,), warmup=5, model_path=tmp_path / "m.pt", task_path=tmp_path / "small.aog")
+    assert result["task"] == small_graph.name and result["model_fps"] == 30 and result["stream"] == "random walk"
+    assert result["adapted_parameters"] == 3 * 8 * 8  # encoder.weight_hh of D = 8
+    assert result["results"][0]["frames"] == 40 and result["results"][0]["adapt_median_ms"] > 0
+    row = dict(result["results"][0])
+    for ms, keeps_up in ((10.0, True), (40.0, False)):  # 30 Hz: 33.3 ms a frame
+        line = online.format_table({**result, "results": [{**row, "median_ms": ms, "p90_ms": ms}]}).splitlines()[-1]
+        assert f"streams at 30 Hz, 33.3 ms a frame: a step takes {ms * 3:.0f} % of it" in line
+        assert line.endswith("it does NOT keep up") != keeps_up
+    walk = online.random_walk(2000)
+    assert np.abs(walk - [0.0, 0.0, 1.0]).max() < 1.5 and np.abs(np.diff(walk, axis=0)).max() < 0.1  # within reach, smooth
 
 
 @pytest.mark.parametrize("argv, message", [
