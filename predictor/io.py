@@ -127,7 +127,7 @@ def _read(path: Path, kind: _Kind = _MODEL) -> tuple[dict, dict]:
 
     what, by = kind.name, kind.writer
     if path.is_dir():
-        raise ModelFileError(f"{path}: error: is a folder, not a {what} (give the file {by} wrote)")
+        raise ModelFileError(f"{path}: error: is a folder, not a {kind.short} file (give the file {by} wrote)")
     if not path.is_file():
         raise ModelFileError(f"{path}: error: no such {kind.short} file (write one with {by})")
     with open(path, "rb") as fh:

@@ -46,6 +46,9 @@ def add_arguments(parser) -> None:
     group.add_argument("--variance-bound", type=_variance_bound, default=None, metavar="B",
                        help="NRLS-PAA: bound on P's mean variance as a multiple of p0 (default 1; 'none' is the "
                        "paper's algorithm, whose P winds up on long streams)")
+    group.add_argument("--adapted", metavar="FILE",
+                       help="a person's adapted weights (aog progress --save-adapted) from this model: every "
+                       "adapting row starts from them, and one more row uses them without adaptation")
     group.add_argument("--intention", choices=("adapted", "trained"),
                        help="intention accuracy from the adapted weights (default, as in the paper's Table 2) or "
                        "from the trained ones (what aog progress uses)")
@@ -114,7 +117,7 @@ def _load(args):
     check_frame_rate(header, dataset.fps, args.demos, args.model)
     if not dataset.episodes:
         raise DataError(f"{args.demos}: error: no episodes to evaluate on (record some with 'aog record')")
-    return graph, model, dataset  # load_dataset has checked every label against the graph
+    return graph, model, header, dataset  # load_dataset has checked every label against the graph
 
 
 def _check_outputs(args, *plots) -> None:
@@ -149,7 +152,8 @@ def run(args) -> int:
 
     if args.adapt is not None:
         return run_adaptation(args)
-    ignored = [f"--{name}" for name in ("params", "block", "intention", "steps") if getattr(args, name) is not None]
+    ignored = [f"--{name}" for name in ("params", "block", "intention", "steps", "adapted")
+               if getattr(args, name) is not None]
     if args.variance_bound is not None:
         ignored.append("--variance-bound")
     if ignored:
@@ -157,7 +161,7 @@ def run(args) -> int:
               "--adapt; ignored", file=sys.stderr)
     confusion_png, paths_png = plot_names(args, args.model, args.demos)
     _check_outputs(args, confusion_png, paths_png)
-    graph, model, dataset = _load(args)
+    graph, model, _, dataset = _load(args)
     try:
         result = evaluate_model(model, dataset.episodes, graph, min_history=args.min_history, keep_predictions=True)
     except DataError as exc:  # e.g. episodes too short for a window
@@ -177,11 +181,13 @@ def run(args) -> int:
 
 
 def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", params=None, progress=False,
-                    intention="adapted", variance_bound=1.0, min_history=None, log=None):
+                    intention="adapted", variance_bound=1.0, min_history=None, log=None, start=None):
     """One row per (method, k) on the same stream, each with its change against no adaptation.
 
     A figure that is undefined (a mean over no samples) is None. Raises :class:`DataError` when the
     episodes give no window to score. ``log``, when given, is called with a line after each row.
+    ``start``, a person's adapted weights: every adapting row starts from them, and one more row
+    uses them without adaptation (``"start": True`` in those rows); the first row stays the trained weights.
     """
     import time
 
@@ -189,26 +195,32 @@ def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", p
     from predictor.errors import DataError
     from predictor.evaluate import finite_or_none
 
-    total = 1 + sum(len(steps) for m in methods if m != "none")
-    start = time.perf_counter()
+    total = 1 + (start is not None) + sum(len(steps) for m in methods if m != "none")
+    began = time.perf_counter()
 
     def done(what: str) -> None:
         if log is not None:
-            log(f"{len(streams)}/{total} streamed: {what} ({time.perf_counter() - start:.0f} s so far)")
+            log(f"{len(streams)}/{total} streamed: {what} ({time.perf_counter() - began:.0f} s so far)")
 
     baseline = run_stream(model, episodes, graph, "none", k=1, min_history=min_history)
     if not baseline.samples:
         cfg = model.config
         raise DataError(f"the episodes give no windows: each needs at least "
                         f"{(cfg.min_history if min_history is None else min_history) + cfg.horizon} frames")
-    rows = [finite_or_none(dict(baseline.summary(), method="none", k=None, block=None))]
+    rows = [finite_or_none(dict(baseline.summary(), method="none", k=None, block=None, start=False))]
     streams = {"none": baseline}
     done("no adaptation")
+    if start is not None:
+        kept = run_stream(model, episodes, graph, "none", k=1, min_history=min_history, intention=intention,
+                          start=start)
+        rows.append(finite_or_none(dict(kept.summary(baseline), method="none", k=None, block=None, start=True)))
+        streams["none, adapted weights"] = kept
+        done("the adapted weights, no adaptation")
     for method in methods:
         if method == "none":
             continue
         for k in steps:
-            options = {"intention": intention}
+            options = {"intention": intention, **({} if start is None else {"start": start})}
             if method == "nrls":
                 options["block"] = block
                 options["variance_bound"] = variance_bound
@@ -216,7 +228,8 @@ def adaptation_rows(model, episodes, graph, methods, steps, *, block="neuron", p
                 options["params"] = params
             result = run_stream(model, episodes, graph, method, k=k, progress=progress, min_history=min_history,
                                 **options)
-            rows.append(finite_or_none(dict(result.summary(baseline), method=method, k=k, block=options.get("block"))))
+            rows.append(finite_or_none(dict(result.summary(baseline), method=method, k=k, block=options.get("block"),
+                                            start=start is not None)))
             streams[f"{method} k={k}"] = result
             done(f"{method} k={k}")
     return rows, streams
@@ -236,6 +249,7 @@ def run_adaptation(args) -> int:
     from predictor.adapt.base import ADAPTORS
     from predictor.errors import ConfigError, DataError
     from predictor.evaluate import plot_running_errors
+    from predictor.io import load_adaptation
 
     from . import check_adaptation
 
@@ -256,21 +270,26 @@ def run_adaptation(args) -> int:
     folder = Path(args.plots) if args.plots else Path(args.model).parent
     plot = folder / f"{Path(args.model).stem}-{Path(args.demos).resolve().name}.adapt.png"
     _check_outputs(args, plot)
-    graph, model, dataset = _load(args)
+    graph, model, header, dataset = _load(args)
     check_adaptation("evaluate", model, steps if set(methods) - {"none"} else [], args.params)
+    start = load_adaptation(args.adapted, header, args.model)[0] if args.adapted else None
     bound = {None: 1.0, UNBOUNDED: None}.get(args.variance_bound, args.variance_bound)
     try:
         rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, steps,
                                         block=args.block or "neuron", params=args.params, progress=not args.quiet,
                                         intention=args.intention or "adapted", variance_bound=bound,
-                                        min_history=args.min_history, log=_progress_lines(args))
+                                        min_history=args.min_history, log=_progress_lines(args), start=start)
     except DataError as exc:
         raise DataError(f"{args.demos}: error: {exc}") from exc
     plot_running_errors({name: result.sq_error_cm2 for name, result in streams.items()}, plot,
                         title=f"{graph.name} on {args.demos}", colours={"none": "black"})
-    public = {"model": str(args.model), "demos": str(args.demos), "rows": rows, "plot": str(plot)}
+    public = {"model": str(args.model), "demos": str(args.demos), "rows": rows, "plot": str(plot),
+              "adapted_from": args.adapted}
     written = [str(plot)]
-    _emit(args, public, format_rows(rows), written)
+    table = format_rows(rows)
+    if args.adapted:
+        table += f"\n* starts from the adapted weights in {args.adapted}"
+    _emit(args, public, table, written)
     return 0
 
 
@@ -283,7 +302,8 @@ def format_rows(rows) -> str:
     out = [head, "-" * len(head)]
     for r in rows:
         change = "-" if r.get("mse_change") is None else f"{100 * r['mse_change']:+.1f}%"
-        out.append(f"{r['method']:<8}{'-' if r['k'] is None else r['k']:>3} {r['block'] or '-':<7}"
+        method = r["method"] + ("*" if r.get("start") else "")
+        out.append(f"{method:<8}{'-' if r['k'] is None else r['k']:>3} {r['block'] or '-':<7}"
                    f"{number(r.get('accuracy'), '.3f'):>9}{number(r.get('mse_cm2'), '.3f'):>10}{change:>9}"
                    f"{r.get('skipped', 0):>8}{number(r.get('ms_per_sample'), '.2f'):>10}")
     return "\n".join(out)

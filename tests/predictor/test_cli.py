@@ -295,6 +295,46 @@ def test_evaluate_adapt_rows_and_refusals(tmp_path, capsys):
             assert f"--steps: takes a comma list of integers >= 1, e.g. 1,2,5; got '{bad}'" in capsys.readouterr().err
 
 
+def test_evaluate_adapt_rows_start_from_a_persons_adapted_weights(tmp_path, capsys):
+    import torch
+
+    import taskgraph as tg
+    from envs.dataset import open_writer
+    from envs.episode import Episode
+    from envs.synthetic import synthesize_episodes
+    from predictor.adapt import make_adaptor
+    from predictor.config import PredictorConfig
+    from predictor.io import model_header, read_header, save_adaptation, save_model
+    from predictor.model import MultiTaskPredictor
+
+    graph = tg.load(CARD_TASK)
+    torch.manual_seed(0)
+    model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8), len(graph.actions)).eval()
+    save_model(tmp_path / "m.pt", model, model_header(graph, model))
+    ep = synthesize_episodes(graph, subject="lefty", episodes=1, seed=0)[0]
+    with open_writer(tmp_path / "demos", graph) as writer:
+        writer.append(Episode(ep.positions[:80], ep.labels[:80], ep.valid[:80], ep.timestamps[:80], kind="task"))
+    person = make_adaptor("sgd", model)
+    with torch.no_grad():
+        person.model.encoder.weight_hh.mul_(0.5)  # weights unlike the trained ones
+    save_adaptation(tmp_path / "p.pt", person, read_header(tmp_path / "m.pt"))
+    out_json = tmp_path / "adapt.json"
+    code, out, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "sgd",
+                         "--steps", "1", "--adapted", tmp_path / "p.pt", "--json", out_json, "--quiet")
+    assert code == 0, err
+    rows = json.loads(out_json.read_text())["rows"]
+    assert [(r["method"], r["k"], r["start"]) for r in rows] == [("none", None, False), ("none", None, True),
+                                                                ("sgd", 1, True)]
+    assert rows[1]["mse_change"] is not None and abs(rows[1]["mse_cm2"] - rows[0]["mse_cm2"]) > 1e-6
+    assert f"* starts from the adapted weights in {tmp_path / 'p.pt'}" in out and "\nnone*" in out
+    code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapted",
+                       tmp_path / "p.pt", "--json", out_json, "--quiet")
+    assert code == 0 and "--adapted applies only with --adapt; ignored" in err
+    code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "none",
+                       "--adapted", tmp_path / "m.pt")
+    assert code == 2 and "it is a predictor model (give it to --model)" in err
+
+
 @pytest.mark.slow
 def test_train_chain_trains_on_whole_task_episodes_chained_from_clips(tmp_path, card_demos, capsys):
     data = _kinect_file(tmp_path / "kinect.pkl", test=False)
