@@ -82,7 +82,7 @@ def run_bench(frames: int = 600, threads=(1, 2), block: str = "neuron", k: int =
     for n_threads in threads:
         torch.set_num_threads(n_threads)
         pipe = OnlinePipeline(model, graph, adapt="nrls", k=k, adapt_options={"block": block},
-                              decoder_options=decoder_options)
+                              decoder_options=decoder_options, threads=n_threads)
         parts = {"predict": [], "adapt": [], "decode": []}
         _timed(pipe.adaptor, "predict_window", parts["predict"])
         _timed(pipe.adaptor, "update", parts["adapt"])

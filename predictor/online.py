@@ -164,6 +164,12 @@ class OnlinePipeline:
     fill_frames : int >= 0
         :meth:`feed` interpolates across a gap of at most this many frames between sensor frames
         (default 2: 0.1 s at 20 Hz, a dropped USB frame or two); a longer gap is lost frames.
+    threads : int >= 1 or None
+        Torch threads for a frame's work (default 1; the caller's setting is restored after each
+        frame). A frame is a chain of tiny operations: on an idle 2-core machine one thread was as
+        fast as two (6.2 against 6.4 ms a frame, ``aog bench online``), and with two, a core kept
+        busy by another process stalls each operation (99 ms a frame against 5.4 on one thread).
+        None leaves torch's setting.
     repeat : bool
         Whether the person does the task again once it is complete, with no :meth:`reset` between
         (a live stream at a workstation where the task is done over and over): the decoder starts a
@@ -197,7 +203,7 @@ class OnlinePipeline:
     def __init__(self, model, graph, *, adapt="nrls", k: int = 5, adapt_options: dict | None = None,
                  decoder_options: dict | None = None, intention: str = "trained", max_jump_m: float | None = 0.3,
                  relock: int = 3, repeat: bool = False, coast_frames: int | None = None,
-                 fps: float | None = None, fill_frames: int = 2):
+                 fps: float | None = None, fill_frames: int = 2, threads: int | None = 1):
         import taskgraph as tg
 
         from .adapt import Adaptor, make_adaptor
@@ -264,6 +270,11 @@ class OnlinePipeline:
         if isinstance(fill_frames, bool) or not isinstance(fill_frames, (int, np.integer)) or fill_frames < 0:
             raise DataError(f"fill_frames must be an integer >= 0; got {fill_frames!r}")
         self.fps, self.fill_frames = float(fps), int(fill_frames)
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, (int, np.integer))
+                                    or threads < 1):
+            raise DataError(f"threads must be an integer >= 1 (torch threads for a frame's work), or None; got "
+                            f"{threads!r}")
+        self.threads = None if threads is None else int(threads)
         self.dropped = 0
         self.interpolated = 0
         self.out_of_order = 0
@@ -442,7 +453,20 @@ class OnlinePipeline:
         return valid
 
     def _advance(self, position: np.ndarray, valid: bool) -> FrameOutput:
-        """One frame of a screened position (3,): the jump rule, then prediction, adaptation and decoding."""
+        """One frame of a screened position (3,), on ``threads`` torch threads (the caller's setting restored)."""
+        import torch
+
+        before = torch.get_num_threads()
+        if self.threads is None or before == self.threads:
+            return self._frame(position, valid)
+        torch.set_num_threads(self.threads)  # a few microseconds
+        try:
+            return self._frame(position, valid)
+        finally:
+            torch.set_num_threads(before)
+
+    def _frame(self, position: np.ndarray, valid: bool) -> FrameOutput:
+        """The jump rule, then prediction, adaptation and decoding."""
         import torch
 
         start = time.perf_counter()

@@ -107,6 +107,38 @@ def test_pipeline_never_scores_before_the_future_is_seen(card_graph, tiny_model,
     assert scored[0] == first + tiny_model.config.horizon
 
 
+@pytest.mark.parametrize("threads", [1, 2, None])
+def test_a_frame_runs_on_the_pipelines_threads_and_gives_the_callers_back(card_graph, tiny_model, episode, threads):
+    import torch
+
+    before = torch.get_num_threads()
+    caller = 3
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="nrls", adapt_options={"block": "tensor"}, threads=threads)
+    seen = []
+    inner = pipe.adaptor.update
+
+    def update(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return inner(*args, **kwargs)
+
+    pipe.adaptor.update = update
+    try:
+        torch.set_num_threads(caller)
+        for position in episode.positions[:40, 0]:
+            pipe.step(position)
+            assert torch.get_num_threads() == caller
+        pipe.reset()
+        for i, position in enumerate(episode.positions[:40, 0]):
+            pipe.feed(position, i / 20)
+            assert torch.get_num_threads() == caller
+    finally:
+        torch.set_num_threads(before)
+    assert seen and set(seen) == {caller if threads is None else threads}
+    for bad in (0, 1.5, True, "2"):
+        with pytest.raises(DataError, match="threads must be an integer >= 1"):
+            OnlinePipeline(tiny_model, card_graph, adapt="none", threads=bad)
+
+
 def test_bad_frames_are_refused(card_graph, tiny_model):
     pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
     with pytest.raises(DataError, match=r"one wrist position \(3,\) in metres; got shape \(2,\)"):
