@@ -178,6 +178,51 @@ def test_csv_defaults_and_valid_column(tmp_path, card_graph):
     assert np.isnan(episode.positions[1:3]).all()
 
 
+def test_csv_valid_flags_in_any_case(tmp_path, card_graph):
+    text = "t,x,y,z,label,valid\n0,1,1,1,0,TRUE\n0.05,,,,0,FALSE\n0.1,1,1,2,0,True\n0.15,,,,0,False\n"
+    (episode,) = import_csv(write_csv(tmp_path, text), card_graph)  # as spreadsheets write them
+    assert episode.valid.tolist() == [True, False, True, False]
+
+
+@pytest.mark.parametrize("units, near, far", [("cm", "9e5", "2e6"), ("mm", "9e6", "2e7"), ("m", "9e3", "2e4")])
+def test_csv_range_is_checked_in_metres_whatever_the_units(tmp_path, card_graph, units, near, far):
+    (episode,) = import_csv(write_csv(tmp_path, f"t,x,y,z,label\n0,{near},0,0,0\n"), card_graph, units=units)
+    assert episode.positions[0, 0, 0] == pytest.approx(9e3, rel=1e-6)  # 9 km: within the 10 km limit
+    with pytest.raises(DatasetError, match=rf"column 'x': '{far}' is out of range: 2e\+04 m is more than 10000 m "
+                                           rf"from the origin \(x,y,z are in {units}\)"):
+        import_csv(write_csv(tmp_path, f"t,x,y,z,label\n0,{far},0,0,0\n"), card_graph, units=units)
+
+
+def test_csv_frame_rate_snaps_to_whole_hz_only_within_one_percent():
+    from types import SimpleNamespace
+
+    from envs.importers import csv_frame_rate
+
+    def rate(step):
+        return csv_frame_rate([SimpleNamespace(timestamps=np.arange(10) * step)])
+
+    assert rate(1 / 29.8) == 30.0 and rate(0.0503) == 20.0  # jitter within 1 %
+    assert rate(0.0515) == 19.42 and rate(0.07) == 14.29  # further off: the rate itself, to 4 digits
+    assert rate(1 / 29.6) == 29.6 and csv_frame_rate([SimpleNamespace(timestamps=np.zeros(1))]) is None
+
+
+def test_fill_gaps_fills_up_to_sixty_seconds_and_leaves_the_episode_alone():
+    from envs.episode import Episode
+    from envs.importers import MAX_FILL_SECONDS, fill_gaps
+
+    def gap(seconds):
+        return Episode(np.ones((2, 1, 3)), [0, 0], [True, True], [0.0, seconds], meta={"note": "x"})
+
+    ep = gap(MAX_FILL_SECONDS)  # exactly 60 s: filled, and not reported as left
+    out, added, too_long = fill_gaps(ep, 20.0)
+    assert (added, too_long) == (1199, 0) and out.frames == 1201
+    out.meta["changed"] = True  # the filled episode's meta is its own
+    assert ep.meta == {"note": "x"} and ep.frames == 2
+    assert fill_gaps(gap(MAX_FILL_SECONDS + 0.1), 20.0)[1:] == (0, 1)
+    assert fill_gaps(gap(0.075), 20.0)[1] == 0  # exactly 1.5 periods: not a gap
+    assert fill_gaps(gap(0.076), 20.0)[1] == 1
+
+
 def test_csv_with_bom_and_blank_lines(tmp_path, card_graph):
     path = tmp_path / "bom.csv"
     path.write_bytes("\ufeffT, X ,y,z,Label\n\n0,0,0,0,0\n\n".encode("utf-8"))
@@ -240,6 +285,8 @@ def test_csv_separated_by_semicolons_or_tabs(tmp_path, card_graph, sep):
         ("t,x,y,z,label\n0,0,0,0,-1\n", r"demo\.csv:2: error: label '-1': '-1' is not an action of task"),
         ("t,x,y,z,label\n0,0,0,0,3.5\n", r"demo\.csv:2: error: label '3.5': '3.5' is not an action of task"),
         ("t,x,y,z,label\n0,0,0,0,3e0\n", r"demo\.csv:2: error: label '3e0': '3e0' is not an action of task"),
+        ("t,x,y,z,label\n0,.1,.2,.3,0\n0.05,,.2,.3,0\n", r"demo\.csv:3: error: column 'x': '' is not a number"),
+        ("t,x,y,z,label,valid\n0,.1,.2,.3,0,1\n0.05,.1,,.3,0,TRUE\n", r"demo\.csv:3: error: column 'y': ''"),
     ],
 )
 def test_bad_csv(tmp_path, card_graph, text, message):

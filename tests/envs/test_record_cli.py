@@ -576,6 +576,17 @@ def test_a_csv_s_rate_comes_from_its_times_and_skipped_rows_become_lost_frames(t
     assert "warning: 1 gap of more than 60 s in the CSV's times is left as recorded" in capsys.readouterr().err
 
 
+def test_a_csv_slower_than_one_hz_is_refused_and_one_frame_per_episode_is_recorded_at_20_hz(tmp_path, capsys):
+    slow = tmp_path / "slow.csv"
+    slow.write_text("t,x,y,z,label\n" + "".join(f"{1.5 * f},0.5,0.1,0.8,0\n" for f in range(6)))  # 0.67 Hz
+    assert main(["record", TASK, "--from-csv", str(slow), "--kind", "action", "--out", str(tmp_path / "s")]) == 2
+    assert "come a median 1.5 s apart (0.6667 Hz): if its t column is in milliseconds" in capsys.readouterr().err
+    single = tmp_path / "single.csv"  # one row per episode: no interval to read a rate from
+    single.write_text("t,x,y,z,label,episode\n0,0.5,0.1,0.8,0,a\n3,0.5,0.1,0.8,0,b\n")
+    assert main(["record", TASK, "--from-csv", str(single), "--kind", "action", "--out", str(tmp_path / "o")]) == 0
+    assert load_dataset(tmp_path / "o").manifest["fps"] == 20.0
+
+
 def test_fill_gaps_against_a_loop_over_the_readings():
     from envs.episode import Episode
     from envs.importers import MAX_FILL_SECONDS, fill_gaps

@@ -608,3 +608,43 @@ def test_a_frame_no_state_explains_counts_as_a_frame_without_evidence(small_grap
     assert bad.skipped == 1 and blind.skipped == 0
     np.testing.assert_allclose(got.posterior[1:], expected.posterior[1:], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(got.progress, expected.progress, rtol=1e-12, atol=1e-15)
+
+
+def test_the_rare_paths_of_a_frame_give_finite_distributions(card_graph):
+    """The fallbacks of a frame: a mask with no mass, a frame no state explains, an overflowing decision or
+    evidence, an underflowing one. Each output stays a distribution, and says what the fallback says."""
+    allowed = GraphDecoder(card_graph)._allowed_after(None)
+    first = np.flatnonzero(allowed)
+    bad = np.where(allowed, 0.0, 1.0)  # all the frame's mass on actions the graph does not allow at the start
+    r = GraphDecoder(card_graph).step(bad)
+    np.testing.assert_allclose(r.masked, allowed / allowed.sum(), rtol=0, atol=1e-15)  # the allowed share it
+    d = GraphDecoder(card_graph, escape=0.0, floor=0.0)
+    r = d.step(bad)  # no state explains it: the frame is skipped, its output the prediction
+    assert d.skipped == 1
+    np.testing.assert_allclose(r.posterior, allowed / allowed.sum(), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(r.decision, r.posterior, rtol=0, atol=1e-15)
+    tiny = bad.copy()
+    tiny[first[0]], tiny[first[1]] = 1e-170, 1e-200  # squared in the decision, both underflow to 0
+    r = GraphDecoder(card_graph, escape=0.0, floor=0.0).step(tiny)
+    assert r.decision.argmax() == first[0] and r.decision[first[0]] > 0.99  # the posterior decides
+    spiky = np.full(len(card_graph.actions), 1e-3)
+    spiky[first[0]], spiky[first[1]] = 1.0, 0.5
+    r = GraphDecoder(card_graph, decision_weight=400.0).step(spiky)  # 0.5 ** 400 is fine, 2 ** 400 would not be
+    assert r.decision[first[0]] == pytest.approx(1.0) and np.isfinite(r.decision).all()
+    prior = np.array([1 - 11e-200] + [1e-200] * 11)
+    d = GraphDecoder(card_graph, prior=prior, weight=2.0)
+    with np.errstate(over="ignore"):
+        r = d.step(np.full(len(card_graph.actions), 1 / 12))  # the evidence overflows: skipped, not NaN
+    assert d.skipped == 1 and np.isfinite(r.posterior).all() and r.posterior.sum() == pytest.approx(1.0)
+    assert np.isfinite([r.progress, r.progress_with_current]).all()
+
+
+def test_progress_never_leaves_zero_to_one_by_rounding(card_graph):
+    rng = np.random.default_rng(0)
+    d = GraphDecoder(card_graph, phases=1, stay=0.5, escape=0.0, floor=0.0)
+    top, bottom = 0.0, 1.0
+    for _ in range(10):
+        trace = d.decode(rng.dirichlet(np.ones(len(card_graph.actions)), size=300))
+        top = max(top, trace.progress.max(), trace.progress_with_current.max())
+        bottom = min(bottom, trace.progress.min(), trace.progress_with_current.min())
+    assert top == 1.0 and bottom >= 0.0  # reaches 1 (the task completes) and never 1.0000000000000002
