@@ -156,6 +156,26 @@ def _settings(args) -> tuple[float, str]:
     return fps, (frame or ("unspecified" if args.from_csv else "kinect_camera"))  # fps None: a new CSV dataset's
 
 
+#: Below this rate (Hz) a CSV's times are checked against its motion: milliseconds of a fast tracker
+#: written as seconds read as 1-10 Hz, and then the wrist barely moves from frame to frame.
+SLOW_HZ = 10.0
+#: A wrist whose 95th-percentile speed is below this (m/s) is not working: at the true rate of a
+#: millisecond log it moves 1000 times faster.
+STILL_M_PER_S = 0.01
+
+
+def _fast_speed(episodes, fps: float) -> float | None:
+    """The 95th percentile of the wrist's speed (m/s) between consecutive valid frames at ``fps``; None without any."""
+    import numpy as np
+
+    steps = []
+    for e in episodes:
+        ok = e.valid[1:] & e.valid[:-1]
+        steps.append(np.linalg.norm(np.diff(e.positions[:, 0], axis=0), axis=-1)[ok])
+    steps = np.concatenate(steps) if steps else np.zeros(0)
+    return float(np.percentile(steps, 95)) * fps if steps.size else None
+
+
 def _csv_rate(episodes, fps, args) -> tuple[float, bool]:
     """The frame rate of a CSV's dataset: ``fps`` when known (with a warning where the CSV's times
     disagree), else the rate its times give; and whether the times agree with it."""
@@ -166,6 +186,14 @@ def _csv_rate(episodes, fps, args) -> tuple[float, bool]:
     if found is not None and found < 1.0:  # no wrist tracker is this slow
         raise DatasetError(f"{args.from_csv}: error: the CSV's frames come a median {1 / found:.4g} s apart "
                            f"({found:g} Hz): if its t column is in milliseconds, give seconds")
+    confirmed = args.fps is not None and found is not None and abs(args.fps / found - 1.0) <= 0.01
+    if found is not None and found < SLOW_HZ and not confirmed:
+        speed = _fast_speed(episodes, found)
+        if speed is not None and speed < STILL_M_PER_S:  # a tracker of 1 kHz or more, its times written in ms
+            raise DatasetError(
+                f"{args.from_csv}: error: the CSV's times give {found:g} Hz, and at that rate the wrist moves at most "
+                f"{100 * speed:.2g} cm/s (95th percentile), slower than any working hand: if its t column is in "
+                f"milliseconds, give seconds; if {found:g} Hz is right, confirm it with --fps {found:g}")
     if fps is None:
         if found is None:  # one frame per episode: nothing to tell the rate from
             return 20.0, True

@@ -587,6 +587,24 @@ def test_a_csv_slower_than_one_hz_is_refused_and_one_frame_per_episode_is_record
     assert load_dataset(tmp_path / "o").manifest["fps"] == 20.0
 
 
+def test_a_fast_trackers_milliseconds_written_as_seconds_are_refused_by_the_motion(tmp_path, capsys):
+    """A 1 kHz tracker logged in ms reads as 1 Hz (t = 0, 1, 2, ...): it was recorded as 1 Hz data."""
+    ms = tmp_path / "khz.csv"  # a wrist at 0.5 m/s, sampled every millisecond, times in ms
+    ms.write_text("t,x,y,z,label\n" + "".join(f"{f},{0.5 + 0.0005 * f:.4f},0.1,0.8,0\n" for f in range(200)))
+    assert main(["record", TASK, "--from-csv", str(ms), "--kind", "action", "--out", str(tmp_path / "k")]) == 2
+    err = capsys.readouterr().err
+    assert "the CSV's times give 1 Hz, and at that rate the wrist moves at most 0.05 cm/s" in err
+    assert "confirm it with --fps 1" in err and not (tmp_path / "k").exists()
+    slow = tmp_path / "slow.csv"  # a true 2 Hz sensor: the wrist moves 20 cm a frame, 0.4 m/s
+    slow.write_text("t,x,y,z,label\n" + "".join(f"{f / 2},{0.5 + 0.2 * (f % 2)},0.1,0.8,0\n" for f in range(20)))
+    assert main(["record", TASK, "--from-csv", str(slow), "--kind", "action", "--out", str(tmp_path / "s")]) == 0
+    assert load_dataset(tmp_path / "s").manifest["fps"] == 2.0
+    capsys.readouterr()
+    assert main(["record", TASK, "--from-csv", str(ms), "--kind", "action", "--fps", "1",
+                 "--out", str(tmp_path / "k")]) == 0  # confirmed: recorded as it says
+    assert load_dataset(tmp_path / "k").manifest["fps"] == 1.0
+
+
 def test_fill_gaps_against_a_loop_over_the_readings():
     from envs.episode import Episode
     from envs.importers import MAX_FILL_SECONDS, fill_gaps
