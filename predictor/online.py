@@ -166,10 +166,11 @@ class OnlinePipeline:
         (default 2: 0.1 s at 20 Hz, a dropped USB frame or two); a longer gap is lost frames.
     threads : int >= 1 or None
         Torch threads for a frame's work (default 1; the caller's setting is restored after each
-        frame). A frame is a chain of tiny operations: on an idle 2-core machine one thread was as
-        fast as two (6.2 against 6.4 ms a frame, ``aog bench online``), and with two, a core kept
-        busy by another process stalls each operation (99 ms a frame against 5.4 on one thread).
-        None leaves torch's setting.
+        frame). A frame is a chain of tiny operations. On an idle 2-core machine two threads were
+        15-20 % faster (``aog bench online``: 5.8-7.3 against 7.1-9.2 ms a frame), but with two, a
+        core taken by something else stalls every operation: with a test run on the other core, 99
+        ms a frame against 5.4 on one thread. Pass 2 on a machine kept for the pipeline; None leaves
+        torch's setting.
     repeat : bool
         Whether the person does the task again once it is complete, with no :meth:`reset` between
         (a live stream at a workstation where the task is done over and over): the decoder starts a
