@@ -177,12 +177,17 @@ _ADAPTATION = _Kind(ADAPTATION_FORMAT, ADAPTATION_FORMAT_VERSION, "file of adapt
                     "'aog progress --save-adapted'", "Adapt again with 'aog progress --save-adapted'")
 
 
-def save_adaptation(path, adaptor, model_header: dict, **extra) -> None:
+def save_adaptation(path, adaptor, model_header: dict, *, which: str = "average", **extra) -> None:
     """Write the weights ``adaptor`` has adapted (a person's, after a stream) to ``path``, atomically.
 
     Only the adapted tensors are written (:attr:`~predictor.adapt.Adaptor.changed`), with a header
     naming the model they were adapted from (its task, graph hash and tensor digest, from
     ``model_header``, the header :func:`load_model` returned), the method and the counts of updates.
+    ``which``: ``"average"`` (default), each weight's mean over the stream's updates
+    (:meth:`~predictor.adapt.Adaptor.averaged`); ``"last"``, the weights as the stream left them,
+    which fit its last minutes. On later episodes of four synthetic people, through two models, the
+    average was within 9 % of the last weights where those did well, and 32 % better where the
+    stream's end had led them astray (see the README).
     The adaptor's own state (NRLS-PAA's covariance P, Adam's moments) is not: a later stream that
     starts from these weights (:func:`load_adaptation`, ``make_adaptor(..., start=weights)``)
     starts that state afresh, like a reset between episodes.
@@ -199,9 +204,14 @@ def save_adaptation(path, adaptor, model_header: dict, **extra) -> None:
     if missing:
         raise ModelFileError(f"save_adaptation needs the header of the model file the weights were adapted from "
                              f"(load_model's); this one lacks {', '.join(missing)}")
-    state = adaptor.model.state_dict()
-    tensors = {name: state[name].detach().cpu().clone() for name in names}
-    header = {"format": ADAPTATION_FORMAT, "format_version": ADAPTATION_FORMAT_VERSION,
+    if which == "average":
+        tensors = {name: t.detach().cpu().clone() for name, t in adaptor.averaged().items()}
+    elif which == "last":
+        state = adaptor.model.state_dict()
+        tensors = {name: state[name].detach().cpu().clone() for name in names}
+    else:
+        raise ModelFileError(f"which must be 'average' or 'last'; got {which!r}")
+    header = {"format": ADAPTATION_FORMAT, "format_version": ADAPTATION_FORMAT_VERSION, "weights": which,
               "task": model_header["task"], "graph_hash": model_header["graph_hash"],
               "model_digest": model_header["tensor_digest"], "adaptor": adaptor.describe(),
               "updates": int(adaptor.updates), "skipped": int(adaptor.skipped), **extra,

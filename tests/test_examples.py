@@ -18,6 +18,7 @@ EXPECTED = {  # what each script leaves in examples-output/
     "03_train_predictor.py": ["card.pt"],
     "04_progress_from_intentions.py": [],
     "05_live_sensor.py": [],
+    "06_keep_a_persons_weights.py": ["lefty.pt"],
 }
 
 

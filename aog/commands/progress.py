@@ -83,8 +83,9 @@ def add_arguments(parser) -> None:
                         "instead of the trained ones; the adaptor's state (NRLS-PAA's P) starts afresh, and the "
                         "run without adaptation still uses the trained weights")
     parser.add_argument("--save-adapted", metavar="OUT", type=output_file,
-                        help="write the weights adapted over the stream to OUT at the end (a small file of the "
-                        "adapted tensors only; may be the --adapted file, which is then replaced atomically)")
+                        help="write the weights adapted over the stream to OUT at the end, each as its mean over the "
+                        "stream's updates (a small file of those tensors only; may be the --adapted file, which is "
+                        "then replaced atomically)")
     parser.add_argument("--intention", default="trained", choices=["trained", "adapted"],
                         help="intention from the trained weights (default; adaptation fits the trajectory only) "
                         "or from the adapted ones, as in the paper")

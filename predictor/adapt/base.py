@@ -199,6 +199,7 @@ class Adaptor:
             self.model = model
         self._shared = not copy_model  # self.model is the caller's (until start_from copies it)
         self._started: set[str] = set()  # weights set by start_from
+        self._sums: dict | None = None  # running sums of the adapted weights over the accepted updates
         self.dtype = _model_dtype(self.model)
         self._initial = {n: p.detach().clone() for n, p in self.model.named_parameters()}
         self.skipped = 0
@@ -264,6 +265,29 @@ class Adaptor:
         """
         raise NotImplementedError
 
+    def _accepted(self) -> None:
+        """Count an accepted update, and add the adapted weights to their running sum (:meth:`averaged`)."""
+        import torch
+
+        self.updates += 1
+        if self._sums is None:  # name -> (the parameter, its running sum in float64)
+            params = dict(self.model.named_parameters())
+            self._sums = {n: (params[n], torch.zeros(params[n].shape, dtype=torch.float64))
+                          for n in getattr(self, "names", ())}
+        for param, total in self._sums.values():
+            total += param.detach()
+
+    def averaged(self) -> dict:
+        """The weights this adaptor may have changed (:attr:`changed`), each adapted one as its mean over
+        the updates accepted since the start (or :meth:`reset`): a person's weights, less tied to the
+        last minutes of the stream than the current ones. Before any update, the current weights."""
+        params = dict(self.model.named_parameters())
+        out = {n: params[n].detach().clone() for n in sorted(self.changed)}
+        if self.updates and self._sums is not None:
+            for n, (_, total) in self._sums.items():
+                out[n] = (total / self.updates).to(params[n].dtype)
+        return out
+
     @property
     def changed(self) -> set[str]:
         """Names of the weights this adaptor may have changed: those it adapts, and those :meth:`start_from` set."""
@@ -300,7 +324,7 @@ class Adaptor:
                 p.requires_grad_(False)
             if self.intention == "trained":
                 self._trained = trained
-            self._shared, self._mirror = False, None
+            self._shared, self._mirror, self._sums = False, None, None
             params = dict(self.model.named_parameters())
         with _no_grad():
             for name, t in weights.items():
@@ -316,6 +340,7 @@ class Adaptor:
                 p.copy_(self._initial[n])
         self.skipped = 0
         self.updates = 0
+        self._sums = None
         self._reset_state()
 
     def _reset_state(self) -> None:

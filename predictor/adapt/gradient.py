@@ -75,7 +75,7 @@ class _GradientAdaptor(Adaptor):
             return self._skip()
         self._state = state
         self.jacobian.apply(delta)
-        self.updates += 1
+        self._accepted()
         return True
 
     def describe(self) -> dict:

@@ -505,7 +505,7 @@ class NrlsAdaptor(Adaptor):
         if lam != self.forgetting_factor:
             self.unforgetting += 1
         self.jacobian.apply(delta)
-        self.updates += 1
+        self._accepted()
         return True
 
     def _symmetrize_every(self, part) -> int:

@@ -181,5 +181,5 @@ class RlsAdaptor(Adaptor):
         with torch.no_grad():
             weight.copy_((theta_post / g).T.to(weight.dtype))
         self.P = P_post
-        self.updates += 1
+        self._accepted()
         return True

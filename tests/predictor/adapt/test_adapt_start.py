@@ -46,9 +46,10 @@ def test_started_weights_predict_like_the_adaptor_they_were_saved_from(saved, tm
     model, header = saved
     before = copy.deepcopy(model.state_dict())
     adaptor = _adapted(model, block="tensor")
-    save_adaptation(tmp_path / "person.pt", adaptor, header, source="test")
+    save_adaptation(tmp_path / "person.pt", adaptor, header, which="last", source="test")
     weights, meta = load_adaptation(tmp_path / "person.pt", header)
     assert set(weights) == {"encoder.weight_hh"} and meta["updates"] == 20 and meta["source"] == "test"
+    assert meta["weights"] == "last"
     assert meta["model_digest"] == header["tensor_digest"] and meta["adaptor"]["method"] == "nrls"
     hist, _ = random_window(np.random.default_rng(5), T=6, H=3, dtype=np.float32)
     for method in ("none", "nrls"):
@@ -122,3 +123,26 @@ def test_an_adaptor_that_changes_nothing_has_nothing_to_save(saved, tmp_path):
     assert not (tmp_path / "x.pt").exists()
     with pytest.raises(ModelFileError, match="lacks graph_hash, tensor_digest"):
         save_adaptation(tmp_path / "x.pt", _adapted(model, steps=1, block="tensor"), {"task": "card_making"})
+
+
+@pytest.mark.parametrize("method, options", [("nrls", {"block": "neuron"}), ("rls", {}), ("adam", {})])
+def test_the_saved_weights_are_by_default_their_mean_over_the_updates(saved, tmp_path, method, options):
+    model, header = saved
+    adaptor = make_adaptor(method, model, **options)
+    name = adaptor.names[0]
+    rng = np.random.default_rng(4)
+    after = []  # the weights after each accepted update, by hand
+    for _ in range(12):
+        hist, fut = random_window(rng, T=6, H=3, dtype=np.float32)
+        if adaptor.update(hist, fut[:2] + 0.05):
+            after.append(dict(adaptor.model.named_parameters())[name].detach().double().clone())
+    assert len(after) == adaptor.updates == 12
+    save_adaptation(tmp_path / "p.pt", adaptor, header)
+    weights, meta = load_adaptation(tmp_path / "p.pt", header)
+    assert meta["weights"] == "average" and set(weights) == {name}
+    np.testing.assert_allclose(weights[name].double().numpy(), torch.stack(after).mean(0).numpy(), rtol=0, atol=1e-6)
+    assert not torch.equal(weights[name], dict(adaptor.model.named_parameters())[name].detach())  # not the last
+    adaptor.reset()  # the mean starts again: before an update it is the starting weights
+    assert torch.equal(adaptor.averaged()[name], dict(model.named_parameters())[name].detach())
+    with pytest.raises(ModelFileError, match="which must be 'average' or 'last'; got 'best'"):
+        save_adaptation(tmp_path / "q.pt", adaptor, header, which="best")
