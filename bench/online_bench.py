@@ -67,7 +67,7 @@ def run_bench(frames: int = 600, threads=(1, 2), block: str = "neuron", k: int =
     from predictor.model import MultiTaskPredictor
     from predictor.online import OnlinePipeline
 
-    decoder_options = {}
+    decoder_options, adapt = {}, "nrls"
     if model_path is None:
         graph = tg.load(CARD_TASK)
         torch.manual_seed(0)
@@ -75,14 +75,22 @@ def run_bench(frames: int = 600, threads=(1, 2), block: str = "neuron", k: int =
     else:
         graph = tg.load(task_path)
         model, header = load_model(model_path, graph)
+        if model.config.mode == "trajectory":
+            from predictor.errors import ConfigError
+
+            raise ConfigError(f"{model_path}: error: a trajectory-only model gives no intentions to decode: the "
+                              "online step is a multi-task (or intention) model's")
+        if model.config.mode == "intention":  # no trajectory to adapt: predicting and decoding only
+            adapt = "none"
         if header.get("action_frames"):  # as aog progress builds it
             decoder_options["duration"] = header["action_frames"]
     positions = _stream(graph, warmup + frames, synthetic=model_path is None)
     results = []
     for n_threads in threads:
         torch.set_num_threads(n_threads)
-        pipe = OnlinePipeline(model, graph, adapt="nrls", k=k, adapt_options={"block": block},
-                              decoder_options=decoder_options, threads=n_threads)
+        options = {"block": block} if adapt == "nrls" else {}
+        pipe = OnlinePipeline(model, graph, adapt=adapt, k=k, adapt_options=options, decoder_options=decoder_options,
+                              threads=n_threads)
         parts = {"predict": [], "adapt": [], "decode": []}
         _timed(pipe.adaptor, "predict_window", parts["predict"])
         _timed(pipe.adaptor, "update", parts["adapt"])
@@ -101,8 +109,9 @@ def run_bench(frames: int = 600, threads=(1, 2), block: str = "neuron", k: int =
             row[f"{name}_median_ms"] = float(np.median(values))
         results.append(row)
     info = {"task": graph.name, "model": None if model_path is None else str(model_path),
-            "decoder_states": pipe.decoder.n_states, "adapted_parameters": pipe.adaptor.n,
-            "model_fps": pipe.fps, "stream": "synthetic lefty" if model_path is None else "random walk"}
+            "decoder_states": pipe.decoder.n_states, "adapted_parameters": getattr(pipe.adaptor, "n", 0),
+            "model_fps": pipe.fps, "fps_assumed": getattr(model, "frame_rate", None) is None,
+            "stream": "synthetic lefty" if model_path is None else "random walk"}
     return {"results": results, "target_fps": TARGET_FPS, **info}
 
 
@@ -119,8 +128,9 @@ def format_table(result: dict) -> str:
         fps = result["model_fps"]
         median = max(r["median_ms"] for r in result["results"]) * fps / 10  # % of the frame time, slowest setting
         p90 = max(r["p90_ms"] for r in result["results"]) * fps / 10
+        rate = f"{fps:g} Hz" + (" (assumed: its file names no rate)" if result.get("fps_assumed") else "")
         lines.append(f"{result['model']} (task {result['task']}: {result['decoder_states']} decoder states, "
-                     f"{result['adapted_parameters']} adapted weights) streams at {fps:g} Hz, {1e3 / fps:.1f} ms a "
+                     f"{result['adapted_parameters']} adapted weights) streams at {rate}, {1e3 / fps:.1f} ms a "
                      f"frame: a step takes {median:.0f} % of it (median), {p90:.0f} % (90th percentile)"
                      + ("" if p90 < 100 else ": it does NOT keep up"))
     return "\n".join(lines)

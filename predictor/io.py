@@ -9,6 +9,7 @@ and the versions of aog-hrc and torch that wrote it (``written_by``, for the rec
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import pickle  # only for its exception class: nothing here unpickles
@@ -16,8 +17,9 @@ from pathlib import Path
 
 from .errors import ModelFileError
 
-__all__ = ["ADAPTATION_FORMAT", "FORMAT", "FORMAT_VERSION", "load_adaptation", "load_model", "model_header", "read_header",
-           "save_adaptation", "save_model", "software_versions", "tensor_digest"]
+__all__ = ["ADAPTATION_FORMAT", "ADAPTATION_FORMAT_VERSION", "FORMAT", "FORMAT_VERSION", "load_adaptation",
+           "load_model", "model_header", "read_header", "save_adaptation", "save_model", "software_versions",
+           "tensor_digest"]
 
 FORMAT = "aog-hrc-predictor"
 FORMAT_VERSION = 1
@@ -54,8 +56,6 @@ def software_versions() -> dict:
 
 def model_header(graph, model, train_config=None, **extra) -> dict:
     """The header of a model trained for ``graph``: task, graph hash and text, labels, config, normalisation."""
-    import dataclasses
-
     config = {"model": dataclasses.asdict(model.config)}
     if train_config is not None:
         config["train"] = dataclasses.asdict(train_config)
@@ -96,7 +96,6 @@ def save_model(path, model, header: dict) -> None:
     if len(header["actions"]) != model.num_actions:
         raise ModelFileError(f"the header names {len(header['actions'])} actions but the model has "
                              f"{model.num_actions} outputs")
-    import dataclasses
 
     tensors = {name: t.detach().cpu().clone() for name, t in model.state_dict().items()}
     full = dict(header)
@@ -112,11 +111,16 @@ def save_model(path, model, header: dict) -> None:
         torch.save({"header": text, "tensors": tensors}, tmp)
 
 
+@dataclasses.dataclass(frozen=True)
 class _Kind:
     """What a file read by :func:`_read` should be, for its checks and messages."""
 
-    def __init__(self, format: str, version: int, name: str, short: str, writer: str, redo: str):
-        self.format, self.version, self.name, self.short, self.writer, self.redo = format, version, name, short, writer, redo
+    format_name: str  # the header's "format"
+    version: int
+    name: str  # in messages: "predictor model file"
+    short: str  # "model": "no such model file"
+    writer: str  # what writes one
+    redo: str  # how to get a good one, as a sentence
 
 
 _MODEL = _Kind(FORMAT, FORMAT_VERSION, "predictor model file", "model", "'aog train'", "Retrain it with 'aog train'")
@@ -155,13 +159,14 @@ def _read(path: Path, kind: _Kind = _MODEL) -> tuple[dict, dict]:
     except json.JSONDecodeError as exc:
         raise ModelFileError(f"{path}: error: the header is not valid JSON ({exc}); the file is corrupted") from exc
     found = header.get("format") if isinstance(header, dict) else None
-    if found != kind.format:
+    if found != kind.format_name:
         hint = ""
         if found == FORMAT:
             hint = ": it is a predictor model (give it to --model)"
         elif found == ADAPTATION_FORMAT:
-            hint = ": it is a person's adapted weights (give it to --adapted, with the model they were adapted from)"
-        raise ModelFileError(f"{path}: error: not a {what} (format {found!r}, expected {kind.format!r}){hint}")
+            hint = (": it holds a person's adapted weights (aog progress --save-adapted), which go with the model "
+                    "they were adapted from (--adapted of aog progress and aog evaluate)")
+        raise ModelFileError(f"{path}: error: not a {what} (format {found!r}, expected {kind.format_name!r}){hint}")
     if header.get("format_version") != kind.version:
         raise ModelFileError(f"{path}: error: {what} format version {header.get('format_version')!r} is not "
                              f"supported (this version reads {kind.version}); {kind.redo[0].lower()}{kind.redo[1:]}")
@@ -214,8 +219,12 @@ def save_adaptation(path, adaptor, model_header: dict, *, which: str = "average"
     header = {"format": ADAPTATION_FORMAT, "format_version": ADAPTATION_FORMAT_VERSION, "weights": which,
               "task": model_header["task"], "graph_hash": model_header["graph_hash"],
               "model_digest": model_header["tensor_digest"], "adaptor": adaptor.describe(),
-              "updates": int(adaptor.updates), "skipped": int(adaptor.skipped), **extra,
+              "updates": int(adaptor.updates), "skipped": int(adaptor.skipped),
               "tensor_digest": tensor_digest(tensors), "written_by": software_versions()}
+    clash = sorted(set(extra) & set(header))
+    if clash:
+        raise ModelFileError(f"save_adaptation's extra fields may not replace its own: {', '.join(clash)}")
+    header.update(extra)
     try:
         text = json.dumps(header, sort_keys=True)
     except (TypeError, ValueError) as exc:

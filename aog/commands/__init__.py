@@ -62,6 +62,18 @@ def positive_seconds(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number of seconds > 0; got {text!r}")
     return value
 
+def check_start(path, model, weights) -> None:
+    """Refuse a person's adapted weights (``--adapted PATH``) that do not fit ``model``, naming the file (exit 2)."""
+    from predictor.adapt.base import AdaptorError
+    from predictor.adapt.base import check_start as check
+    from predictor.errors import ConfigError
+
+    try:
+        check(model, weights)
+    except AdaptorError as exc:
+        raise ConfigError(f"{path}: error: {exc}") from exc
+
+
 def check_adaptation(command: str, model, steps, params) -> None:
     """Refuse, before any work, a k past the model's horizon (``steps``: the k values, empty when not
     adapting) and a ``--params`` pattern that selects no weight. Errors are ConfigErrors (exit 2)."""

@@ -126,7 +126,7 @@ def _check_outputs(args, *plots) -> None:
 
     for path in (*plots, None if args.json == "-" else args.json):
         if path:
-            check_output(path, (args.model, args.demos))
+            check_output(path, (args.model, args.demos, getattr(args, "adapted", None)))
 
 
 def _emit(args, public: dict, table: str, written: list[str]) -> None:
@@ -251,7 +251,7 @@ def run_adaptation(args) -> int:
     from predictor.evaluate import plot_running_errors
     from predictor.io import load_adaptation
 
-    from . import check_adaptation
+    from . import check_adaptation, check_start
 
     methods = [m.strip() for m in args.adapt.split(",") if m.strip()]
     bad = [m for m in methods if m not in ADAPTORS]
@@ -273,6 +273,8 @@ def run_adaptation(args) -> int:
     graph, model, header, dataset = _load(args)
     check_adaptation("evaluate", model, steps if set(methods) - {"none"} else [], args.params)
     start = load_adaptation(args.adapted, header, args.model)[0] if args.adapted else None
+    if start is not None:
+        check_start(args.adapted, model, start)
     bound = {None: 1.0, UNBOUNDED: None}.get(args.variance_bound, args.variance_bound)
     try:
         rows, streams = adaptation_rows(model, dataset.episodes, graph, methods, steps,

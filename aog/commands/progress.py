@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import check_adaptation, non_negative_int, output_file, positive_int
+from . import check_adaptation, check_start, non_negative_int, output_file, positive_int
 
 HELP = "stream whole-task episodes through predictor, adaptor and graph decoder; report progress"
 DESCRIPTION = (
@@ -23,8 +23,7 @@ EXAMPLES = [
     "aog progress tasks/card_making.aog --model card.pt --synthetic brisk --off-graph --adapt none",
     "aog progress tasks/card_making.aog --model card.pt --synthetic careful --decoder weight=0.1 --decoder floor=1e-3",
     "aog progress tasks/card_making.aog --model card.pt --synthetic lefty --chain 20 --repeat",
-    "aog progress tasks/card_making.aog --model card.pt --synthetic lefty --save-adapted lefty.pt",
-    "aog progress tasks/card_making.aog --model card.pt --synthetic lefty --seed 1 --adapted lefty.pt --adapt none",
+    "aog progress tasks/card_making.aog --model card.pt --synthetic lefty --adapted lefty.pt --save-adapted lefty.pt",
 ]
 
 #: GraphDecoder options that ``--decoder KEY=VALUE`` may set (phases is a whole number, the rest numbers).
@@ -159,6 +158,10 @@ def run(args) -> int:
             check_output(out, inputs)
     if args.save_adapted:  # replacing the --adapted file is the point: the person's weights, updated
         check_output(args.save_adapted, inputs[:3])
+        for option, out in (("--plot", plot), ("--json", args.json)):
+            if out and out != "-" and Path(out).resolve() == Path(args.save_adapted).resolve():
+                raise ConfigError(f"aog progress: error: --save-adapted {args.save_adapted} is also the {option} "
+                                  "output, which would be written over it: give another file name")
         if args.adapt == "none" and not args.adapted:
             raise ConfigError("aog progress: error: --save-adapted with --adapt none: nothing is adapted; choose "
                               "an adaptation method")
@@ -170,6 +173,8 @@ def run(args) -> int:
                           "classifier, so it gives no intentions to decode: train a multi-task (or intention) model")
     check_adaptation("progress", model, [args.steps] if adapting else [], args.params)
     start = load_adaptation(args.adapted, header, args.model)[0] if args.adapted else None
+    if start is not None:  # refused here, named by its file, rather than inside the pipeline
+        check_start(args.adapted, model, start)
     source = args.episodes if args.episodes is not None else args.synthetic
     source_fps = read_manifest(args.episodes)["fps"] if args.episodes is not None else SYNTHETIC_FPS
     check_frame_rate(header, source_fps, args.episodes if args.episodes is not None else
@@ -237,6 +242,9 @@ def run(args) -> int:
     report = sys.stderr if args.json == "-" else sys.stdout  # stdout then holds the JSON alone
     print(_report(result), file=report)
     if args.save_adapted:
+        if not pipe.adaptor.updates:
+            print(f"aog progress: warning: no update was accepted over the stream: {args.save_adapted} holds the "
+                  f"weights it started from", file=sys.stderr)
         save_adaptation(args.save_adapted, pipe.adaptor, header, model_file=Path(args.model).name, source=source,
                         episodes=len(episodes), frames=result["frames"], steps=args.steps if adapting else None,
                         adapted_from=args.adapted and Path(args.adapted).name)

@@ -186,14 +186,15 @@ def _csv_rate(episodes, fps, args) -> tuple[float, bool]:
     if found is not None and found < 1.0:  # no wrist tracker is this slow
         raise DatasetError(f"{args.from_csv}: error: the CSV's frames come a median {1 / found:.4g} s apart "
                            f"({found:g} Hz): if its t column is in milliseconds, give seconds")
-    confirmed = args.fps is not None and found is not None and abs(args.fps / found - 1.0) <= 0.01
+    # the rate said (--fps, or the dataset's own when adding to one) and the times agree: a slow sensor, as meant
+    confirmed = fps is not None and found is not None and abs(fps / found - 1.0) <= 0.01
     if found is not None and found < SLOW_HZ and not confirmed:
         speed = _fast_speed(episodes, found)
         if speed is not None and speed < STILL_M_PER_S:  # a tracker of 1 kHz or more, its times written in ms
             raise DatasetError(
-                f"{args.from_csv}: error: the CSV's times give {found:g} Hz, and at that rate the wrist moves at most "
-                f"{100 * speed:.2g} cm/s (95th percentile), slower than any working hand: if its t column is in "
-                f"milliseconds, give seconds; if {found:g} Hz is right, confirm it with --fps {found:g}")
+                f"{args.from_csv}: error: the CSV's times give {found:g} Hz, and at that rate the wrist would move "
+                f"slower than {100 * speed:.2g} cm/s 95 % of the time, slower than any working hand: if its t column "
+                f"is in milliseconds, give seconds; if {found:g} Hz is right, confirm it with --fps {found:g}")
     if fps is None:
         if found is None:  # one frame per episode: nothing to tell the rate from
             return 20.0, True

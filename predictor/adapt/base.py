@@ -300,23 +300,8 @@ class Adaptor:
         to them. With ``intention="trained"`` the intention still comes from the trained weights.
         Raises :class:`AdaptorError` for a name the model lacks, another shape, or a non-finite value.
         """
-        import torch
-
-        if not isinstance(weights, dict) or not weights:
-            raise AdaptorError(f"start_from takes the adapted weights {{name: tensor}} (load_adaptation); got "
-                               f"{type(weights).__name__} {weights!r:.60}")
+        check_start(self.model, weights)
         params = dict(self.model.named_parameters())
-        for name, t in weights.items():
-            p = params.get(name)
-            if p is None:
-                raise AdaptorError(f"the adapted weights hold {name!r}, which this model lacks (its weights: "
-                                   f"{', '.join(params)}): they were adapted from another kind of model")
-            if not isinstance(t, torch.Tensor) or tuple(t.shape) != tuple(p.shape):
-                found = tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
-                raise AdaptorError(f"the adapted weight {name!r} must have this model's shape {tuple(p.shape)}; "
-                                   f"got {found}")
-            if not torch.isfinite(t).all():
-                raise AdaptorError(f"the adapted weight {name!r} holds NaN or inf")
         if self._shared:  # the caller's model: adapt a copy, and keep the caller's for the trained intention
             trained = self.model
             self.model = copy.deepcopy(trained).eval()
@@ -331,6 +316,7 @@ class Adaptor:
                 params[name].copy_(t.to(params[name].dtype))
                 self._initial[name] = params[name].detach().clone()
         self._started |= set(weights)
+        self.reset()  # a fresh start: no update, nor a mean of updates, from before it
 
     def reset(self) -> None:
         """Restore the starting weights (the trained ones, or :meth:`start_from`'s) and the adaptor's initial
@@ -367,6 +353,28 @@ class Adaptor:
         return False
 
 
+def check_start(model, weights) -> None:
+    """Raise :class:`AdaptorError` unless ``weights`` ``{name: Tensor}`` fit ``model``: names it has, its
+    shapes, finite values (what :meth:`Adaptor.start_from` takes)."""
+    import torch
+
+    if not isinstance(weights, dict) or not weights:
+        raise AdaptorError(f"start_from takes the adapted weights {{name: tensor}} (load_adaptation); got "
+                           f"{type(weights).__name__} {weights!r:.60}")
+    params = dict(model.named_parameters())
+    for name, t in weights.items():
+        p = params.get(name)
+        if p is None:
+            raise AdaptorError(f"the adapted weights hold {name!r}, which this model lacks (its weights: "
+                               f"{', '.join(params)}): they were adapted from another kind of model")
+        if not isinstance(t, torch.Tensor) or tuple(t.shape) != tuple(p.shape):
+            found = tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
+            raise AdaptorError(f"the adapted weight {name!r} must have this model's shape {tuple(p.shape)}; "
+                               f"got {found}")
+        if not torch.isfinite(t).all():
+            raise AdaptorError(f"the adapted weight {name!r} holds NaN or inf")
+
+
 class _no_grad:
     def __enter__(self):
         import torch
@@ -388,7 +396,8 @@ class NoAdaptor(Adaptor):
         super().__init__(model, copy_model=kwargs.pop("copy_model", False), **kwargs)
 
     def describe(self) -> dict:
-        return {"method": self.name, "intention": "trained", **self._start_note()}  # the trained classifier's
+        # nothing adapted: the trained classifier's, unless started from a person's weights
+        return {"method": self.name, "intention": self.intention if self._started else "trained", **self._start_note()}
 
     def update(self, history_window, observed_future_k, mask=None) -> bool:
         as_window(history_window, mask)

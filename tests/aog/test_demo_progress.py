@@ -292,19 +292,20 @@ def test_live_into_a_pipe_closed_early_exits_141(tmp_path):
 
 @pytest.mark.slow
 def test_progress_saves_a_persons_adapted_weights_and_starts_from_them(tmp_path, capsys):
+    import torch
+
     import taskgraph as tg
     from predictor.config import PredictorConfig
-    from predictor.io import model_header, save_model
+    from predictor.io import load_adaptation, model_header, read_header, save_model, tensor_digest
     from predictor.model import MultiTaskPredictor
 
     graph = tg.load(CARD_TASK)
     for seed, name in ((0, "m.pt"), (1, "other.pt")):
-        import torch
-
         torch.manual_seed(seed)
         model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8), len(graph.actions)).eval()
         save_model(tmp_path / name, model, model_header(graph, model))
-    base = ["progress", str(CARD_TASK), "--model", str(tmp_path / "m.pt"), "--synthetic", "lefty", "--chain", "1"]
+    base = ["progress", str(CARD_TASK), "--model", str(tmp_path / "m.pt"), "--synthetic", "lefty", "--chain", "1",
+            "--plot", str(tmp_path / "timeline.png")]
     person = tmp_path / "lefty.pt"
     assert main([*base, "--block", "tensor", "--no-baseline", "--save-adapted", str(person)]) == 0
     out = capsys.readouterr().out
@@ -332,3 +333,20 @@ def test_progress_saves_a_persons_adapted_weights_and_starts_from_them(tmp_path,
     code = main([*base, "--adapt", "none", "--save-adapted", str(tmp_path / "x.pt")])
     err = capsys.readouterr().err
     assert code == 2 and "--save-adapted with --adapt none: nothing is adapted" in err
+    saved = person.read_bytes()
+    for option in ("--json", "--plot"):  # the weights would be saved, then written over by the JSON or the plot
+        clash = tmp_path / f"clash{option}.png"
+        code = main([*base, option, str(clash), "--save-adapted", str(clash)])
+        err = capsys.readouterr().err
+        assert code == 2 and f"is also the {option} output, which would be written over it" in err
+        assert not clash.exists()
+    code = main([*base, "--json", str(person), "--adapted", str(person)])
+    err = capsys.readouterr().err
+    assert code == 2 and "is an input of this command" in err and person.read_bytes() == saved
+    weights, meta = load_adaptation(person, read_header(tmp_path / "m.pt"))
+    meta["tensor_digest"] = tensor_digest({"encoder.weight_hh": weights["encoder.weight_hh"][:2]})
+    torch.save({"header": json.dumps(meta), "tensors": {"encoder.weight_hh": weights["encoder.weight_hh"][:2]}},
+               tmp_path / "crafted.pt")  # a consistent file of the wrong shape: named by its file
+    code = main([*base, "--adapted", str(tmp_path / "crafted.pt")])
+    err = capsys.readouterr().err
+    assert code == 2 and f"{tmp_path / 'crafted.pt'}: error: the adapted weight 'encoder.weight_hh' must have" in err

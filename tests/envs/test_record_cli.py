@@ -593,7 +593,7 @@ def test_a_fast_trackers_milliseconds_written_as_seconds_are_refused_by_the_moti
     ms.write_text("t,x,y,z,label\n" + "".join(f"{f},{0.5 + 0.0005 * f:.4f},0.1,0.8,0\n" for f in range(200)))
     assert main(["record", TASK, "--from-csv", str(ms), "--kind", "action", "--out", str(tmp_path / "k")]) == 2
     err = capsys.readouterr().err
-    assert "the CSV's times give 1 Hz, and at that rate the wrist moves at most 0.05 cm/s" in err
+    assert "the CSV's times give 1 Hz, and at that rate the wrist would move slower than 0.05 cm/s 95 % of" in err
     assert "confirm it with --fps 1" in err and not (tmp_path / "k").exists()
     slow = tmp_path / "slow.csv"  # a true 2 Hz sensor: the wrist moves 20 cm a frame, 0.4 m/s
     slow.write_text("t,x,y,z,label\n" + "".join(f"{f / 2},{0.5 + 0.2 * (f % 2)},0.1,0.8,0\n" for f in range(20)))
@@ -603,6 +603,8 @@ def test_a_fast_trackers_milliseconds_written_as_seconds_are_refused_by_the_moti
     assert main(["record", TASK, "--from-csv", str(ms), "--kind", "action", "--fps", "1",
                  "--out", str(tmp_path / "k")]) == 0  # confirmed: recorded as it says
     assert load_dataset(tmp_path / "k").manifest["fps"] == 1.0
+    assert main(["record", TASK, "--from-csv", str(ms), "--kind", "action", "--out", str(tmp_path / "k")]) == 0
+    assert len(load_dataset(tmp_path / "k")) == 2  # added to a 1 Hz dataset: its rate confirms the times
 
 
 def test_fill_gaps_against_a_loop_over_the_readings():

@@ -333,6 +333,10 @@ def test_evaluate_adapt_rows_start_from_a_persons_adapted_weights(tmp_path, caps
     code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "none",
                        "--adapted", tmp_path / "m.pt")
     assert code == 2 and "it is a predictor model (give it to --model)" in err
+    saved = (tmp_path / "p.pt").read_bytes()
+    code, _, err = run(capsys, "evaluate", tmp_path / "m.pt", "--demos", tmp_path / "demos", "--adapt", "none",
+                       "--adapted", tmp_path / "p.pt", "--json", tmp_path / "p.pt")
+    assert code == 2 and "is an input of this command" in err and (tmp_path / "p.pt").read_bytes() == saved
 
 
 @pytest.mark.slow

@@ -49,6 +49,7 @@ def test_bench_online_streams_as_many_frames_as_asked(capsys):
 
 def test_bench_online_times_a_trained_model_of_its_own_task(tmp_path, small_graph):
     from predictor.config import PredictorConfig
+    from predictor.errors import ConfigError
     from predictor.io import model_header, save_model
     from predictor.model import MultiTaskPredictor
 
@@ -58,7 +59,8 @@ def test_bench_online_times_a_trained_model_of_its_own_task(tmp_path, small_grap
     model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8), len(small_graph.actions)).eval()
     save_model(tmp_path / "m.pt", model, model_header(small_graph, model, fps=30))
     online = load_benchmark("online_bench")
-    result = online.run_bench(frames=40, threads=(1,), warmup=5, model_path=tmp_path / "m.pt", task_path=tmp_path / "small.aog")
+    task = tmp_path / "small.aog"
+    result = online.run_bench(frames=40, threads=(1,), warmup=5, model_path=tmp_path / "m.pt", task_path=task)
     assert result["task"] == small_graph.name and result["model_fps"] == 30 and result["stream"] == "random walk"
     assert result["adapted_parameters"] == 3 * 8 * 8  # encoder.weight_hh of D = 8
     assert result["results"][0]["frames"] == 40 and result["results"][0]["adapt_median_ms"] > 0
@@ -67,8 +69,16 @@ def test_bench_online_times_a_trained_model_of_its_own_task(tmp_path, small_grap
         line = online.format_table({**result, "results": [{**row, "median_ms": ms, "p90_ms": ms}]}).splitlines()[-1]
         assert f"streams at 30 Hz, 33.3 ms a frame: a step takes {ms * 3:.0f} % of it" in line
         assert line.endswith("it does NOT keep up") != keeps_up
+    lines = online.format_table({**result, "fps_assumed": True}).splitlines()
+    assert "streams at 30 Hz (assumed: its file names no rate)" in lines[-1]
+    only = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8, mode="trajectory"),
+                              len(small_graph.actions)).eval()
+    save_model(tmp_path / "t.pt", only, model_header(small_graph, only))
+    with pytest.raises(ConfigError, match="t.pt: error: a trajectory-only model gives no intentions to decode"):
+        online.run_bench(frames=5, threads=(1,), warmup=1, model_path=tmp_path / "t.pt", task_path=task)
     walk = online.random_walk(2000)
-    assert np.abs(walk - [0.0, 0.0, 1.0]).max() < 1.5 and np.abs(np.diff(walk, axis=0)).max() < 0.1  # within reach, smooth
+    assert np.abs(walk - [0.0, 0.0, 1.0]).max() < 1.5  # within reach
+    assert np.abs(np.diff(walk, axis=0)).max() < 0.1  # and smooth
 
 
 @pytest.mark.parametrize("argv, message", [

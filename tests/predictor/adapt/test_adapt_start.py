@@ -146,3 +146,21 @@ def test_the_saved_weights_are_by_default_their_mean_over_the_updates(saved, tmp
     assert torch.equal(adaptor.averaged()[name], dict(model.named_parameters())[name].detach())
     with pytest.raises(ModelFileError, match="which must be 'average' or 'last'; got 'best'"):
         save_adaptation(tmp_path / "q.pt", adaptor, header, which="best")
+
+
+def test_a_start_after_updates_is_a_fresh_start(saved):
+    model, _ = saved
+    adaptor = _adapted(model, steps=5, block="tensor")
+    weights = {"encoder.weight_hh": torch.zeros(24, 8)}
+    adaptor.start_from(weights)
+    assert adaptor.updates == 0 and torch.equal(adaptor.averaged()["encoder.weight_hh"], weights["encoder.weight_hh"])
+    none = make_adaptor("none", model, intention="adapted", start=weights)  # its intention is now the person's
+    assert none.describe()["intention"] == "adapted"
+    assert make_adaptor("none", model).describe()["intention"] == "trained"
+
+
+def test_extra_header_fields_may_not_replace_the_files_own(saved, tmp_path):
+    model, header = saved
+    with pytest.raises(ModelFileError, match="extra fields may not replace its own: format, updates"):
+        save_adaptation(tmp_path / "p.pt", _adapted(model, steps=1, block="tensor"), header, format="x", updates=3)
+    assert not (tmp_path / "p.pt").exists()
