@@ -77,10 +77,6 @@ def save_model(path, model, header: dict) -> None:
     The format, the config, the number of actions, the normalisation and the tensors' digest
     are added to the header here, so they always describe the tensors written.
     """
-    import torch
-
-    from taskgraph.atomic import atomic_path
-
     if not isinstance(header, dict):
         raise ModelFileError(f"a model header is a dict (build it with predictor.io.model_header); got {header!r:.60}")
     if not hasattr(model, "config") or not hasattr(model, "num_actions"):
@@ -103,10 +99,19 @@ def save_model(path, model, header: dict) -> None:
     full["config"] = dict(full["config"], model=dataclasses.asdict(model.config))
     full.update(format=FORMAT, format_version=FORMAT_VERSION, num_actions=model.num_actions,
                 normalisation=model.normalisation(), tensor_digest=tensor_digest(tensors), written_by=software_versions())
+    _write(path, full, tensors, "the model header")
+
+
+def _write(path, header: dict, tensors: dict, what: str) -> None:
+    """``{"header": JSON text, "tensors": tensors}`` to ``path``, atomically (temp file, then rename)."""
+    import torch
+
+    from taskgraph.atomic import atomic_path
+
     try:
-        text = json.dumps(full, sort_keys=True)
+        text = json.dumps(header, sort_keys=True)
     except (TypeError, ValueError) as exc:
-        raise ModelFileError(f"the model header must be JSON-serialisable: {exc}") from exc
+        raise ModelFileError(f"{what} must be JSON-serialisable: {exc}") from exc
     with atomic_path(path) as tmp:
         torch.save({"header": text, "tensors": tensors}, tmp)
 
@@ -197,10 +202,6 @@ def save_adaptation(path, adaptor, model_header: dict, *, which: str = "average"
     starts from these weights (:func:`load_adaptation`, ``make_adaptor(..., start=weights)``)
     starts that state afresh, like a reset between episodes.
     """
-    import torch
-
-    from taskgraph.atomic import atomic_path
-
     names = sorted(getattr(adaptor, "changed", ()))
     if not names:
         raise ModelFileError(f"{getattr(adaptor, 'name', type(adaptor).__name__)} adapts no weight: there is "
@@ -225,12 +226,7 @@ def save_adaptation(path, adaptor, model_header: dict, *, which: str = "average"
     if clash:
         raise ModelFileError(f"save_adaptation's extra fields may not replace its own: {', '.join(clash)}")
     header.update(extra)
-    try:
-        text = json.dumps(header, sort_keys=True)
-    except (TypeError, ValueError) as exc:
-        raise ModelFileError(f"the header of adapted weights must be JSON-serialisable: {exc}") from exc
-    with atomic_path(path) as tmp:
-        torch.save({"header": text, "tensors": tensors}, tmp)
+    _write(path, header, tensors, "the header of adapted weights")
 
 
 def load_adaptation(path, model_header: dict, model_path="the model") -> tuple[dict, dict]:
