@@ -164,7 +164,7 @@ SLOW_HZ = 10.0
 STILL_M_PER_S = 0.01
 
 
-def _fast_speed(episodes, fps: float) -> float | None:
+def _speed_p95(episodes, fps: float) -> float | None:
     """The 95th percentile of the wrist's speed (m/s) between consecutive valid frames at ``fps``; None without any."""
     import numpy as np
 
@@ -181,15 +181,16 @@ def _csv_rate(episodes, fps, args) -> tuple[float, bool]:
     disagree), else the rate its times give; and whether the times agree with it."""
     from envs.dataset import DatasetError
     from envs.importers import csv_frame_rate
+    from predictor.io import same_frame_rate  # light: no torch
 
     found = csv_frame_rate(episodes)
     if found is not None and found < 1.0:  # no wrist tracker is this slow
         raise DatasetError(f"{args.from_csv}: error: the CSV's frames come a median {1 / found:.4g} s apart "
                            f"({found:g} Hz): if its t column is in milliseconds, give seconds")
     # the rate said (--fps, or the dataset's own when adding to one) and the times agree: a slow sensor, as meant
-    confirmed = fps is not None and found is not None and abs(fps / found - 1.0) <= 0.01
+    confirmed = fps is not None and found is not None and same_frame_rate(fps, found)
     if found is not None and found < SLOW_HZ and not confirmed:
-        speed = _fast_speed(episodes, found)
+        speed = _speed_p95(episodes, found)
         if speed is not None and speed < STILL_M_PER_S:  # a tracker of 1 kHz or more, its times written in ms
             raise DatasetError(
                 f"{args.from_csv}: error: the CSV's times give {found:g} Hz, and at that rate the wrist would move "

@@ -301,7 +301,6 @@ class Adaptor:
         Raises :class:`AdaptorError` for a name the model lacks, another shape, or a non-finite value.
         """
         check_start(self.model, weights)
-        params = dict(self.model.named_parameters())
         if self._shared:  # the caller's model: adapt a copy, and keep the caller's for the trained intention
             trained = self.model
             self.model = copy.deepcopy(trained).eval()
@@ -309,8 +308,8 @@ class Adaptor:
                 p.requires_grad_(False)
             if self.intention == "trained":
                 self._trained = trained
-            self._shared, self._mirror, self._sums = False, None, None
-            params = dict(self.model.named_parameters())
+            self._shared, self._mirror = False, None
+        params = dict(self.model.named_parameters())
         with _no_grad():
             for name, t in weights.items():
                 params[name].copy_(t.to(params[name].dtype))
@@ -396,8 +395,8 @@ class NoAdaptor(Adaptor):
         super().__init__(model, copy_model=kwargs.pop("copy_model", False), **kwargs)
 
     def describe(self) -> dict:
-        # nothing adapted: the trained classifier's, unless started from a person's weights
-        return {"method": self.name, "intention": self.intention if self._started else "trained", **self._start_note()}
+        intention = self.intention if self._started else "trained"  # nothing adapted: the trained classifier's
+        return {"method": self.name, "intention": intention, **self._start_note()}
 
     def update(self, history_window, observed_future_k, mask=None) -> bool:
         as_window(history_window, mask)
