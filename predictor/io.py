@@ -127,6 +127,11 @@ class _Kind:
     writer: str  # what writes one
     redo: str  # how to get a good one, as a sentence
 
+    @property
+    def redo_clause(self) -> str:
+        """``redo`` to follow a semicolon: its first letter in lower case."""
+        return self.redo[0].lower() + self.redo[1:]
+
 
 _MODEL = _Kind(FORMAT, FORMAT_VERSION, "predictor model file", "model", "'aog train'", "Retrain it with 'aog train'")
 
@@ -150,7 +155,7 @@ def _read(path: Path, kind: _Kind = _MODEL) -> tuple[dict, dict]:
     except pickle.UnpicklingError as exc:  # weights_only met something other than tensors and plain data
         raise ModelFileError(f"{path}: error: refused: the file holds Python objects, not only tensors and a "
                              f"header, and loading those could run code. A file written by {by} holds "
-                             f"none; {kind.redo[0].lower()}{kind.redo[1:]}.") from exc
+                             f"none; {kind.redo_clause}.") from exc
     except Exception as exc:  # a truncated or damaged archive
         raise ModelFileError(f"{path}: error: not a readable {what}; it may be truncated or "
                              f"corrupted ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}). "
@@ -174,7 +179,7 @@ def _read(path: Path, kind: _Kind = _MODEL) -> tuple[dict, dict]:
         raise ModelFileError(f"{path}: error: not a {what} (format {found!r}, expected {kind.format_name!r}){hint}")
     if header.get("format_version") != kind.version:
         raise ModelFileError(f"{path}: error: {what} format version {header.get('format_version')!r} is not "
-                             f"supported (this version reads {kind.version}); {kind.redo[0].lower()}{kind.redo[1:]}")
+                             f"supported (this version reads {kind.version}); {kind.redo_clause}")
     if any(not hasattr(t, "shape") for t in blob["tensors"].values()):
         raise ModelFileError(f"{path}: error: the tensors section holds something other than tensors")
     if tensor_digest(blob["tensors"]) != header.get("tensor_digest"):
@@ -196,7 +201,7 @@ def save_adaptation(path, adaptor, model_header: dict, *, which: str = "average"
     ``which``: ``"average"`` (default), each weight's mean over the stream's updates
     (:meth:`~predictor.adapt.Adaptor.averaged`); ``"last"``, the weights as the stream left them,
     which fit its last minutes. On later episodes of four synthetic people, through two models, the
-    average was within 9 % of the last weights where those did well, and 32 % better where the
+    average was within 10 % of the last weights where those did well, and 32 % better where the
     stream's end had led them astray (see the README).
     The adaptor's own state (NRLS-PAA's covariance P, Adam's moments) is not: a later stream that
     starts from these weights (:func:`load_adaptation`, ``make_adaptor(..., start=weights)``)

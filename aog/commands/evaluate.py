@@ -126,7 +126,7 @@ def _check_outputs(args, *plots) -> None:
 
     for path in (*plots, None if args.json == "-" else args.json):
         if path:
-            check_output(path, (args.model, args.demos, getattr(args, "adapted", None)))
+            check_output(path, (args.model, args.demos, args.adapted))
 
 
 def _emit(args, public: dict, table: str, written: list[str]) -> None:
