@@ -62,6 +62,22 @@ def test_padded_frames_do_not_change_the_prediction(tiny_model):
     assert not torch.allclose(tiny_model(other).logits, a.logits)
 
 
+def test_a_padded_window_equals_its_real_frames_alone_in_outputs_and_gradients(tiny_model):
+    """Padding holds h0 and is masked out of attention and pooling: a window padded on its first two
+    frames predicts, and trains, as its last three frames would with no padding. The forward skips
+    the select on steps where no window is padded (the last three here), which must not change that."""
+    history = _history()
+    mask = torch.tensor([[False, False, True, True, True], [True] * 5])
+    out = tiny_model(history, mask)
+    alone = tiny_model(history[:1, 2:])
+    assert torch.allclose(out.trajectory[0], alone.trajectory[0], atol=1e-6)
+    assert torch.allclose(out.logits[0], alone.logits[0], atol=1e-6)
+    weight = tiny_model.encoder.weight_hh
+    (g_padded,) = torch.autograd.grad(out.logits[0].sum() + out.trajectory[0].sum(), weight)
+    (g_alone,) = torch.autograd.grad(alone.logits[0].sum() + alone.trajectory[0].sum(), weight)
+    assert torch.allclose(g_padded, g_alone, atol=1e-6) and g_alone.abs().sum() > 0
+
+
 def test_a_full_mask_equals_no_mask(tiny_model):
     history = _history()
     full = torch.ones(2, 5, dtype=torch.bool)
