@@ -445,7 +445,9 @@ class GraphDecoder:
             self.prior = _vector(prior, k, "prior", low=0.0, high=1.0, closed_high=True)
             if np.any(self.prior <= 0.0):
                 raise TaskGraphError(f"prior must be positive for every action; got {prior!r}")
-        self._inv_prior = 1.0 / self.prior
+        # 1 / prior up to a constant, which cancels in every output: chosen so that the scaled likelihood
+        # (p + floor) / prior of a frame (p sums to 1) is at most 1, and its powers cannot overflow
+        self._inv_prior = self.prior.min() / self.prior / (1.0 + self.floor)
         self.tables = t = decoder_tables(graph, max_states)
         if self.phases * t.n_states > max_states:
             raise TaskGraphError(
@@ -607,7 +609,7 @@ class GraphDecoder:
         """
         p = self._check(probs)
         masked, masked_intention = self._masked(p)  # before the update: the mask knows only past frames
-        likelihood = (p + self.floor) * self._inv_prior  # (K,) scaled likelihood, before tempering
+        likelihood = (p + self.floor) * self._inv_prior  # (K,) scaled likelihood, at most 1, before tempering
         emission = likelihood if self.weight == 1.0 else likelihood**self.weight
         pred = self._initial if self._alpha is None else self._predict(self._alpha)  # (n, L, K)
         predicted = pred.reshape(-1, self.num_actions).sum(axis=0)  # (K,) one-step prediction of the action
@@ -649,8 +651,7 @@ class GraphDecoder:
         frame, times ``likelihood ** decision_weight``."""
         if self.decision_weight == self.weight:
             return posterior
-        # Rescaled by its largest entry first: likelihood ** 2 of a spiky vector stays in range.
-        decision = predicted * (likelihood / likelihood.max()) ** self.decision_weight
+        decision = predicted * likelihood**self.decision_weight  # likelihood is at most 1: no overflow
         total = decision.sum()
         if not (total > 0.0 and np.isfinite(total)):  # nothing predicted has any evidence: the posterior decides
             return posterior

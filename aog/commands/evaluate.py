@@ -15,9 +15,7 @@ DESCRIPTION = (
     "model's task (same graph hash)."
 )
 EXAMPLES = [
-    "aog evaluate card.pt --demos data/card_test",
-    "aog evaluate card.pt --demos data/card_test --json card_test.json",
-    "aog evaluate card.pt --demos data/card_test --plots eval/ --quiet",
+    "aog evaluate card.pt --demos data/lefty --json lefty.json",
     "aog evaluate card.pt --demos data/lefty --adapt nrls --steps 1,2,5 --block neuron --json adapt.json",
     "aog evaluate card.pt --demos data/lefty --adapt rls,sgd,adam,nrls --steps 5",
 ]

@@ -19,11 +19,9 @@ DESCRIPTION = (
 )
 EXAMPLES = [
     "aog progress tasks/card_making.aog --model card.pt --synthetic lefty --live",
-    "aog progress tasks/card_making.aog --model kinect.pt --episodes data/kinect_valid --chain 20 --json progress.json",
-    "aog progress tasks/card_making.aog --model card.pt --synthetic brisk --off-graph --adapt none",
-    "aog progress tasks/card_making.aog --model card.pt --synthetic careful --decoder weight=0.1 --decoder floor=1e-3",
-    "aog progress tasks/card_making.aog --model card.pt --synthetic lefty --chain 20 --repeat",
-    "aog progress tasks/card_making.aog --model card.pt --synthetic lefty --adapted lefty.pt --save-adapted lefty.pt",
+    "aog progress tasks/card_making.aog --model card.pt --episodes data/lefty --json progress.json",
+    ("aog progress tasks/card_making.aog --model card.pt --synthetic lefty --adapted lefty.pt"
+     " --save-adapted lefty.pt"),
 ]
 
 #: GraphDecoder options that ``--decoder KEY=VALUE`` may set (phases is a whole number, the rest numbers).

@@ -36,12 +36,9 @@ DESCRIPTION = (
 )
 EXAMPLES = [
     "aog record tasks/card_making.aog --synthetic --episodes 100 --seed 0 --out data/card",
-    "aog record tasks/card_making.aog --synthetic --episodes 20 --seed 1 --out data/card_test",
     "aog record tasks/card_making.aog --synthetic --subject lefty --episodes 10 --out data/lefty",
-    "aog record tasks/card_making.aog --from-kinect ../shared/data/human_kinect_actorA.pkl --split train --out data/kinect",
-    ("aog record tasks/card_making.aog --from-kinect ../shared/data/human_kinect_actorA.pkl --split valid "
-     "--out data/kinect_valid"),
-    "aog record tasks/card_making.aog --from-csv my_demo.csv --units cm --out data/mine",
+    ("aog record tasks/card_making.aog --from-kinect ../shared/data/human_kinect_actorA.pkl"
+     " --split train --out data/kinect"),
 ]
 
 

@@ -18,9 +18,9 @@ DESCRIPTION = (
 )
 EXAMPLES = [
     "aog train tasks/card_making.aog --demos data/card --out card.pt",
-    "aog train tasks/card_making.aog --demos data/card --valid data/card_test --epochs 30 --compile off --out card.pt",
-    "aog train tasks/card_making.aog --demos data/card --mode intention --no-augment --epochs 30 --out card_int.pt",
-    "aog train tasks/card_making.aog --demos data/kinect --valid data/kinect_valid --chain 40 --out kinect.pt",
+    ("aog train tasks/card_making.aog --demos data/card --mode intention --no-augment --epochs 30"
+     " --out card_int.pt"),
+    "aog train tasks/card_making.aog --demos data/kinect --chain 40 --out kinect.pt",
 ]
 
 #: flag dest -> (config section, key)

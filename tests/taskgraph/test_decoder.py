@@ -611,8 +611,9 @@ def test_a_frame_no_state_explains_counts_as_a_frame_without_evidence(small_grap
 
 
 def test_the_rare_paths_of_a_frame_give_finite_distributions(card_graph):
-    """The fallbacks of a frame: a mask with no mass, a frame no state explains, an overflowing decision or
-    evidence, an underflowing one. Each output stays a distribution, and says what the fallback says."""
+    """The rare paths of a frame: a mask with no mass, a frame no state explains, a decision that underflows,
+    and spiky or extreme-prior evidence that would overflow if tempered as it is. Each output stays a
+    distribution, and says what the fallback says."""
     allowed = GraphDecoder(card_graph)._allowed_after(None)
     first = np.flatnonzero(allowed)
     bad = np.where(allowed, 0.0, 1.0)  # all the frame's mass on actions the graph does not allow at the start
@@ -633,9 +634,14 @@ def test_the_rare_paths_of_a_frame_give_finite_distributions(card_graph):
     assert r.decision[first[0]] == pytest.approx(1.0) and np.isfinite(r.decision).all()
     prior = np.array([1 - 11e-200] + [1e-200] * 11)
     d = GraphDecoder(card_graph, prior=prior, weight=2.0)
-    with np.errstate(over="ignore"):
-        r = d.step(np.full(len(card_graph.actions), 1 / 12))  # the evidence overflows: skipped, not NaN
-    assert d.skipped == 1 and np.isfinite(r.posterior).all() and r.posterior.sum() == pytest.approx(1.0)
+    uniform = np.full(len(card_graph.actions), 1 / 12)
+    with np.errstate(over="raise"):
+        r = d.step(uniform)  # the scaled likelihoods are 1 and 1e-200: tempered, they must not overflow
+    # an update, not a skip: the frame says "not action 0" (its prior is 1e200 times the others')
+    expected = GraphDecoder(card_graph, weight=2.0).step(uniform).posterior  # the prediction: uniform evidence
+    expected[0] = 0.0
+    assert d.skipped == 0 and r.posterior[0] < 1e-100
+    np.testing.assert_allclose(r.posterior, expected / expected.sum(), rtol=1e-12, atol=1e-15)
     assert np.isfinite([r.progress, r.progress_with_current]).all()
 
 
