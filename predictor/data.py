@@ -85,7 +85,8 @@ def episode_velocities(positions: np.ndarray, starts: np.ndarray | None = None) 
     ``starts`` (T,) is :func:`run_starts` of the frames' validity; None means one run, all valid.
     """
     vel = np.zeros_like(positions)
-    vel[1:] = positions[1:] - positions[:-1]
+    with np.errstate(invalid="ignore"):  # inf - inf beside a lost frame: NaN, zeroed or masked below
+        vel[1:] = positions[1:] - positions[:-1]
     if starts is not None:
         vel[starts >= np.arange(len(starts))] = 0.0  # a run's first frame, and the lost frames themselves
     return vel

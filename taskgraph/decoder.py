@@ -122,6 +122,10 @@ __all__ = [
     "stay_from_durations",
 ]
 
+#: Below this total evidence, a frame's normalisation divides the states' evidence, not the emission,
+#: by the total (slower; 1 / TINY is still finite).
+TINY = 1e-300
+
 #: phases x done sets x actions. A step costs about 10 ms per million states on 2 cores (the card task's
 #: 11904: 0.12 ms), so the default keeps a frame's decoding within about 20 ms of the 50 ms at 20 Hz.
 MAX_STATES = 2_000_000
@@ -615,8 +619,10 @@ class GraphDecoder:
         predicted = pred.reshape(-1, self.num_actions).sum(axis=0)  # (K,) one-step prediction of the action
         evidence = predicted * emission  # (K,) the new posterior of each action, before normalising
         total = evidence.sum()  # = (pred * emission).sum(), without the (n, L, K) sum
-        if total > 0.0 and np.isfinite(total):
-            alpha = pred * (emission / total)  # (n, L, K)
+        if TINY < total < np.inf:
+            alpha = pred * (emission / total)  # (n, L, K); emission <= 1, so emission / total is finite
+        elif total > 0.0:  # subnormal: emission / total could overflow, and 0 * inf is NaN for good
+            alpha = pred * emission / total  # each state's share is at most the total
         else:  # no state explains the frame: keep the prediction
             self.skipped += 1
             total = predicted.sum()

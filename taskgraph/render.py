@@ -15,17 +15,35 @@ def _quote(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def expression_text(graph: AndOrGraph, node_id: str, inside_and: bool = False) -> str:
-    """Render the expression rooted at ``node_id``; operands are sorted so the text is canonical."""
+def _terms(graph: AndOrGraph, node_id: str):
+    """The expression at ``node_id`` in canonical form: a name, or ``(op, operands)`` with ``op`` "&" or "|"
+    and ``operands`` its distinct operands, an operand of the same operator merged into it, as the parser
+    does (``a & (b & c)`` is ``a & b & c``). A repeated operand collapses (``a | a`` is ``a``) first, so
+    ``c & (b & d | d & b)`` is ``b & c & d``, and the text is a fixed point of parse and render."""
     kind = graph.graph.nodes[node_id]["kind"]
     if kind in (NodeKind.ACTION, NodeKind.SUBTASK):
         return node_id
-    is_and = kind is NodeKind.AND
-    parts = sorted({expression_text(graph, p, inside_and=is_and) for p in graph.graph.predecessors(node_id)})
-    if len(parts) == 1:  # `a | a` is `a`: a repeated operand collapses
-        return expression_text(graph, next(iter(graph.graph.predecessors(node_id))), inside_and)
-    text = (" & " if is_and else " | ").join(parts)
-    return f"({text})" if inside_and and not is_and else text
+    op = "&" if kind is NodeKind.AND else "|"
+    operands = set()
+    for p in graph.graph.predecessors(node_id):
+        term = _terms(graph, p)
+        operands |= set(term[1]) if isinstance(term, tuple) and term[0] == op else {term}
+    if len(operands) == 1:
+        return operands.pop()
+    return op, frozenset(operands)
+
+
+def _text(term, inside_and: bool = False) -> str:
+    if not isinstance(term, tuple):
+        return term
+    op, operands = term
+    text = f" {op} ".join(sorted(_text(t, inside_and=op == "&") for t in operands))  # sorted: canonical
+    return f"({text})" if inside_and and op == "|" else text
+
+
+def expression_text(graph: AndOrGraph, node_id: str) -> str:
+    """Render the expression rooted at ``node_id`` in canonical form (see :func:`_terms`), operands sorted."""
+    return _text(_terms(graph, node_id))
 
 
 def to_aog(graph: AndOrGraph, *, triggers_as_declared: bool = False) -> str:
