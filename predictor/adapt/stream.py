@@ -190,6 +190,8 @@ def run_stream(model, episodes, graph, adaptor, k: int = 1, *, reset: str = "nev
     cfg = model.config
     n, H = int(cfg.n_history), int(cfg.horizon)
     min_history = int(cfg.min_history if min_history is None else min_history)
+    if not 1 <= min_history <= n:
+        raise AdaptorError(f"min_history must be in 1..{n} (the model's n_history); got {min_history}")
     if not isinstance(k, int) or isinstance(k, bool) or not 1 <= k <= H:
         raise AdaptorError(f"k must be an integer in 1..{H} (the horizon); got {k!r}")
     if reset not in RESETS:
@@ -217,7 +219,7 @@ def _stream(adaptor, episodes, n, H, min_history, k, reset, joint, lookup, graph
             max_updates) -> StreamResult:
     import torch
 
-    from ..data import episode_windows, history_window
+    from ..data import episode_windows, has_position, history_window
 
     rec = {key: [] for key in ("episode", "frame", "err", "pred", "label", "pms", "traj")}
     upd = {key: [] for key in ("episode", "frame", "ms", "ok")}
@@ -237,7 +239,7 @@ def _stream(adaptor, episodes, n, H, min_history, k, reset, joint, lookup, graph
             adaptor._reset_state()
         pos = ep.positions[:, joint, :].astype(np.float64)  # (T, 3)
         T = pos.shape[0]
-        good = np.asarray(ep.valid, bool) & np.isfinite(pos).all(-1)  # (T,)
+        good = np.asarray(ep.valid, bool) & has_position(pos)  # (T,) lost: invalid, non-finite or at (0, 0, 0)
         unknown = set(np.unique(ep.labels).tolist()) - set(lookup)
         if unknown:
             raise AdaptorError(f"episode {e} ({ep.source or ep.subject}): label(s) {sorted(unknown)} are not "
@@ -247,7 +249,11 @@ def _stream(adaptor, episodes, n, H, min_history, k, reset, joint, lookup, graph
         hist_ok = _history_ok(good, n, min_history)
         labels = np.array([lookup[int(label)] for label in ep.labels], dtype=np.int64) if T else np.zeros(0, int)
 
-        if adaptor.is_static and scored:  # fixed weights: one batched prediction is the same thing, faster
+        if adaptor.is_static:  # fixed weights: one batched prediction is the same thing, faster
+            if not scored:  # an episode too short for a window: nothing to predict, nothing to update
+                if bar is not None:
+                    bar.update(T)
+                continue
             t0 = time.perf_counter()
             out = adaptor.predict(torch.from_numpy(hist), torch.from_numpy(mask))
             ms = (time.perf_counter() - t0) * 1e3 / len(last)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import taskgraph as tg
-from envs.chain import ClipLibrary, chain_episodes
+from envs.chain import ClipLibrary, _insert_off_graph, chain_episodes, task_episodes, with_clips_chained
 from envs.episode import Episode
 from envs.errors import StreamError
 
@@ -133,3 +133,49 @@ def test_an_off_graph_action_goes_between_two_actions_and_never_between_a_trigge
         out, at = _insert_off_graph(card_graph, execution, rng)
         assert 1 <= at < len(execution) and out[:at] + out[at + 1:] == execution
         assert execution[at - 1] not in card_graph.recur_after
+
+
+def test_an_inserted_action_is_never_allowed_where_it_goes(card_graph):
+    rng = np.random.default_rng(0)
+    for seed in range(200):
+        execution = tg.sample_execution(card_graph, seed)
+        out, at = _insert_off_graph(card_graph, execution, rng)
+        done = {a for a in execution[:at] if a not in card_graph.recurring}
+        assert out[at] not in tg.allowed_next(card_graph, done)
+
+
+def test_an_off_graph_action_can_go_before_the_last_action():
+    # executions are [a, b]: the only place is before b, where c (after b) is not allowed
+    graph = tg.parse("task t\naction a\naction b\naction c\nb <- a\nc <- b\ngoal <- b | c\n", "abc.aog")
+    (ep,) = chain_episodes(clips(graph), graph, count=1, seed=0, off_graph=True)
+    assert ep.meta["off_graph"][0] == "c" and [graph.resolve(s[0]) for s in ep.segments()] == ["a", "c", "b"]
+
+
+def test_a_count_below_one_is_refused(card_graph):
+    with pytest.raises(StreamError, match="count must be >= 1; got 0"):
+        chain_episodes(clips(card_graph), card_graph, count=0, seed=0)
+
+
+def test_a_synthetic_off_graph_action_starts_where_the_meta_says(card_graph):
+    for ep in task_episodes(card_graph, "lefty", count=3, seed=0, off_graph=True):
+        action, frame = ep.meta["off_graph"]
+        assert card_graph.resolve(int(ep.labels[frame])) == action and ep.labels[frame - 1] != ep.labels[frame]
+
+
+def test_the_task_episodes_come_first_then_the_chained_ones(card_graph):
+    (task,) = chain_episodes(clips(card_graph), card_graph, count=1, seed=5)
+    out = with_clips_chained([task] + clips(card_graph), card_graph, count=2, seed=0)
+    assert len(out) == 3 and out[0] is task and all(e.source.startswith("chained:0/") for e in out[1:])
+
+
+def test_each_action_draws_among_all_its_clips(card_graph):
+    episodes = chain_episodes(clips(card_graph), card_graph, count=12, seed=0)
+    starts = {}  # the first clip stays where it was recorded: its first position names the clip
+    for ep in episodes:
+        starts.setdefault(int(ep.labels[0]), set()).add(tuple(ep.positions[0, 0]))
+    assert max(len(s) for s in starts.values()) > 1
+
+
+def test_chained_frames_are_stamped_at_the_frame_rate(card_graph):
+    (ep,) = chain_episodes(clips(card_graph), card_graph, count=1, seed=0, fps=20.0)
+    assert ep.timestamps[0] == 0.0 and np.allclose(np.diff(ep.timestamps), 1 / 20)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from predictor.errors import ShapeError
-from predictor.metrics import accuracy, confusion_matrix, mse_cm2, per_class_accuracy
+from predictor.metrics import accuracy, confusion_matrix, mse_cm2, per_class_accuracy, running_mean
 
 
 def test_mse_cm2_equals_a_direct_loop():
@@ -59,3 +59,17 @@ def test_running_mean_against_a_loop():
     expected = [values[max(0, i - 2) : i + 1].mean() for i in range(len(values))]
     np.testing.assert_allclose(running_mean(values, 3), expected)
     assert running_mean([], 5).shape == (0,)
+
+
+def test_mse_refuses_points_that_are_not_3d():
+    with pytest.raises(ShapeError, match=r"must both be \(N, H, 3\) metres"):
+        mse_cm2(np.zeros((2, 3, 2)), np.zeros((2, 3, 2)))
+
+
+def test_accuracy_refuses_labels_that_are_not_1d():
+    with pytest.raises(ShapeError, match=r"must both be \(N,\)"):
+        accuracy(np.eye(3), np.eye(3)[::-1])  # one-hot rows: not class indices
+
+
+def test_running_mean_of_a_window_below_one_is_the_values():
+    np.testing.assert_array_equal(running_mean([1.0, 3.0, 5.0], 0), [1.0, 3.0, 5.0])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,8 @@ torch = pytest.importorskip("torch")
 
 from envs.episode import Episode
 from predictor.adapt import Adaptor, AdaptorError, NrlsAdaptor, run_stream
+from predictor.adapt import stream as stream_module
+from predictor.adapt.stream import StreamResult
 from predictor.model import PredictorOutput
 
 STEP = 0.01  # x = frame * STEP: every position names its frame
@@ -186,3 +190,98 @@ def test_max_updates_caps_the_updates_not_the_scoring(tiny_predictor, small_grap
     capped = run_stream(tiny_predictor, [_episode()], small_graph, rec, 1, max_updates=3)
     assert [e[0] for e in rec.log].count("update") == 3 and capped.updates == 3 < free.updates
     assert capped.frame.tolist() == free.frame.tolist()  # every window is still predicted and scored
+
+
+def _result(err, predicted, label, *, frame=None, pms=None, uframe=(), ums=(), k=1):
+    n = len(err)
+    a = np.asarray
+    return StreamResult(settings={"method": "x", "k": k, "mode": "multi"}, episode=np.zeros(n, np.int64),
+                        frame=a(range(n) if frame is None else frame, np.int64), sq_error_cm2=a(err, float),
+                        predicted=a(predicted, np.int64), label=a(label, np.int64),
+                        predict_ms=a(np.ones(n) if pms is None else pms, float),
+                        update_episode=np.zeros(len(uframe), np.int64), update_frame=a(uframe, np.int64),
+                        update_ms=a(ums, float), update_ok=np.ones(len(uframe), bool))
+
+
+def test_summary_mse_is_the_mean_and_changes_are_against_the_baseline():
+    res = _result([1.0, 2.0, 6.0], [0, 1, 1], [0, 1, 2])
+    base = _result([2.0, 2.0, 2.0], [0, 0, 0], [0, 1, 2])
+    assert res.mse_cm2 == 3.0 and res.accuracy == pytest.approx(2 / 3)
+    row = res.summary(base)
+    assert row["mse_change"] == pytest.approx(0.5)  # 50 % worse than the baseline's 2 cm^2
+    assert row["accuracy_change"] == pytest.approx(1 / 3)
+
+
+def test_ms_per_sample_adds_each_update_to_the_frame_it_ran_at():
+    # k = 2: the update of window s runs at frame s + 2
+    res = _result([0.0] * 3, [0] * 3, [0] * 3, frame=[5, 6, 7], uframe=[3, 4, 5], ums=[10.0, 10.0, 0.0], k=2)
+    assert res.ms_per_sample == 11.0  # frames 5, 6, 7: 1 + 10, 1 + 10, 1 + 0
+
+
+@pytest.mark.parametrize("method", ["none", "recorder"])
+def test_each_scored_window_has_the_label_of_its_last_observed_frame(tiny_predictor, small_graph, method):
+    ep = _episode(T=20)
+    ep.labels[9:] = small_graph.labels["b"]  # the action changes at frame 9
+    adaptor = "none" if method == "none" else Recorder(tiny_predictor)
+    res = run_stream(tiny_predictor, [ep], small_graph, adaptor, 1)
+    lookup = {small_graph.labels[a]: small_graph.index[a] for a in small_graph.actions}
+    assert res.label.tolist() == [lookup[int(ep.labels[t])] for t in res.frame]
+    assert 8 in res.frame.tolist()
+
+
+def test_state_reset_is_not_a_full_reset(tiny_predictor, small_graph):
+    class Counting(Recorder):
+        def __init__(self, model):
+            super().__init__(model)
+            self.full = 0
+
+        def reset(self):
+            self.full += 1
+            super().reset()
+
+    for reset, full in [("state", 0), ("all", 2)]:
+        rec = Counting(tiny_predictor)
+        run_stream(tiny_predictor, [_episode(), _episode(), _episode()], small_graph, rec, 1, reset=reset)
+        assert rec.full == full, reset
+
+
+def test_a_static_stream_over_an_episode_too_short_for_a_window(tiny_predictor, small_graph):
+    res = run_stream(tiny_predictor, [_episode(T=5), _episode(T=20)], small_graph, "none", 1)
+    assert res.episode.tolist() == [1] * 14 and res.frame.tolist() == list(range(2, 16))
+    alone = run_stream(tiny_predictor, [_episode(T=6)], small_graph, "none", 1)
+    assert alone.samples == 0 and alone.updates == 0  # fixed weights: no updates, even on a short episode
+
+
+@pytest.mark.parametrize("min_history", [0, -1, "n + 1"])
+def test_run_stream_refuses_a_min_history_outside_1_to_n(tiny_predictor, small_graph, min_history):
+    n = tiny_predictor.config.n_history
+    min_history = n + 1 if min_history == "n + 1" else min_history
+    with pytest.raises(AdaptorError, match=rf"min_history must be in 1..{n} .*; got {min_history}"):
+        run_stream(tiny_predictor, [_episode()], small_graph, "none", 1, min_history=min_history)
+
+
+def test_a_static_streams_prediction_time_is_per_window(tiny_predictor, small_graph, monkeypatch):
+    clock = iter(range(10**6))
+    monkeypatch.setattr(stream_module, "time", types.SimpleNamespace(perf_counter=lambda: float(next(clock))))
+    res = run_stream(tiny_predictor, [_episode(T=20)], small_graph, "none", 1)
+    assert res.samples == 14 and np.allclose(res.predict_ms, 1000.0 / 14)  # one batched call of 1 s
+
+
+class Log(Recorder):
+    def update(self, history_window, observed_future_k, mask=None):
+        h = torch.as_tensor(history_window)
+        self.log.append(("update", _frame(h[-1, 0]), int(torch.as_tensor(mask).sum()),
+                         observed_future_k.tolist()))
+        return True
+
+
+def test_a_frame_without_a_position_is_lost_for_the_updates_too(tiny_predictor, small_graph):
+    ep = _episode(T=30)
+    ep.positions[12] = 0.0  # what a tracker sends for an unseen joint: has_position() calls it lost
+    rec = Log(tiny_predictor)
+    run_stream(tiny_predictor, [ep], small_graph, rec, 2)
+    predicted = [e[1] for e in rec.log if e[0] == "predict"]
+    assert all(not t < 12 <= t + 4 for t in predicted)  # the scoring treats frame 12 as lost
+    ups = [e for e in rec.log if e[0] == "update"]
+    bad = [u for u in ups if u[2] < 3 or [0.0, 0.0, 0.0] in u[3]]
+    assert not bad  # no update reads frame 12 or has fewer than min_history real frames
