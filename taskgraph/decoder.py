@@ -657,7 +657,8 @@ class GraphDecoder:
         frame, times ``likelihood ** decision_weight``."""
         if self.decision_weight == self.weight:
             return posterior
-        decision = predicted * likelihood**self.decision_weight  # likelihood is at most 1: no overflow
+        # Rescaled by its largest entry first: a flat frame's likelihood ** a large weight stays out of the subnormals.
+        decision = predicted * (likelihood / likelihood.max()) ** self.decision_weight
         total = decision.sum()
         if not (total > 0.0 and np.isfinite(total)):  # nothing predicted has any evidence: the posterior decides
             return posterior

@@ -632,6 +632,10 @@ def test_the_rare_paths_of_a_frame_give_finite_distributions(card_graph):
     spiky[first[0]], spiky[first[1]] = 1.0, 0.5
     r = GraphDecoder(card_graph, decision_weight=400.0).step(spiky)  # 0.5 ** 400 is fine, 2 ** 400 would not be
     assert r.decision[first[0]] == pytest.approx(1.0) and np.isfinite(r.decision).all()
+    flat = np.full(len(card_graph.actions), 0.08)
+    flat[first[0]] = 0.12  # normalised, every entry ** 400 is below the smallest float: rescaled first, 1.5 ** 400
+    r = GraphDecoder(card_graph, decision_weight=400.0).step(flat)
+    assert r.decision[first[0]] > 0.99 and r.posterior[first[0]] < 0.5
     prior = np.array([1 - 11e-200] + [1e-200] * 11)
     d = GraphDecoder(card_graph, prior=prior, weight=2.0)
     uniform = np.full(len(card_graph.actions), 1 / 12)
