@@ -621,8 +621,11 @@ class GraphDecoder:
         total = evidence.sum()  # = (pred * emission).sum(), without the (n, L, K) sum
         if TINY < total < np.inf:
             alpha = pred * (emission / total)  # (n, L, K); emission <= 1, so emission / total is finite
-        elif total > 0.0:  # subnormal: emission / total could overflow, and 0 * inf is NaN for good
-            alpha = pred * emission / total  # each state's share is at most the total
+        elif total > 0.0:  # subnormal: emission / total could overflow (0 * inf is NaN for good), and
+            # pred * emission underflow to all zeros: each state's share of its action's prediction, times
+            # that action's posterior (the same in exact arithmetic, and every factor is at most 1)
+            share = np.divide(pred, predicted, out=np.zeros_like(pred), where=predicted > 0.0)  # (n, L, K)
+            alpha = share * (evidence / total)
         else:  # no state explains the frame: keep the prediction
             self.skipped += 1
             total = predicted.sum()

@@ -146,3 +146,14 @@ def test_a_subnormal_probability_with_floor_0_does_not_turn_the_filter_into_nan(
         r = decoder.step(p)
         assert np.all(np.isfinite(decoder.state_posterior)) and decoder.state_posterior.sum() == pytest.approx(1.0)
         assert np.all(np.isfinite(r.posterior)) and 0.0 <= r.progress <= 1.0
+
+
+def test_a_subnormal_evidence_spread_over_states_keeps_a_distribution():
+    """Found by the property above: with 3 phases, pred * emission of every state underflows to 0 while
+    their action's total is 5e-324; the states must still share its posterior."""
+    graph = tg.parse("task small\naction a0\naction a1\ngoal <- a0\n")
+    decoder = GraphDecoder(graph, escape=0.0, phases=3, duration=5.0, floor=0.0, weight=1.0)
+    for p in ([1.0, 0.0], [1.0, 0.0], [5e-324, 1.0]):
+        r = decoder.step(p)
+        assert decoder.state_posterior.sum() == pytest.approx(1.0) and np.isfinite(r.posterior).all()
+    assert r.posterior[0] == 1.0 and r.intention == 0
