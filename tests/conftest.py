@@ -1,4 +1,4 @@
-"""Shared fixtures: a small task graph, seeding, and the public Kinect data file."""
+"""Shared fixtures: a small task graph, seeding, the public Kinect data file; hypothesis's CI profile."""
 
 from __future__ import annotations
 
@@ -8,6 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# CI runs the property tests on a fixed seed, so that a run is reproducible and never fails on an
+# example no earlier run drew; a local run explores new examples (and replays failures from .hypothesis/).
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 ROOT = Path(__file__).resolve().parents[1]
 CARD_TASK = ROOT / "tasks" / "card_making.aog"
