@@ -183,7 +183,7 @@ class TrainConfig:
     valid_fraction: float = 0.2  # held-out share of episodes when no validation set is given
     seed: int = 0
     threads: int = 0  # torch threads; 0 leaves torch's default
-    max_seconds: float = 0.0  # stop after this many seconds of training; 0 means no limit
+    max_seconds: float = 0.0  # stop after the batch that ends past this many seconds (then validate); 0: no limit
     compile: str = "auto"  # torch.compile the training step: auto (5000+ batches, a C++ compiler on PATH) | on | off
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 

@@ -310,6 +310,8 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
                 steps += 1
                 running += float(loss.detach()) * len(idx)
                 seen += len(idx)
+                if train.max_seconds and time.perf_counter() - start > train.max_seconds:
+                    break  # mid-epoch: a slow epoch must not overrun the limit; validated, then stopped below
             scores = score_windows(scored, valid)
             record = {"epoch": epoch, "loss": running / max(seen, 1), "val_loss": scores["loss"],
                       "val_acc": scores["accuracy"], "val_mse_cm2": scores["mse_cm2"],

@@ -35,7 +35,12 @@ _SYNTAX_EXAMPLES = {
         "task t a <- (b & c action d",
         "task t a <- ((b) | c action d",
     ],
-    "trailing comma in the trigger list": ["task t recur a after b,", "task t recur a after b, action c"],
+    "trailing comma in the trigger list": [
+        "task t recur a after b,",
+        "task t recur a after b, action c",
+        "task t recur a after b, c,",
+        "task t recur a after b, c, action d",
+    ],
     "an operator needs a name or '(' after it": [
         "task t a <- b &",
         "task t a <- b |",

@@ -48,8 +48,8 @@ def add_arguments(parser) -> None:
                         help="training epochs (default 15: about 50 s on 2 cores; a fixed count gives the same "
                         "model and table on every run)")
     parser.add_argument("--train-seconds", type=positive_seconds, default=100.0,
-                        help="stop training early past this many seconds, compiling included, so that a slower "
-                        "machine still finishes within 3 minutes (default 100)")
+                        help="stop training after the batch that ends past this many seconds, compiling "
+                        "included, so that a slower machine still finishes within 3 minutes (default 100)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="seed of every random choice (default 0)")
 
 

@@ -72,7 +72,8 @@ def add_arguments(parser) -> None:
     group.add_argument("--threads", type=thread_count, help="torch threads, at most the CPUs this process may use "
                        "(default: torch's choice)")
     group.add_argument("--max-seconds", dest="max_seconds", type=positive_seconds,
-                       help="stop training after this many seconds (default: no limit)")
+                       help="stop training after the batch that ends past this many seconds, then validate "
+                       "and keep the best epoch (default: no limit)")
     group.add_argument("--ema-decay", dest="ema_decay", type=float,
                        help="validate and save a moving average of the weights, e <- d e + (1 - d) w after each "
                             "step, instead of the last step's weights (default 0.995; 0 turns it off)")

@@ -59,6 +59,19 @@ def test_early_stopping_and_the_time_limit(episodes):
     assert result.stopped == "time" and len(result.history) == 1
 
 
+def test_the_time_limit_stops_within_an_epoch(episodes, monkeypatch):
+    """One slow epoch must not overrun the limit (aog demo's 3 minutes): the batch that ends past it is the last."""
+    import torch
+
+    graph, eps = episodes
+    steps = []
+    step = torch.optim.Adam.step
+    monkeypatch.setattr(torch.optim.Adam, "step", lambda self, *a, **k: (steps.append(1), step(self, *a, **k))[1])
+    result = train_model(eps, graph, TINY, TrainConfig(epochs=50, batch_size=4, max_seconds=1e-9), quiet=True)
+    assert result.train_windows > 8 and len(steps) == 1  # an epoch would have been several batches
+    assert result.stopped == "time" and len(result.history) == 1 and result.best_epoch == 1
+
+
 def test_augmented_training_runs(episodes):
     from predictor.config import AugmentConfig
 

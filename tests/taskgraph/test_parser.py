@@ -113,6 +113,11 @@ ERRORS = [
         "x.aog:5:1: error: trailing comma in the trigger list: unexpected 'goal'\n   5 | goal <- a\n     | ^^^^\n"
         "  hint: expected a name",
     ),
+    (  # after two triggers the parser is in another state (it said "'goal' is a keyword")
+        "task t\naction a\naction b\naction r\nrecur r after a, b,\ngoal <- a & b\n",
+        "x.aog:6:1: error: trailing comma in the trigger list: unexpected 'goal'\n   6 | goal <- a & b\n"
+        "     | ^^^^\n  hint: expected a name",
+    ),
     (
         "task t\naction a\naction b\nb <- a &\ngoal <- b\n",
         "x.aog:5:1: error: an operator needs a name or '(' after it: unexpected 'goal'\n   5 | goal <- b\n"
