@@ -829,3 +829,71 @@ def test_stamp_warnings_need_ten_in_a_row_and_come_once(card_graph, tiny_model, 
             pipe.feed(_line(len(stamps), 20)[f], t)
     assert len([w for w in caught if "10 readings in a row" in str(w.message)]) == warned, \
         [str(w.message) for w in caught]
+
+
+def test_a_coordinate_of_exactly_max_reach_is_a_position(card_graph, tiny_model):
+    """"More than MAX_REACH_M" is refused; exactly 10 m is not. Kills: > made >= in _screen."""
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    out = pipe.step([10.0, 0.2, -10.0])
+    assert not out.lost and pipe.out_of_reach == 0
+
+
+def test_no_adaptation_reports_no_update(card_graph, tiny_model, episode):
+    """Kills: the static adaptor's update called (it returns True), so every frame of adapt="none" said updated."""
+    positions = short(episode, 60).positions[:, 0]
+    none = OnlinePipeline(tiny_model, card_graph, adapt="none", k=2)
+    assert not any(none.step(p).updated for p in positions)
+    nrls = OnlinePipeline(tiny_model, card_graph, adapt="nrls", k=2, adapt_options={"block": "neuron"})
+    assert sum(nrls.step(p).updated for p in positions) > 30
+
+
+def test_a_frame_without_a_prediction_has_uniform_raw_and_raw_intention_0(card_graph, tiny_model, episode):
+    """The FrameOutput docstring: without a prediction ``raw`` is uniform and ``raw_intention`` 0 (the
+    decoded intention and posterior hold). Kills: the held frame reporting the last frame's raw
+    distribution, or its raw intention (EpisodeTrace.raw would hold stale classes)."""
+    ep = short(episode, 80)
+    ep.valid[40:43] = False
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="none")
+    outs = [pipe.step(p, bool(v)) for p, v in zip(ep.positions[:, 0], ep.valid, strict=True)]
+    uniform = np.full(len(card_graph.actions), 1 / len(card_graph.actions))
+    held = [o for o in outs if o.trajectory is None and o.frame > 30]
+    assert held and outs[39].trajectory is not None and outs[39].raw_intention != 0
+    for o in held:
+        np.testing.assert_array_equal(o.raw, uniform)
+        assert o.raw_intention == 0
+        assert o.intention == outs[39].intention
+        np.testing.assert_array_equal(o.posterior, outs[39].posterior)
+
+
+def test_reset_with_adaptor_restores_the_trained_weights(card_graph, tiny_model, episode):
+    """Kills: reset(adaptor=True) leaving the adaptation in place."""
+    import torch
+
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="nrls", k=2, adapt_options={"block": "neuron"})
+    for p in short(episode, 60).positions[:, 0]:
+        pipe.step(p)
+    assert pipe.adaptor.updates > 0
+    pipe.reset()
+    assert pipe.adaptor.updates > 0  # the same person: the adaptation carries over
+    pipe.reset(adaptor=True)
+    assert pipe.adaptor.updates == 0
+    assert torch.equal(pipe.adaptor.model.encoder.weight_hh, tiny_model.encoder.weight_hh)
+
+
+def test_the_callers_threads_come_back_when_a_frame_raises(card_graph, tiny_model, episode, monkeypatch):
+    """Kills: the caller's torch threads restored only when a frame returns (not in a finally)."""
+    import torch
+
+    pipe = OnlinePipeline(tiny_model, card_graph, adapt="nrls", k=2, adapt_options={"block": "tensor"}, threads=1)
+    positions = short(episode, 40).positions[:, 0]
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        for p in positions[:30]:
+            pipe.step(p)
+        monkeypatch.setattr(pipe.adaptor, "update", lambda *a: (_ for _ in ()).throw(KeyboardInterrupt))
+        with pytest.raises(KeyboardInterrupt):
+            pipe.step(positions[30])
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

@@ -10,6 +10,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from predictor.adapt import AdamAdaptor, AdaptorError, SgdAdaptor
+from predictor.adapt.gradient import ADAM_LR, SGD_LR
 
 NAMES = ["encoder.weight_hh", "head.weight"]
 
@@ -129,3 +130,34 @@ def test_a_step_that_overflows_the_weights_is_skipped(tiny_net):
     before = _flat(ad.model).clone()
     assert ad.update(X, Y + 5.0) is False and ad.skipped == 1 and ad.updates == 0
     assert torch.equal(_flat(ad.model), before)
+
+
+def test_an_adam_step_that_overflows_leaves_the_moments_unchanged(tiny_predictor):
+    """The module says a skipped update leaves Adam's moments unchanged, also when it is the step that
+    overflows. Kills: the new moments committed before the overflow check."""
+    from .conftest import random_window
+
+    ad = AdamAdaptor(tiny_predictor, lr=1e39)  # finite as a float, past float32's range: the step is +-inf
+    weight = ad.model.encoder.weight_hh
+    before = weight.detach().clone()
+    rng = np.random.default_rng(3)
+    hist, fut = random_window(rng, T=6, H=4, dtype=np.float32)
+    assert ad.update(hist, fut[:2] + 0.05) is False and ad.skipped == 1 and ad.updates == 0
+    assert torch.equal(weight, before)
+    mean, var, t = ad._state
+    assert t == 0 and not mean.any() and not var.any()
+    # and the next update is the first step of a fresh Adam
+    fresh = AdamAdaptor(tiny_predictor, lr=1e-3)
+    ad.lr = 1e-3
+    hist, fut = random_window(rng, T=6, H=4, dtype=np.float32)
+    assert ad.update(hist, fut[:2] + 0.05) and fresh.update(hist, fut[:2] + 0.05)
+    assert torch.equal(weight, fresh.model.encoder.weight_hh)
+
+
+def test_gradient_defaults_are_the_tuned_ones(tiny_net):
+    """The module notes' tuned rates (SGD 1e-2, Adam 3e-4) and Adam's textbook betas and eps are the defaults.
+    Kills: SGD defaulting to Adam's rate, a changed tuned constant, changed betas or eps."""
+    assert (SGD_LR, ADAM_LR) == (1e-2, 3e-4)
+    assert SgdAdaptor(tiny_net, params=NAMES).lr == SGD_LR
+    adam = AdamAdaptor(tiny_net, params=NAMES)
+    assert adam.lr == ADAM_LR and adam.betas == (0.9, 0.999) and adam.eps == 1e-8

@@ -9,7 +9,13 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+import dataclasses
+
 from predictor.adapt import AdaptorError, RlsAdaptor, rls_update
+from predictor.adapt.nrls import DEFAULTS
+from predictor.adapt.rls import RLS_P0
+
+from .conftest import random_window
 
 
 @pytest.mark.parametrize("k", [1, 3])
@@ -140,3 +146,68 @@ def test_rls_velocity_targets_start_from_the_last_observed_position(tiny_predict
     y = torch.tensor([[0.11, 0.2, 0.3], [0.13, 0.2, 0.3]])  # +1 cm, then +2 cm along x
     expected = torch.tensor([[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]], dtype=torch.float64)
     torch.testing.assert_close(ad._targets(x, y).double(), expected, rtol=0, atol=1e-5)
+
+
+def _fitted(config, output, frame):
+    """A tiny predictor with a fitted normalisation: position and velocity stds differ, the mean is far from 0."""
+    from predictor.model import MultiTaskPredictor
+
+    torch.manual_seed(0)
+    model = MultiTaskPredictor(dataclasses.replace(config, output=output, input_frame=frame), 4).eval()
+    rng = np.random.default_rng(0)
+    pairs = [random_window(rng, T=config.n_history, H=config.horizon, dtype=np.float32) for _ in range(64)]
+    model.fit_normalisation(torch.stack([p[0] for p in pairs]), torch.stack([p[1] for p in pairs]))
+    std = model.input_std.double()
+    assert not torch.allclose(std[:3], std[3:], rtol=0.2)
+    assert frame == "relative" or model.input_mean[:3].abs().min() > 0.05  # relative: positions about 0
+    return model
+
+
+@pytest.mark.parametrize("output, frame", [("velocity", "absolute"), ("position", "absolute"),
+                                           ("position", "relative")])
+def test_rls_updates_are_ridge_regression_of_the_first_step_in_cm(tiny_config, output, frame):
+    """k = 1 and lambda = 1: the first decoder state does not depend on W^O, so N updates are one ridge
+    regression of the observed first positions (cm) on those states, in the scaled weights g_c w_c
+    (g = 100 * the velocity or the position std), starting from the trained ones.
+
+    Kills: the velocity/position std swapped in the gain, the input mean or the relative frame's last
+    position left out of position targets, P never updated."""
+    model = _fitted(tiny_config, output, frame)
+    p0, r = 0.5, 0.7
+    ad = RlsAdaptor(model, p0=p0, forgetting_factor=1.0, measurement_noise=r)
+    rng = np.random.default_rng(7)
+    phis, residuals = [], []
+    for _ in range(15):
+        hist, fut = random_window(rng, T=tiny_config.n_history, H=tiny_config.horizon, dtype=np.float32)
+        observed = fut[:1] + torch.from_numpy(rng.normal(0, 0.02, (1, 3)).astype(np.float32))
+        with torch.no_grad():
+            out = model(hist[None])  # the trained model: its first state and first predicted position
+        phis.append(out.decoder_states[0, 0].double())
+        residuals.append(100.0 * (observed[0].double() - out.trajectory[0, 0].double()))  # cm
+        assert ad.update(hist, observed)
+    std = model.input_std.double()
+    g = 100.0 * (std[3:] if output == "velocity" else std[:3])
+    Phi, R = torch.stack(phis), torch.stack(residuals)  # (N, D), (N, 3)
+    D = Phi.shape[1]
+    theta0 = model.decoder.out.weight.detach().double().T * g  # (D, 3)
+    theta = theta0 + torch.linalg.solve(Phi.T @ Phi + (r / p0) * torch.eye(D, dtype=torch.float64), Phi.T @ R)
+    expected = (theta / g).T
+    got = ad.model.decoder.out.weight.detach().double()
+    assert (got - model.decoder.out.weight.detach().double()).abs().max() > 1e-3  # it did move
+    torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-5)
+
+
+def test_rls_defaults_are_the_papers_and_the_tuned_p0(tiny_predictor):
+    """Kills: a changed default forgetting factor, measurement noise, epsilon or p0."""
+    d = RlsAdaptor(tiny_predictor).describe()
+    assert RLS_P0 == 1e-3 and d["p0"] == RLS_P0
+    assert (d["forgetting_factor"], d["measurement_noise"], d["epsilon"]) == (
+        DEFAULTS["forgetting_factor"], DEFAULTS["measurement_noise"], DEFAULTS["epsilon"]) == (0.999, 0.95, 0.0)
+
+
+def test_a_forgetting_factor_of_one_is_accepted(tiny_predictor):
+    """lam in (0, 1]: 1.0 (no forgetting) is allowed. Kills: the upper bound made exclusive."""
+    from predictor.adapt import make_adaptor
+
+    assert RlsAdaptor(tiny_predictor, forgetting_factor=1.0).forgetting_factor == 1.0
+    assert make_adaptor("nrls", tiny_predictor, forgetting_factor=1.0).forgetting_factor == 1.0

@@ -140,3 +140,20 @@ def test_compiled_jacobian_falls_back_to_eager(tiny_predictor, monkeypatch):
     assert torch.equal(H, H0) and torch.equal(y, y0)
     H2, _ = compiled(x, None, 2)  # later calls go straight to the eager pass, without a warning
     assert torch.equal(H2, H0)
+
+
+def test_a_gru_named_parameter_not_divisible_by_3_is_an_ordinary_one():
+    """The docstring: a GRU parameter is one whose first size is divisible by 3. Kills: the divisibility
+    check dropped (gate/unit blocks would no longer cover theta)."""
+    shapes = [("cell.weight_hh", (4, 2)), ("cell.bias_ih", (6,))]
+    assert [b.tolist() for b in parameter_blocks(shapes, "gate")] == [list(range(8)), [8, 9], [10, 11], [12, 13]]
+    assert [b.tolist() for b in parameter_blocks(shapes, "unit")] == [[0, 1], [2, 3], [4, 5], [6, 7],
+                                                                      [8, 10, 12], [9, 11, 13]]
+    for block in ("tensor", "neuron", "unit", "gate"):
+        assert sorted(np.concatenate(parameter_blocks(shapes, block)).tolist()) == list(range(14))
+
+
+def test_no_block_is_empty():
+    """Kills: the empty-block filter dropped (a zero-size parameter gave a block of no entries)."""
+    blocks = parameter_blocks([("a.weight", (2, 3)), ("b.bias", (0,))], "tensor")
+    assert [b.tolist() for b in blocks] == [list(range(6))]

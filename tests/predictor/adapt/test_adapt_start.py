@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import taskgraph as tg
-from predictor.adapt import AdaptorError, make_adaptor
+from predictor.adapt import AdaptorError, RlsAdaptor, make_adaptor
+from predictor.adapt.base import MAX_REACH_M
 from predictor.config import PredictorConfig
 from predictor.errors import ModelFileError
 from predictor.io import load_adaptation, model_header, read_header, save_adaptation, save_model
@@ -164,3 +165,72 @@ def test_extra_header_fields_may_not_replace_the_files_own(saved, tmp_path):
     with pytest.raises(ModelFileError, match="extra fields may not replace its own: format, updates"):
         save_adaptation(tmp_path / "p.pt", _adapted(model, steps=1, block="tensor"), header, format="x", updates=3)
     assert not (tmp_path / "p.pt").exists()
+
+
+def _window(seed, model):
+    cfg = model.config
+    return random_window(np.random.default_rng(seed), T=cfg.n_history, H=cfg.horizon, dtype=np.float32)
+
+
+def _weights(model, scale=0.3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    w = model.encoder.weight_hh.detach()
+    return {"encoder.weight_hh": w + scale * torch.randn(w.shape, generator=g)}
+
+
+def test_weights_started_from_are_changed_and_kept_in_the_mean(tiny_predictor):
+    """``changed`` is the adapted weights and those start_from set; averaged() holds both.
+    Kills: the started names left out of ``changed`` (save_adaptation would drop the person's
+    weights, or find nothing to save for a started NoAdaptor)."""
+    weights = _weights(tiny_predictor)
+    ad = make_adaptor("rls", tiny_predictor, start=weights)  # adapts decoder.out.weight only
+    assert ad.changed == {"decoder.out.weight", "encoder.weight_hh"}
+    hist, fut = _window(1, tiny_predictor)
+    assert ad.update(hist, fut[:2] + 0.05)
+    avg = ad.averaged()
+    assert set(avg) == {"decoder.out.weight", "encoder.weight_hh"}
+    assert torch.equal(avg["encoder.weight_hh"], weights["encoder.weight_hh"])
+    assert make_adaptor("none", tiny_predictor, start=weights).changed == {"encoder.weight_hh"}
+
+
+def test_a_no_adaptor_started_after_a_prediction_predicts_with_the_started_weights(tiny_predictor):
+    """Kills: start_from on the caller's model (NoAdaptor) keeping the NumPy mirror of the trained model."""
+    weights = _weights(tiny_predictor)
+    hist, _ = _window(2, tiny_predictor)
+    late = make_adaptor("none", tiny_predictor)
+    trained, _ = late.predict_window(hist)
+    late.start_from(weights)
+    got, _ = late.predict_window(hist)
+    want, _ = make_adaptor("none", tiny_predictor, start=weights).predict_window(hist)
+    assert np.abs(want - trained).max() > 1e-4
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("method", ["rls", "sgd", "nrls"])
+def test_reset_starts_the_mean_and_the_counters_again(tiny_predictor, method):
+    """After reset() and one update the mean is that update's weights; skipped is zeroed too.
+    Kills: reset keeping the running sums, or the skipped count."""
+    ad = make_adaptor(method, tiny_predictor)
+    name = ad.names[0]
+    for seed in range(3):
+        hist, fut = _window(seed, tiny_predictor)
+        assert ad.update(hist, fut[:2] + 0.05)
+    hist, fut = _window(9, tiny_predictor)
+    assert ad.update(hist, fut[:2] + 1e3) is False and ad.skipped == 1  # out of reach
+    ad.reset()
+    assert ad.skipped == 0 and ad.updates == 0
+    hist, fut = _window(5, tiny_predictor)
+    assert ad.update(hist, fut[:2] + 0.05)
+    current = dict(ad.model.named_parameters())[name].detach()
+    torch.testing.assert_close(ad.averaged()[name], current, rtol=0, atol=1e-7)
+
+
+def test_a_position_exactly_at_max_reach_is_not_beyond_it(tiny_predictor):
+    """"More than MAX_REACH_M" is out of reach; exactly 10 m is not. Kills: > made >=."""
+    ad = RlsAdaptor(tiny_predictor)
+    hist, fut = _window(3, tiny_predictor)
+    hist = hist.clone()
+    fut = fut.clone()
+    fut[0, 0] = MAX_REACH_M
+    hist[-1, 0] = -MAX_REACH_M
+    assert ad.update(hist, fut[:2]) is True and ad.skipped == 0
