@@ -202,10 +202,15 @@ class MultiTaskPredictor(nn.Module):
         # the select that holds h0 through padding, per step; None where no window is padded there.
         # Padding comes first, so the last min_history steps of training windows need none (exact;
         # 0.5-0.8 ms of a 20-24 ms training step on actor A, where 30 % of the windows are padded).
-        # Compiled, every step keeps its select: the graph stays free of data-dependent branches.
+        # Compiled, or under torch.func.vmap (a batched mask has no data to read), every step keeps its
+        # select: the graph stays free of data-dependent branches.
         selects = [None] * T if mask is None else mask.unsqueeze(-1).unbind(1)  # T x (B, 1)
         if mask is not None and not torch.compiler.is_compiling():
-            selects = [s if padded else None for s, padded in zip(selects, (~mask.all(0)).tolist(), strict=True)]
+            try:
+                padded = (~mask.all(0)).tolist()  # T
+            except RuntimeError:  # vmap: "Cannot access data pointer of Tensor that doesn't have storage"
+                padded = [True] * T
+            selects = [s if p else None for s, p in zip(selects, padded, strict=True)]
         enc_states = []
         # unbind, not x_proj[:, t]: the backward of T selects would zero-fill T full-size gradients
         for x_t, select in zip(x_proj.unbind(1), selects, strict=True):

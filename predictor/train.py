@@ -313,7 +313,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
                 if train.max_seconds and time.perf_counter() - start > train.max_seconds:
                     break  # mid-epoch: a slow epoch must not overrun the limit; validated, then stopped below
             scores = score_windows(scored, valid)
-            record = {"epoch": epoch, "loss": running / max(seen, 1), "val_loss": scores["loss"],
+            record = {"epoch": epoch, "windows": seen, "loss": running / max(seen, 1), "val_loss": scores["loss"],
                       "val_acc": scores["accuracy"], "val_mse_cm2": scores["mse_cm2"],
                       "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - start}
             result.history.append(record)
@@ -338,11 +338,11 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
                 sched.step(scores["loss"])
             elif sched is not None:
                 sched.step()
+            if train.max_seconds and time.perf_counter() - start > train.max_seconds:  # first: the limit cut it
+                result.stopped = "time"
+                break
             if train.patience and bad_epochs >= train.patience:
                 result.stopped = "early"
-                break
-            if train.max_seconds and time.perf_counter() - start > train.max_seconds:
-                result.stopped = "time"
                 break
         bar.close()
         if best_state is not None:

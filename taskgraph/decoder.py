@@ -405,7 +405,8 @@ class GraphDecoder:
     Notes
     -----
     Per frame: O(n L K) for the L reachable done sets. When a frame's evidence is zero on every
-    state with mass (possible only with ``floor=0``), the frame's evidence is ignored and
+    state with mass (with ``floor=0``, or a ``weight`` so large that the floor's power underflows), the
+    frame's evidence is ignored and
     :attr:`skipped` counts it.
     """
 
@@ -449,9 +450,7 @@ class GraphDecoder:
             self.prior = _vector(prior, k, "prior", low=0.0, high=1.0, closed_high=True)
             if np.any(self.prior <= 0.0):
                 raise TaskGraphError(f"prior must be positive for every action; got {prior!r}")
-        # 1 / prior up to a constant, which cancels in every output: chosen so that the scaled likelihood
-        # (p + floor) / prior of a frame (p sums to 1) is at most 1, and its powers cannot overflow
-        self._inv_prior = self.prior.min() / self.prior / (1.0 + self.floor)
+        self._inv_prior = self.prior.min() / self.prior  # 1 / prior up to a constant (it cancels), never inf
         self.tables = t = decoder_tables(graph, max_states)
         if self.phases * t.n_states > max_states:
             raise TaskGraphError(
@@ -613,15 +612,18 @@ class GraphDecoder:
         """
         p = self._check(probs)
         masked, masked_intention = self._masked(p)  # before the update: the mask knows only past frames
-        likelihood = (p + self.floor) * self._inv_prior  # (K,) scaled likelihood, at most 1, before tempering
+        likelihood = (p + self.floor) * self._inv_prior  # (K,) scaled likelihood, before tempering
+        # its scale cancels: largest entry 1, so that no power of it overflows (a 1e-200 prior) or
+        # underflows everywhere (a flat frame ** a large weight)
+        likelihood /= likelihood.max()
         emission = likelihood if self.weight == 1.0 else likelihood**self.weight
         pred = self._initial if self._alpha is None else self._predict(self._alpha)  # (n, L, K)
         predicted = pred.reshape(-1, self.num_actions).sum(axis=0)  # (K,) one-step prediction of the action
         evidence = predicted * emission  # (K,) the new posterior of each action, before normalising
         total = evidence.sum()  # = (pred * emission).sum(), without the (n, L, K) sum
-        if TINY < total < np.inf:
+        if total > TINY:
             alpha = pred * (emission / total)  # (n, L, K); emission <= 1, so emission / total is finite
-        elif total > 0.0:  # subnormal: emission / total could overflow (0 * inf is NaN for good), and
+        elif total > 0.0:  # tiny: emission / total could overflow (0 * inf is NaN for good), and
             # pred * emission underflow to all zeros: each state's share of its action's prediction, times
             # that action's posterior (the same in exact arithmetic, and every factor is at most 1)
             share = np.divide(pred, predicted, out=np.zeros_like(pred), where=predicted > 0.0)  # (n, L, K)
@@ -660,8 +662,7 @@ class GraphDecoder:
         frame, times ``likelihood ** decision_weight``."""
         if self.decision_weight == self.weight:
             return posterior
-        # Rescaled by its largest entry first: a flat frame's likelihood ** a large weight stays out of the subnormals.
-        decision = predicted * (likelihood / likelihood.max()) ** self.decision_weight
+        decision = predicted * likelihood**self.decision_weight  # likelihood's largest entry is 1 (see step)
         total = decision.sum()
         if not (total > 0.0 and np.isfinite(total)):  # nothing predicted has any evidence: the posterior decides
             return posterior

@@ -8,13 +8,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import settings
 
-# CI runs the property tests on a fixed seed, so that a run is reproducible and never fails on an
-# example no earlier run drew; a local run explores new examples (and replays failures from .hypothesis/).
-settings.register_profile("ci", derandomize=True, print_blob=True)
-if os.environ.get("CI"):
-    settings.load_profile("ci")
+try:  # CI runs the property tests on a fixed seed, so that a run is reproducible and never fails on an
+    # example no earlier run drew; a local run explores new examples (and replays failures from .hypothesis/).
+    # Recent hypothesis loads such a profile itself when CI is set; this says so for every version.
+    from hypothesis import HealthCheck, settings
+except ImportError:  # only the property test files need it
+    pass
+else:
+    settings.register_profile("ci", derandomize=True, database=None, deadline=None, print_blob=True,
+                              suppress_health_check=[HealthCheck.too_slow])
+    if os.environ.get("CI"):
+        settings.load_profile("ci")
 
 ROOT = Path(__file__).resolve().parents[1]
 CARD_TASK = ROOT / "tasks" / "card_making.aog"

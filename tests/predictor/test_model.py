@@ -227,3 +227,17 @@ def test_misuse_gives_the_project_errors_not_torchs(tiny_model):
         tiny_model.fit_normalisation(history, future, torch.zeros(2, 5, dtype=torch.bool))
     with pytest.raises(ShapeError, match=r"got torch.int64 \(convert it with history.to\(torch.float32\)\)$"):
         tiny_model(history.long())
+
+
+def test_the_model_vmaps_over_batches_of_masked_windows(tiny_model):
+    """The class promises vmap: the encoder's select skip must not read a batched mask's data."""
+    from torch.func import functional_call, vmap
+
+    history = torch.stack([_history(), _history()])  # (2, B, T, 6)
+    mask = torch.ones(2, 2, 5, dtype=torch.bool)
+    mask[0, 0, :2] = False
+    params = dict(tiny_model.named_parameters())
+    buffers = dict(tiny_model.named_buffers())
+    logits = vmap(lambda h, m: functional_call(tiny_model, (params, buffers), (h,), {"mask": m}).logits)(history, mask)
+    for i in range(2):
+        assert torch.allclose(logits[i], tiny_model(history[i], mask[i]).logits, atol=1e-6)

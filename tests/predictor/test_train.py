@@ -70,6 +70,7 @@ def test_the_time_limit_stops_within_an_epoch(episodes, monkeypatch):
     result = train_model(eps, graph, TINY, TrainConfig(epochs=50, batch_size=4, max_seconds=1e-9), quiet=True)
     assert result.train_windows > 8 and len(steps) == 1  # an epoch would have been several batches
     assert result.stopped == "time" and len(result.history) == 1 and result.best_epoch == 1
+    assert result.history[0]["windows"] == 4  # the record says the epoch was cut short
 
 
 def test_augmented_training_runs(episodes):

@@ -636,6 +636,9 @@ def test_the_rare_paths_of_a_frame_give_finite_distributions(card_graph):
     flat[first[0]] = 0.12  # normalised, every entry ** 400 is below the smallest float: rescaled first, 1.5 ** 400
     r = GraphDecoder(card_graph, decision_weight=400.0).step(flat)
     assert r.decision[first[0]] > 0.99 and r.posterior[first[0]] < 0.5
+    d = GraphDecoder(card_graph, weight=400.0, decision_weight=None)  # the same for the filter's own weight
+    r = d.step(flat)
+    assert d.skipped == 0 and r.posterior[first[0]] > 0.99
     prior = np.array([1 - 11e-200] + [1e-200] * 11)
     d = GraphDecoder(card_graph, prior=prior, weight=2.0)
     uniform = np.full(len(card_graph.actions), 1 / 12)

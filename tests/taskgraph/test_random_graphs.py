@@ -381,6 +381,7 @@ def test_canonical_text_is_a_fixed_point_and_ignores_operand_order_and_duplicate
     # the same requirement: the same goal for every done set
     for done in map(set, subsets(spec["names"])):
         assert tg.is_satisfied(g2, GOAL, done) == tg.is_satisfied(g, GOAL, done)
+    assert tg.to_aog(g2) == tg.to_aog(g)  # operand order and duplicated alternatives leave no trace
 
 
 def test_a_collapsed_duplicate_alternative_merges_into_its_parent():

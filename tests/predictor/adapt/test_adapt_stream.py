@@ -283,5 +283,6 @@ def test_a_frame_without_a_position_is_lost_for_the_updates_too(tiny_predictor, 
     predicted = [e[1] for e in rec.log if e[0] == "predict"]
     assert all(not t < 12 <= t + 4 for t in predicted)  # the scoring treats frame 12 as lost
     ups = [e for e in rec.log if e[0] == "update"]
-    bad = [u for u in ups if u[2] < 3 or [0.0, 0.0, 0.0] in u[3]]
+    assert ups
+    bad = [u for u in ups if u[2] < tiny_predictor.config.min_history or [0.0, 0.0, 0.0] in u[3]]
     assert not bad  # no update reads frame 12 or has fewer than min_history real frames
