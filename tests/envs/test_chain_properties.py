@@ -13,12 +13,7 @@ from envs.chain import ClipLibrary, chain_episodes
 from envs.episode import Episode
 from envs.errors import StreamError
 
-
-def _expr(draw, pool, depth):
-    if depth == 0 or len(pool) == 1 or draw(st.booleans()):
-        return draw(st.sampled_from(pool))
-    op = draw(st.sampled_from([" & ", " | "]))
-    return "(" + op.join(_expr(draw, pool, depth - 1) for _ in range(draw(st.integers(2, 3)))) + ")"
+from ..taskgraph.test_decoder_properties import _expr
 
 
 @st.composite

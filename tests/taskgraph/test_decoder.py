@@ -104,6 +104,26 @@ def brute_force(graph, probs, *, stay, phases, escape, weight=1.0, floor=0.0, pr
     return out
 
 
+def assert_steps_match(decoder, probs, reference, atol: float) -> list:
+    """Step ``decoder`` through ``probs`` and compare each frame with :func:`brute_force`'s ``reference``:
+    the posterior, both progress figures, the (done set, action) posterior and the decision. Returns the results."""
+    done_sets, k = decoder.tables.done_sets, len(decoder.graph.actions)
+    results = []
+    for t, (posterior, progress, with_current, joint, decision) in enumerate(reference):
+        r = decoder.step(probs[t])
+        np.testing.assert_allclose(r.posterior, posterior, rtol=0, atol=atol)
+        assert r.progress == pytest.approx(progress, abs=atol)
+        assert r.progress_with_current == pytest.approx(with_current, abs=atol)
+        states = decoder.state_posterior
+        mine = {(done_sets[l], c): states[l, c] for l in range(len(done_sets)) for c in range(k) if states[l, c] > 0}
+        assert set(mine) == {key for key, v in joint.items() if v > 0}
+        for key, value in joint.items():
+            assert mine.get(key, 0.0) == pytest.approx(value, abs=atol)
+        np.testing.assert_allclose(r.decision, decision, rtol=0, atol=atol)
+        results.append(r)
+    return results
+
+
 @pytest.mark.parametrize("source", [RECUR_AOG, CHOICE_AOG], ids=["recurring", "choice"])
 @pytest.mark.parametrize(
     "options",
@@ -131,19 +151,9 @@ def test_filter_matches_brute_force_enumeration(source, options):
         once = brute_force(graph, probs, **{**options, "repeat": False})
         assert any(np.abs(a[0] - b[0]).max() > 1e-3 for a, b in zip(reference, once))
     decoder = GraphDecoder(graph, **{"floor": 0.0, "weight": 1.0, "decision_weight": None, **options})
-    done_sets = decoder.tables.done_sets
-    for t, (posterior, progress, with_current, joint, decision) in enumerate(reference):
-        r = decoder.step(probs[t])
-        # 1e-12: both are sums of a few thousand positive float64 products of O(1) factors.
-        np.testing.assert_allclose(r.posterior, posterior, rtol=0, atol=1e-12)
-        assert r.progress == pytest.approx(progress, abs=1e-12)
-        assert r.progress_with_current == pytest.approx(with_current, abs=1e-12)
-        states = decoder.state_posterior
-        mine = {(done_sets[l], c): states[l, c] for l in range(len(done_sets)) for c in range(3) if states[l, c] > 0}
-        assert set(mine) == set(joint)
-        for key, value in joint.items():
-            assert mine[key] == pytest.approx(value, abs=1e-12)
-        np.testing.assert_allclose(r.decision, decision, rtol=0, atol=1e-12)
+    assert all(v > 0 for *_, joint, _ in reference for v in joint.values())  # every enumerated state is reached
+    # 1e-12: both are sums of a few thousand positive float64 products of O(1) factors.
+    for r, (*_, decision) in zip(assert_steps_match(decoder, probs, reference, atol=1e-12), reference, strict=True):
         assert r.intention == int(np.argmax(decision))
         if "decision_weight" not in options:  # the decision is the posterior itself
             np.testing.assert_allclose(r.decision, r.posterior, rtol=0, atol=1e-15)

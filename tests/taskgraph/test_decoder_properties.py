@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 import taskgraph as tg
 from taskgraph.decoder import GraphDecoder
 
-from .test_decoder import _graph_valid, brute_force
+from .test_decoder import _graph_valid, assert_steps_match, brute_force
 
 
 def _expr(draw, pool, depth):
@@ -80,18 +80,7 @@ def test_filter_matches_brute_force_on_random_graphs_and_frames(source, data):
         options["prior"] = list(prior / prior.sum())
     reference = brute_force(graph, probs, **options)
     decoder = GraphDecoder(graph, **{"decision_weight": None, **options})
-    done_sets = decoder.tables.done_sets
-    for i, (posterior, progress, with_current, joint, decision) in enumerate(reference):
-        r = decoder.step(probs[i])
-        np.testing.assert_allclose(r.posterior, posterior, rtol=0, atol=1e-10)
-        assert r.progress == pytest.approx(progress, abs=1e-10)
-        assert r.progress_with_current == pytest.approx(with_current, abs=1e-10)
-        states = decoder.state_posterior
-        mine = {(done_sets[l], c): states[l, c] for l in range(len(done_sets)) for c in range(k) if states[l, c] > 0}
-        assert set(mine) == {key for key, v in joint.items() if v > 0}
-        for key, value in joint.items():
-            assert mine.get(key, 0.0) == pytest.approx(value, abs=1e-10)
-        np.testing.assert_allclose(r.decision, decision, rtol=0, atol=1e-10)
+    assert_steps_match(decoder, probs, reference, atol=1e-10)
 
 
 def check_without_escape(source, data, tiny):
