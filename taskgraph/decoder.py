@@ -624,7 +624,7 @@ class GraphDecoder:
         if total > TINY:
             alpha = pred * (emission / total)  # (n, L, K); emission <= 1, so emission / total is finite
         elif total > 0.0:  # tiny: emission / total could overflow (0 * inf is NaN for good), and
-            # pred * emission underflow to all zeros: each state's share of its action's prediction, times
+            # pred * emission could underflow to all zeros: each state's share of its action's prediction, times
             # that action's posterior (the same in exact arithmetic, and every factor is at most 1)
             share = np.divide(pred, predicted, out=np.zeros_like(pred), where=predicted > 0.0)  # (n, L, K)
             alpha = share * (evidence / total)
