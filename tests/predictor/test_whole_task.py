@@ -7,7 +7,7 @@ import pytest
 
 import taskgraph as tg
 from predictor.online import EpisodeTrace
-from predictor.whole_task import recovery_frames, switch_latency, whole_task_metrics
+from predictor.whole_task import early_errors, frames_since_switch, recovery_frames, switch_latency, whole_task_metrics
 
 
 def _trace(truth, raw=None, filtered=None, **kw):
@@ -82,3 +82,53 @@ def test_filtered_error_ratio_is_filtered_errors_over_raw_errors(card_graph):
     filtered = np.array([0, 0, 0, 5])  # 1 error
     m = whole_task_metrics([_trace(truth, raw=raw, filtered=filtered)], card_graph)
     assert m["filtered_error_ratio"] == 0.5
+
+
+def test_switch_latency_on_a_hand_made_trace():
+    truth = np.array([0, 0, 0, 0, 11, 11, 11, 1, 1, 1])
+    decoded = np.array([0, 0, 0, 0, 0, 11, 11, 1, 1, 1])
+    assert switch_latency(truth, decoded) == ([1, 0], 0)
+    assert switch_latency(truth, np.zeros(10, int)) == ([], 2)
+
+
+def test_errors_are_binned_by_frames_since_the_true_switch(card_graph):
+    truth = np.array([0] * 8 + [11] * 40)  # a switch at frame 8; 40 frames of the second action
+    assert frames_since_switch(truth).tolist() == list(range(8)) + list(range(40))
+    raw = truth.copy()
+    raw[8:14] = 0  # late by 6 frames: 5 errors in the bin 0-4, 1 in 5-9
+    raw[[20, 40]] = 3  # one confusion in 10-19 (12 frames in), one at 32 frames in (bin 30+)
+    filtered = truth.copy()
+    filtered[8:11] = 0  # late by 3
+    trace = _trace(truth, raw=raw, filtered=filtered)
+    since = whole_task_metrics([trace, trace], card_graph)["errors_by_frames_since_switch"]
+    assert since["bins"] == [[0, 4], [5, 9], [10, 19], [20, 29], [30, None]]
+    assert since["frames"] == [20, 16, 20, 20, 20]  # per trace: 5 + 5, 3 + 5, 10, 10 and 10 frames
+    assert since["raw"] == [10, 2, 2, 0, 2] and since["filtered"] == [6, 0, 0, 0, 0] and since["masked"] == [0] * 5
+    line = early_errors({"errors_by_frames_since_switch": since})
+    assert "first 5 frames" in line and "raw 10 of 16 (62%)" in line and "filtered 6 of 6 (100%)" in line
+
+
+def test_intentions_are_scored_only_on_frames_with_a_prediction(card_graph):
+    """Before the history fills, and after a lost frame, raw is 0 by convention: those frames must
+    not credit action 0 (take_card) nor count against another."""
+    truth = np.array([0] * 6 + [1] * 10)
+    predicted = np.ones(16, bool)
+    predicted[:3] = predicted[8:10] = False  # no prediction: at the start, and a loss in the second action
+    raw = np.where(predicted, truth, 0)
+    raw[10] = 3  # one real error
+    filtered = truth.copy()
+    filtered[6] = 0  # late by one frame
+    trace = _trace(truth, raw=raw, filtered=filtered, predicted=predicted)
+    m = whole_task_metrics([trace], card_graph)
+    assert m["frames"] == 16 and m["frames_scored"] == 11
+    assert m["intention_accuracy"]["raw"] == 10 / 11 and m["intention_accuracy"]["filtered"] == 10 / 11
+    assert m["filtered_error_ratio"] == 1.0
+    assert sum(m["errors_by_frames_since_switch"]["raw"]) == 1
+    # A switch to action 0 on a frame without a prediction: raw's conventional 0 there is no catch.
+    truth = np.array([1] * 6 + [0] * 10)
+    raw = truth.copy()  # 0 on frame 6, by the convention for a frame without a prediction
+    late = _trace(truth, raw=raw, predicted=np.arange(16) != 6)
+    assert whole_task_metrics([late], card_graph)["switch_latency_by_output"]["raw"] == 1
+    unscored = _trace(truth, raw=raw, filtered=filtered, predicted=np.zeros(16, bool))
+    m = whole_task_metrics([unscored], card_graph)
+    assert m["frames_scored"] == 0 and m["intention_accuracy"]["raw"] is None and m["filtered_error_ratio"] is None
