@@ -54,7 +54,14 @@ class Episode:
 
     def __post_init__(self):
         self.positions = np.asarray(self.positions, dtype=np.float32)
-        self.labels = np.asarray(self.labels, dtype=np.int64)
+        labels = np.asarray(self.labels)
+        if labels.dtype.kind == "f":  # 3.0 from a CSV is label 3; 0.9 is no label (the cast would truncate it)
+            odd = np.flatnonzero(~np.isfinite(labels) | (labels != np.round(labels)))
+            if odd.size:
+                raise EpisodeError(f"labels must be whole numbers; got {float(labels[odd[0]])!r} at frame {int(odd[0])}")
+        elif labels.dtype.kind not in "iu":
+            raise EpisodeError(f"labels must be integers; got an array of {labels.dtype}")
+        self.labels = labels.astype(np.int64)
         self.valid = np.asarray(self.valid, dtype=bool)
         self.timestamps = np.asarray(self.timestamps, dtype=np.float64)
         if self.positions.ndim == 2 and self.positions.shape[-1] == 3:

@@ -369,20 +369,30 @@ class Subject:
     seed: int = 0
 
     def __post_init__(self):
+        def number(value) -> bool:  # a finite real number (numpy's included), not a bool
+            return (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+                    and math.isfinite(value))
+
+        try:
+            offset = np.asarray(self.body_offset_cm, dtype=np.float64)
+        except (TypeError, ValueError):
+            offset = None
         checks = {
-            "speed": self.speed > 0,
-            "smoothing": 0.0 <= self.smoothing < 1.0,
-            "seed": isinstance(self.seed, int) and self.seed >= 0,
-            "body_offset_cm": len(self.body_offset_cm) == 3,
+            "speed": number(self.speed) and self.speed > 0,
+            "smoothing": number(self.smoothing) and 0.0 <= self.smoothing < 1.0,
+            "side": number(self.side),
+            "seed": isinstance(self.seed, (int, np.integer)) and not isinstance(self.seed, bool) and self.seed >= 0,
+            "body_offset_cm": offset is not None and offset.shape == (3,) and bool(np.isfinite(offset).all()),
         }
         for name in ("curvature", "lift", "overshoot", "tremor_cm", "jitter_cm", "stroke_scale", "variability", "placement_cm"):
-            checks[name] = getattr(self, name) >= 0
-        wanted = {"speed": "> 0", "smoothing": "in [0, 1)", "seed": "an integer >= 0", "body_offset_cm": "3 numbers"}
+            checks[name] = number(getattr(self, name)) and getattr(self, name) >= 0
+        wanted = {"speed": "a finite number > 0", "smoothing": "a number in [0, 1)", "side": "a finite number",
+                  "seed": "an integer >= 0", "body_offset_cm": "3 finite numbers (cm)"}
         for name, ok in checks.items():
             if not ok:
-                raise SyntheticError(
-                    f"subject {self.name!r}: {name} must be {wanted.get(name, '>= 0')}; got {getattr(self, name)!r}"
-                )
+                raise SyntheticError(f"subject {self.name!r}: {name} must be {wanted.get(name, 'a finite number >= 0')}; "
+                                     f"got {getattr(self, name)!r}")
+        object.__setattr__(self, "seed", int(self.seed))  # numpy's integers, as synthesize_episodes takes them
 
 
 SUBJECTS: dict[str, Subject] = {
@@ -509,7 +519,7 @@ def synthesize_action(graph, layout: Layout, subject: str | Subject, action: str
     duration = spec.duration / subject.speed * math.exp(rng.normal(0.0, subject.variability))
     if kind.reach:
         reference = spec.distance or float(np.linalg.norm(spec.target - layout.rest)) or distance
-        duration *= math.sqrt(max(distance, 1e-3) / reference)
+        duration *= math.sqrt(max(distance, 1e-3) / max(reference, 1e-3))  # 0 when 'to' is 'rest' and the hand is there
     if not duration <= MAX_ACTION_SECONDS:  # NaN too
         raise LayoutError(
             f"{layout.path}: action {name!r} would last {duration:.4g} s, more than {MAX_ACTION_SECONDS:g} s; "

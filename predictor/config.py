@@ -219,14 +219,22 @@ class TrainConfig:
             raise ConfigError(f"seed must be an integer in 0..{MAX_SEED} (2**63 - 1); got {self.seed}")
 
 
+def _finite(value) -> bool:
+    """math.isfinite, False for an integer past the float range (``1`` and 400 zeros) where it raises."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 def _is_number(value: Any) -> bool:
     """A finite int or float (not a bool, which YAML gives for yes/no)."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and _finite(value)
 
 
 def _is_real(value: Any) -> bool:
     """A finite real number, numpy's scalars included (for the fields that took them before; store float())."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and _finite(value)
 
 
 def _is_int(value: Any) -> bool:

@@ -234,6 +234,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
         seed_everything(train.seed)
         rng = np.random.default_rng(train.seed)
         base = _windows(episodes, graph, config, "training", source)
+        held_out = len(valid_episodes)  # the episodes themselves, before any perturbed copy
         if train.augment.enabled and train.augment.valid:  # a fixed perturbed copy, drawn once
             valid_rng = np.random.default_rng([train.seed, 1])
             valid_episodes = valid_episodes + [augment_episode(ep, valid_rng, train.augment) for ep in valid_episodes]
@@ -255,7 +256,7 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
 
         bar = tqdm(range(1, train.epochs + 1), desc=f"train {config.mode}", unit="epoch", disable=not show,
                    file=sys.stderr, leave=False)
-        result = TrainResult(model=model, train_episodes=len(episodes), valid_episodes=len(valid_episodes),
+        result = TrainResult(model=model, train_episodes=len(episodes), valid_episodes=held_out,
                              train_windows=len(base), valid_windows=len(valid), valid_indices=held)
         best_loss, best_state, bad_epochs = math.inf, None, 0
         eager_loss = _batch_loss(model)
@@ -329,6 +330,9 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
             if not math.isfinite(record["loss"]):
                 raise DataError(f"training diverged at epoch {epoch} (loss {record['loss']}); "
                                 "lower lr or keep grad_clip on")
+            if not math.isfinite(scores["loss"]):  # no epoch could be chosen, nor early stopping work
+                raise DataError(f"{_where(valid_source)}the validation loss is {scores['loss']} at epoch {epoch}: "
+                                "the validation windows give a non-finite prediction (lower lr, or check them)")
             if scores["loss"] < best_loss - 1e-6:
                 best_loss, bad_epochs, result.best_epoch = scores["loss"], 0, epoch
                 best_state = copy.deepcopy(scored.state_dict())

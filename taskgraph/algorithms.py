@@ -230,14 +230,18 @@ def plans(graph: AndOrGraph) -> list[frozenset[str]]:
 def is_satisfied(graph: AndOrGraph, node: str, done: Iterable[str]) -> bool:
     """Whether an action (name or label), a subtask or the goal (``GOAL``) is satisfied once ``done`` are performed.
 
-    Raises :class:`UnknownActionError` for a name that is none of these.
+    Raises :class:`UnknownActionError` for a name that is none of these, and :class:`TaskGraphError` for
+    a recurring action, which is never done once and for all (it is owed after each of its triggers).
     """
     an = _analysis(graph)
     mask = _done_mask(graph, done)
     if node != GOAL and node not in graph.subtasks:
         node = graph.resolve(node)  # an action, or UnknownActionError
-        if node in an.bit:
-            return bool(mask & an.bit[node])
+        if node in graph.recurring:
+            raise TaskGraphError(f"{node!r} is a recurring action: it is owed after each of its triggers, never "
+                                 "done once and for all, so it is not satisfied or unsatisfied (ask "
+                                 "ProgressTracker.pending_recurring whether it is owed now)")
+        return bool(mask & an.bit[node])
     return an.holds(graph.expression(node), mask)
 
 

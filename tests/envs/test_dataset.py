@@ -642,3 +642,17 @@ def test_a_dataset_stamped_before_recur_triggers_were_sorted_still_loads(tmp_pat
     with open_writer(tmp_path / "ds", graph) as writer:  # and takes new episodes, keeping its stamp
         writer.append(action_episode(1))
     assert load_dataset(tmp_path / "ds", graph).graph_hash == old_hash
+
+
+@pytest.mark.parametrize("labels, message", [
+    ([0.9, 0.2], r"labels must be whole numbers; got 0.9 at frame 0"),  # were stored as [0, 0]
+    ([1.0, float("nan")], r"labels must be whole numbers; got nan at frame 1"),
+    ([True, False], r"labels must be integers; got an array of bool"),
+    (["a", "b"], r"labels must be integers; got an array of <U1"),
+])
+def test_labels_that_are_not_whole_numbers_are_refused(labels, message):
+    from envs.episode import Episode, EpisodeError
+
+    with pytest.raises(EpisodeError, match=message):
+        Episode(np.zeros((2, 3)), labels, np.ones(2, bool), np.arange(2) / 20.0)
+    assert Episode(np.zeros((2, 3)), [3.0, 4.0], np.ones(2, bool), np.arange(2) / 20.0).labels.tolist() == [3, 4]

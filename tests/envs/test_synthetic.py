@@ -246,16 +246,46 @@ def test_subjects_registry():
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        ({"speed": 0.0}, r"subject 'x': speed must be > 0; got 0.0"),
-        ({"smoothing": 1.0}, r"smoothing must be in \[0, 1\); got 1.0"),
+        ({"speed": 0.0}, r"subject 'x': speed must be a finite number > 0; got 0.0"),
+        ({"speed": float("inf")}, r"speed must be a finite number > 0; got inf"),
+        ({"smoothing": 1.0}, r"smoothing must be a number in \[0, 1\); got 1.0"),
         ({"seed": -1}, r"seed must be an integer >= 0; got -1"),
-        ({"tremor_cm": -0.1}, r"tremor_cm must be >= 0; got -0.1"),
-        ({"body_offset_cm": (1.0, 2.0)}, r"body_offset_cm must be 3 numbers"),
+        ({"seed": True}, r"seed must be an integer >= 0; got True"),
+        ({"tremor_cm": -0.1}, r"tremor_cm must be a finite number >= 0; got -0.1"),
+        ({"tremor_cm": float("inf")}, r"tremor_cm must be a finite number >= 0; got inf"),
+        ({"curvature": float("nan")}, r"curvature must be a finite number >= 0; got nan"),
+        ({"curvature": "0.1"}, r"curvature must be a finite number >= 0; got '0.1'"),
+        ({"side": float("nan")}, r"side must be a finite number; got nan"),
+        ({"body_offset_cm": (1.0, 2.0)}, r"body_offset_cm must be 3 finite numbers \(cm\)"),
+        ({"body_offset_cm": (float("nan"), 0, 0)}, r"body_offset_cm must be 3 finite numbers"),
+        ({"body_offset_cm": ("a", "b", "c")}, r"body_offset_cm must be 3 finite numbers"),
     ],
 )
 def test_subject_parameters_are_checked(kwargs, message):
+    """The non-finite, non-numeric and bool values were accepted before (or raised a raw TypeError), and
+    failed later in synthesis: an action lasting nan s, or a raw numpy error."""
     with pytest.raises(SyntheticError, match=message):
         Subject("x", **kwargs)
+
+
+def test_a_subject_takes_numpy_numbers_and_a_seed_of_numpy_s_integers():
+    subject = Subject("x", speed=np.float32(1.5), seed=np.int64(3))
+    assert subject.seed == 3 and type(subject.seed) is int
+
+
+def test_a_reach_to_the_rest_place_from_there_takes_its_duration(tmp_path):
+    """'to' equal to 'rest' with the hand exactly there (variability 0): a ZeroDivisionError before."""
+    import taskgraph as tg
+    from envs.synthetic import load_layout, synthesize_episodes
+
+    graph = tg.parse("task t\naction a\naction b\nb <- a\ngoal <- b\n")
+    (tmp_path / "l.yaml").write_text("units: cm\nrest: [0, 0, 50]\nactions:\n"
+                                     "  a: {motion: reach_and_take, to: [0, 0, 50], duration: 1.0}\n"
+                                     "  b: {motion: reach_and_take, to: [10, 0, 50], duration: 1.0}\n")
+    still = Subject("still", variability=0.0, jitter_cm=0.0, tremor_cm=0.0)
+    (episode,) = synthesize_episodes(graph, subject=still, episodes=1, seed=0, layout=load_layout(tmp_path / "l.yaml", graph))
+    frames_of_a = int((episode.labels == episode.labels[0]).sum())
+    assert episode.labels[0] == graph.labels["a"] and 2 <= frames_of_a <= 2 * 20  # about its 1 s at 20 Hz
 
 
 def _windows(episodes, n=20, m=10, stride=4):

@@ -116,6 +116,12 @@ def test_public_functions_refuse_what_is_not_theirs_by_name(small_graph):
     assert kept[-1] > 0  # one name as keep is that name, not its letters
 
 
+def test_is_satisfied_on_an_action_and_on_a_recurring_one(card_graph):
+    assert not tg.is_satisfied(card_graph, "take_card", []) and tg.is_satisfied(card_graph, "take_card", ["take_card"])
+    with pytest.raises(tg.TaskGraphError, match="'bring_back' is a recurring action: it is owed after each"):
+        tg.is_satisfied(card_graph, "bring_back", [])  # it was True: its precondition, empty, held
+
+
 def test_explain_not_allowed_reads_labels_as_names(card_graph):
     by_name = tg.explain_not_allowed(card_graph, "take_card", ["take_card"], last="take_card")
     assert by_name == tg.explain_not_allowed(card_graph, "take_card", [0], last=0)
