@@ -18,8 +18,8 @@ from pathlib import Path
 from .errors import ModelFileError
 
 __all__ = ["ADAPTATION_FORMAT", "ADAPTATION_FORMAT_VERSION", "FORMAT", "FORMAT_VERSION", "load_adaptation",
-           "load_model", "model_header", "read_header", "save_adaptation", "save_model", "software_versions",
-           "tensor_digest"]
+           "load_adaptor_state", "load_model", "model_header", "read_header", "save_adaptation", "save_model",
+           "software_versions", "tensor_digest"]
 
 FORMAT = "aog-hrc-predictor"
 FORMAT_VERSION = 1
@@ -102,18 +102,29 @@ def save_model(path, model, header: dict) -> None:
     _write(path, full, tensors, "the model header")
 
 
-def _write(path, header: dict, tensors: dict, what: str) -> None:
-    """``{"header": JSON text, "tensors": tensors}`` to ``path``, atomically (temp file, then rename)."""
+def _write(path, header: dict, tensors: dict, what: str, state: dict | None = None) -> None:
+    """``{"header": JSON text, "tensors": tensors}`` (and ``"state"``: more tensors, when given) to ``path``,
+    atomically (temp file, then rename)."""
     import torch
 
     from taskgraph.atomic import atomic_path
 
     try:
+        header = {**header, "header_digest": _header_digest(header)}
         text = json.dumps(header, sort_keys=True)
     except (TypeError, ValueError) as exc:
         raise ModelFileError(f"{what} must be JSON-serialisable: {exc}") from exc
+    blob = {"header": text, "tensors": tensors, **({"state": state} if state is not None else {})}
     with atomic_path(path) as tmp:
-        torch.save({"header": text, "tensors": tensors}, tmp)
+        torch.save(blob, tmp)
+
+
+def _header_digest(header: dict) -> str:
+    """``sha256:`` over the header's JSON text (sorted keys), less its own ``header_digest``: the zip
+    archive checks no CRC on reading, so without it a flipped byte in the header (a rate, an action's
+    name) would load as written."""
+    text = json.dumps({k: v for k, v in header.items() if k != "header_digest"}, sort_keys=True)
+    return "sha256:" + hashlib.sha256(text.encode()).hexdigest()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,7 +147,9 @@ class _Kind:
 _MODEL = _Kind(FORMAT, FORMAT_VERSION, "predictor model file", "model", "'aog train'", "Retrain it with 'aog train'")
 
 
-def _read(path: Path, kind: _Kind = _MODEL) -> tuple[dict, dict]:
+def _read(path: Path, kind: _Kind = _MODEL) -> tuple[dict, dict, dict | None]:
+    """The header, the tensors and the optional ``"state"`` section (tensors, checked against the
+    header's ``state_digest``) of a file :func:`_write` wrote, each refusal naming the file."""
     import torch
 
     what, by = kind.name, kind.writer
@@ -168,6 +181,9 @@ def _read(path: Path, kind: _Kind = _MODEL) -> tuple[dict, dict]:
         header = json.loads(blob["header"])
     except json.JSONDecodeError as exc:
         raise ModelFileError(f"{path}: error: the header is not valid JSON ({exc}); the file is corrupted") from exc
+    if isinstance(header, dict) and "header_digest" in header and header["header_digest"] != _header_digest(header):
+        raise ModelFileError(f"{path}: error: the header does not match its digest; the file is corrupted. "
+                             f"{kind.redo} or copy it again.")  # (files written before the digest have none)
     found = header.get("format") if isinstance(header, dict) else None
     if found != kind.format_name:
         hint = ""
@@ -182,17 +198,22 @@ def _read(path: Path, kind: _Kind = _MODEL) -> tuple[dict, dict]:
                              f"supported (this version reads {kind.version}); {kind.redo_clause}")
     if any(not hasattr(t, "shape") for t in blob["tensors"].values()):
         raise ModelFileError(f"{path}: error: the tensors section holds something other than tensors")
-    if tensor_digest(blob["tensors"]) != header.get("tensor_digest"):
+    state = blob.get("state")
+    if state is not None and (not isinstance(state, dict) or any(not hasattr(t, "shape") for t in state.values())):
+        raise ModelFileError(f"{path}: error: the state section holds something other than tensors")
+    if tensor_digest(blob["tensors"]) != header.get("tensor_digest") or (
+            state is not None and tensor_digest(state) != header.get("state_digest")):
         raise ModelFileError(f"{path}: error: the weights do not match the digest in the header; the file is "
                              f"corrupted. {kind.redo} or copy it again.")
-    return header, blob["tensors"]
+    return header, blob["tensors"], state
 
 
 _ADAPTATION = _Kind(ADAPTATION_FORMAT, ADAPTATION_FORMAT_VERSION, "file of adapted weights", "weights",
                     "'aog progress --save-adapted'", "Adapt again with 'aog progress --save-adapted'")
 
 
-def save_adaptation(path, adaptor, model_header: dict, *, which: str = "average", **extra) -> None:
+def save_adaptation(path, adaptor, model_header: dict, *, which: str = "average", state: bool = True,
+                    **extra) -> None:
     """Write the weights ``adaptor`` has adapted (a person's, after a stream) to ``path``, atomically.
 
     Only the adapted tensors are written (:attr:`~predictor.adapt.Adaptor.changed`), with a header
@@ -203,9 +224,13 @@ def save_adaptation(path, adaptor, model_header: dict, *, which: str = "average"
     which fit its last minutes. On later episodes of four synthetic people, through two models, the
     average was within 10 % of the last weights where those did well, and 32 % better where the
     stream's end had led them astray (see the README).
-    The adaptor's own state (NRLS-PAA's covariance P, Adam's moments) is not: a later stream that
-    starts from these weights (:func:`load_adaptation`, ``make_adaptor(..., start=weights)``)
-    starts that state afresh, like a reset between episodes.
+    A later stream can start from these weights (:func:`load_adaptation`, ``make_adaptor(...,
+    start=weights)``) with the adaptor's own state afresh, like a reset between episodes.
+    With ``state`` (default), the file also holds where the stream left the adaptor
+    (:meth:`~predictor.adapt.Adaptor.state`: the last weights, NRLS-PAA's P or Adam's moments, the
+    sums behind the mean), so a later stream can carry on from there (:func:`load_adaptor_state`,
+    ``make_adaptor(..., resume=state)``). P is most of the file: with the 192 neuron blocks of
+    W_hh it is 3.1 MB of the file's 3.3, and its dense P 302 MB.
     """
     names = sorted(getattr(adaptor, "changed", ()))
     if not names:
@@ -227,11 +252,18 @@ def save_adaptation(path, adaptor, model_header: dict, *, which: str = "average"
               "model_digest": model_header["tensor_digest"], "adaptor": adaptor.describe(),
               "updates": int(adaptor.updates), "skipped": int(adaptor.skipped),
               "tensor_digest": tensor_digest(tensors), "written_by": software_versions()}
+    section = None
+    if state and not adaptor.is_static:  # nothing to carry on from without adaptation
+        left = adaptor.state()
+        section = {**{f"weight {n}": t for n, t in left.weights.items()},
+                   **{f"sum {n}": t for n, t in left.sums.items()}, **{f"own {k}": t for k, t in left.tensors.items()}}
+        header["state"] = {"layout": left.layout, "counters": left.counters, "summed": left.summed}
+        header["state_digest"] = tensor_digest(section)
     clash = sorted(set(extra) & set(header))
     if clash:
         raise ModelFileError(f"save_adaptation's extra fields may not replace its own: {', '.join(clash)}")
     header.update(extra)
-    _write(path, header, tensors, "the header of adapted weights")
+    _write(path, header, tensors, "the header of adapted weights", section)
 
 
 def load_adaptation(path, model_header: dict, model_path="the model") -> tuple[dict, dict]:
@@ -242,14 +274,45 @@ def load_adaptation(path, model_header: dict, model_path="the model") -> tuple[d
     missing, truncated or corrupted file, and for weights adapted from another model.
     """
     path = Path(path)
-    header, tensors = _read(path, _ADAPTATION)
+    header, tensors, _ = _read(path, _ADAPTATION)
+    _check_adapted_from(path, header, model_header, model_path)
+    return tensors, header
+
+
+def _check_adapted_from(path, header: dict, model_header: dict, model_path) -> None:
     if header.get("model_digest") != model_header.get("tensor_digest"):
         raise ModelFileError(
             f"{path}: error: these weights were adapted from another model (task {header.get('task')!r}, weights "
             f"{str(header.get('model_digest'))[:19]}...) than {model_path} (task {model_header.get('task')!r}, "
             f"weights {str(model_header.get('tensor_digest'))[:19]}...): give the model they were adapted from"
         )
-    return tensors, header
+
+
+def load_adaptor_state(path, model_header: dict, model_path="the model"):
+    """Where the stream that wrote ``path`` (:func:`save_adaptation`) left its adaptor, for
+    :meth:`~predictor.adapt.Adaptor.resume` (``make_adaptor(..., resume=state)``,
+    ``OnlinePipeline(adapt_options={"resume": state})``): an :class:`~predictor.adapt.AdaptorState`,
+    or None for a file written without one. Refused like :func:`load_adaptation`."""
+    from .adapt.base import AdaptorState
+
+    path = Path(path)
+    header, _, section = _read(path, _ADAPTATION)
+    _check_adapted_from(path, header, model_header, model_path)
+    meta = header.get("state")
+    if section is None or meta is None:
+        return None
+    if not (isinstance(meta, dict) and isinstance(meta.get("layout"), dict) and isinstance(meta.get("counters"), dict)):
+        raise ModelFileError(f"{path}: error: the header's adaptor state is not what save_adaptation writes; the "
+                             "file is corrupted")
+    parts: dict = {"weight": {}, "sum": {}, "own": {}}
+    for key, t in section.items():
+        kind, _, name = key.partition(" ")
+        if kind not in parts or not name:
+            raise ModelFileError(f"{path}: error: the state section holds {key!r}, which save_adaptation never "
+                                 "writes; the file is corrupted")
+        parts[kind][name] = t
+    return AdaptorState(layout=meta["layout"], weights=parts["weight"], tensors=parts["own"],
+                        counters=meta["counters"], sums=parts["sum"], summed=meta.get("summed"))
 
 
 def same_frame_rate(a: float, b: float) -> bool:
@@ -310,7 +373,7 @@ def load_model(path, graph=None):
         raise ModelFileError(f"load_model's graph must be a task graph (taskgraph.load(path)); got "
                              f"{type(graph).__name__} {graph!r:.60}")
     path = Path(path)
-    header, tensors = _read(path)
+    header, tensors, _ = _read(path)
     if graph is not None and header.get("graph_hash") not in graph.accepted_hashes:
         raise ModelFileError(
             f"{path}: error: this model was trained for task {header.get('task')!r} (graph "

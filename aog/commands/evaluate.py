@@ -46,7 +46,9 @@ def add_arguments(parser) -> None:
                        "paper's algorithm, whose P winds up on long streams)")
     group.add_argument("--adapted", metavar="FILE",
                        help="a person's adapted weights (aog progress --save-adapted) from this model: every "
-                       "adapting row starts from them, and one more row uses them without adaptation")
+                       "adapting row starts from their mean with a fresh adaptor state, so the rows compare from "
+                       "one start (aog progress --adapted carries on from the saved state), and one more row uses "
+                       "them without adaptation")
     group.add_argument("--intention", choices=("adapted", "trained"),
                        help="intention accuracy from the adapted weights (default, as in the paper's Table 2) or "
                        "from the trained ones (what aog progress uses)")

@@ -76,13 +76,18 @@ def add_arguments(parser) -> None:
     parser.add_argument("--params", default=None, metavar="PATTERN",
                         help="weights adapted by nrls, sgd and adam (default encoder.weight_hh)")
     parser.add_argument("--adapted", metavar="FILE",
-                        help="start from a person's adapted weights (written by --save-adapted from the same --model) "
-                        "instead of the trained ones; the adaptor's state (NRLS-PAA's P) starts afresh, and the "
-                        "run without adaptation still uses the trained weights")
+                        help="a person's adapted weights (written by --save-adapted from the same --model): the "
+                        "stream carries on where the one that wrote FILE left the adaptor (its last weights and "
+                        "NRLS-PAA's P) when this run adapts the same way (method, --block, --params), else starts "
+                        "from FILE's mean weights with a fresh P; the run without adaptation still uses the "
+                        "trained weights")
+    parser.add_argument("--fresh-state", action="store_true",
+                        help="with --adapted: start from FILE's mean weights with a fresh adaptor state even "
+                        "where the stream could carry on")
     parser.add_argument("--save-adapted", metavar="OUT", type=output_file,
                         help="write the weights adapted over the stream to OUT at the end, each as its mean over the "
-                        "stream's updates (a small file of those tensors only; may be the --adapted file, which is "
-                        "then replaced atomically)")
+                        "stream's updates, and where the stream left the adaptor, for a later --adapted (3.3 MB "
+                        "with neuron blocks, mostly P; may be the --adapted file, which is then replaced atomically)")
     parser.add_argument("--intention", default="trained", choices=["trained", "adapted"],
                         help="intention from the trained weights (default; adaptation fits the trajectory only) "
                         "or from the adapted ones, as in the paper")
@@ -121,9 +126,10 @@ def run(args) -> int:
     from envs.dataset import read_manifest
     from envs.synthetic import FPS as SYNTHETIC_FPS
     from envs.synthetic import SUBJECTS
+    from predictor.adapt import AdaptorError
     from predictor.errors import ConfigError, ModelFileError
     from predictor.evaluate import to_json
-    from predictor.io import check_frame_rate, load_adaptation, load_model, save_adaptation
+    from predictor.io import check_frame_rate, load_adaptation, load_adaptor_state, load_model, save_adaptation
     from predictor.online import OnlinePipeline
     from predictor.whole_task import whole_task_metrics
     from taskgraph.atomic import check_output, write_text
@@ -144,6 +150,8 @@ def run(args) -> int:
         notes.append("--block applies only with --adapt nrls")
     if args.speed is not None and not args.live:
         notes.append("--speed applies only with --live")
+    if args.fresh_state and not args.adapted:
+        notes.append("--fresh-state applies only with --adapted")
     for note in notes:
         print(f"aog progress: warning: {note}; ignored", file=sys.stderr)
     plot = args.plot or str(Path(args.json).with_name("progress_timeline.png") if args.json else "progress_timeline.png")
@@ -173,6 +181,9 @@ def run(args) -> int:
     start = load_adaptation(args.adapted, header, args.model)[0] if args.adapted else None
     if start is not None:  # refused here, named by its file, rather than inside the pipeline
         check_start(args.adapted, model, start)
+    state = load_adaptor_state(args.adapted, header, args.model) if args.adapted and adapting else None
+    if args.fresh_state:
+        state = None
     source = args.episodes if args.episodes is not None else args.synthetic
     source_fps = read_manifest(args.episodes)["fps"] if args.episodes is not None else SYNTHETIC_FPS
     check_frame_rate(header, source_fps, args.episodes if args.episodes is not None else
@@ -197,23 +208,33 @@ def run(args) -> int:
         adapt_options["params"] = args.params
     speed = args.speed if args.speed is not None else (1.0 if sys.stdout.isatty() else 0.0)
 
-    def stream(adapt, live, start=None):
-        options = adapt_options if adapt != "none" else {}
-        if start is not None:
-            options = {**options, "start": start}
+    def pipeline(adapt, options):
         try:
-            pipe = OnlinePipeline(model, graph, adapt=adapt, k=args.steps if adapt != "none" else 1,
+            return OnlinePipeline(model, graph, adapt=adapt, k=args.steps if adapt != "none" else 1,
                                   adapt_options=options,
                                   decoder_options=decoder_options, intention=args.intention, repeat=args.repeat,
                                   fps=header.get("fps") or source_fps)  # a model without a rate: the stream's
         except tg.TaskGraphError as exc:  # the decoder refuses the task's size or a --decoder value
             raise ConfigError(f"aog progress: error: the graph decoder of {args.task}: {exc}") from None
-        if live:
-            return _live(pipe, episodes, graph, speed, args.repeat), pipe
-        return [pipe.run_episode(ep, reset=not (args.repeat and i)) for i, ep in
-                enumerate(_bar(episodes, f"adapt={adapt}"))], pipe
 
-    traces, pipe = stream(args.adapt, args.live, start)
+    def stream(adapt, live, start=None, state=None):
+        options = adapt_options if adapt != "none" else {}
+        pipe = None
+        if state is not None:
+            try:
+                pipe = pipeline(adapt, {**options, "resume": state})
+            except AdaptorError as exc:  # adapted another way: its weights alone still help
+                print(f"aog progress: note: {args.adapted}: {exc}; starting from its mean weights with a fresh "
+                      "adaptor state", file=sys.stderr)
+        resumed = pipe is not None
+        if pipe is None:
+            pipe = pipeline(adapt, options if start is None else {**options, "start": start})
+        if live:
+            return _live(pipe, episodes, graph, speed, args.repeat), pipe, resumed
+        return [pipe.run_episode(ep, reset=not (args.repeat and i)) for i, ep in
+                enumerate(_bar(episodes, f"adapt={adapt}"))], pipe, resumed
+
+    traces, pipe, resumed = stream(args.adapt, args.live, start, state)
     result = whole_task_metrics(traces, graph)
     if args.repeat:  # one stream: the executions the decoder counted, against those left behind
         result["executions_counted"] = pipe.executions
@@ -229,10 +250,11 @@ def run(args) -> int:
                    "intention_from": args.intention, "decoder": dict(args.decoder), "repeat": args.repeat,
                    "fps": pipe.fps, "horizon_frames": model.config.horizon,
                    "horizon_s": model.config.horizon / pipe.fps,  # what the frames mean in time
-                   "adapted_from": args.adapted, "updates": pipe.adaptor.updates, "skipped": pipe.adaptor.skipped})
+                   "adapted_from": args.adapted, "resumed": resumed,
+                   "updates": pipe.adaptor.updates, "skipped": pipe.adaptor.skipped})
     baseline = None
     if adapting and not args.no_baseline:
-        baseline, _ = stream("none", False)
+        baseline, _, _ = stream("none", False)
         base = whole_task_metrics(baseline, graph)
         if model.config.mode == "intention":
             base["mse_cm2"] = None
@@ -246,8 +268,10 @@ def run(args) -> int:
         save_adaptation(args.save_adapted, pipe.adaptor, header, model_file=Path(args.model).name, source=source,
                         episodes=len(episodes), frames=result["frames"], steps=args.steps if adapting else None,
                         adapted_from=args.adapted and Path(args.adapted).name)
+        size = Path(args.save_adapted).stat().st_size
         print(f"wrote {args.save_adapted} (the adapted {', '.join(sorted(pipe.adaptor.changed))}, "
-              f"{pipe.adaptor.updates} updates)", file=report)
+              f"{pipe.adaptor.updates} updates, and where the stream left the adaptor: {size / 1e6:.1f} MB)",
+              file=report)
     shown = f", episode 1 of {len(traces)}" if len(traces) > 1 else ""
     plot_timeline(traces[0], baseline[0] if baseline else None, graph, plot,
                   title=f"{graph.name}: {result['source']}{shown}", fps=pipe.fps)
@@ -275,7 +299,8 @@ def _report(r: dict) -> str:
         f"{r['episodes']} episode{'' if r['episodes'] == 1 else 's'}, {r['frames']} frames at {r['fps']:g} Hz "
         f"({r['frames_scored']} with a prediction, where intentions are scored), adaptation {r['adapt']}"
         + (f" (k={r['steps']}, {r['block']} blocks)" if r["adapt"] == "nrls" else "")
-        + (f", starting from the adapted weights in {r['adapted_from']}" if r.get("adapted_from") else ""),
+        + (f", {'carrying on from' if r.get('resumed') else 'starting from the adapted weights in'} "
+           f"{r['adapted_from']}" if r.get("adapted_from") else ""),
         f"{'intention':<12}{'accuracy':>10}{'1st quarter':>13}{'switch latency':>16}",
     ]
 

@@ -11,7 +11,7 @@ Importing this package does not import torch; the classes load it when they are 
 
 from __future__ import annotations
 
-from .base import ADAPTORS, Adaptor, AdaptorError, NoAdaptor, TrajectoryJacobian, make_adaptor
+from .base import ADAPTORS, Adaptor, AdaptorError, AdaptorState, NoAdaptor, TrajectoryJacobian, make_adaptor
 from .gradient import AdamAdaptor, SgdAdaptor
 from .nrls import NrlsAdaptor
 from .rls import RlsAdaptor, rls_update
@@ -25,6 +25,7 @@ __all__ = [
            "AdamAdaptor",
            "Adaptor",
            "AdaptorError",
+           "AdaptorState",
            "NoAdaptor",
            "NrlsAdaptor",
            "RlsAdaptor",

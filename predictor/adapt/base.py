@@ -8,6 +8,8 @@ An adaptor owns a private copy of a trained predictor and changes some of its we
   False when the update was skipped because it would have produced a non-finite value, or because
   a position lies more than :data:`MAX_REACH_M` from the origin on an axis (a glitch, or a stream in cm);
 * :meth:`Adaptor.reset` restores the trained weights (and the adaptor's state);
+* :meth:`Adaptor.state` / :meth:`Adaptor.resume`: where a stream left the adaptor (its weights,
+  NRLS-PAA's P, Adam's moments), to carry on from there in a later session;
 * :attr:`Adaptor.skipped` counts skipped updates, :attr:`Adaptor.updates` accepted ones.
 
 Errors are measured in centimetres (``output_scale = 100`` times the model's metres): the paper
@@ -30,6 +32,7 @@ __all__ = [
     "MAX_REACH_M",
     "Adaptor",
     "AdaptorError",
+    "AdaptorState",
     "NoAdaptor",
     "TrajectoryJacobian",
     "make_adaptor",
@@ -42,6 +45,24 @@ CM_PER_M = 100.0
 
 class AdaptorError(PredictorError, ValueError):
     """An adaptor was configured with an invalid value (unknown parameter pattern, block mode, ...)."""
+
+
+@dataclasses.dataclass
+class AdaptorState:
+    """Where a stream left an adaptor (:meth:`Adaptor.state`), to carry on from there (:meth:`Adaptor.resume`).
+
+    ``layout`` says what it fits (method, weights, covariance blocks); ``weights`` the adapted weights
+    as the stream left them; ``tensors`` and ``counters`` the method's own state (NRLS-PAA's P and
+    trace, RLS-PAA's P, Adam's moments and step); ``sums`` and ``summed`` the running sums behind
+    :meth:`Adaptor.averaged`, so a person's mean weights span all their sessions.
+    """
+
+    layout: dict
+    weights: dict
+    tensors: dict
+    counters: dict
+    sums: dict
+    summed: int
 
 
 def _check_positive(name: str, value, *, allow_zero: bool = False, upper: float | None = None) -> float:
@@ -200,6 +221,7 @@ class Adaptor:
         self._shared = not copy_model  # self.model is the caller's (until start_from copies it)
         self._started: set[str] = set()  # weights set by start_from
         self._sums: dict | None = None  # running sums of the adapted weights over the accepted updates
+        self._summed = 0  # updates in those sums (this stream's, and those of the state resumed)
         self.dtype = _model_dtype(self.model)
         self._initial = {n: p.detach().clone() for n, p in self.model.named_parameters()}
         self.skipped = 0
@@ -270,6 +292,7 @@ class Adaptor:
         import torch
 
         self.updates += 1
+        self._summed += 1
         if self._sums is None:  # name -> (the parameter, its running sum in float64)
             params = dict(self.model.named_parameters())
             self._sums = {n: (params[n], torch.zeros(params[n].shape, dtype=torch.float64))
@@ -279,14 +302,94 @@ class Adaptor:
 
     def averaged(self) -> dict:
         """The weights this adaptor may have changed (:attr:`changed`), each adapted one as its mean over
-        the updates accepted since the start (or :meth:`reset`): a person's weights, less tied to the
-        last minutes of the stream than the current ones. Before any update, the current weights."""
+        the updates accepted since the start (or :meth:`reset`), and those of the state it resumed: a
+        person's weights, less tied to the last minutes of the stream than the current ones. Before any
+        update, the current weights."""
         params = dict(self.model.named_parameters())
         out = {n: params[n].detach().clone() for n in sorted(self.changed)}
-        if self.updates and self._sums is not None:
+        if self._summed and self._sums is not None:
             for n, (_, total) in self._sums.items():
-                out[n] = (total / self.updates).to(params[n].dtype)
+                out[n] = (total / self._summed).to(params[n].dtype)
         return out
+
+    # ------------------------------------------------------------------ carrying on in a later session
+    def _layout(self) -> dict:
+        """What a resumed state must have been made with: the method and the adapted weights (and, in
+        subclasses, the covariance's layout)."""
+        return {"method": self.name, "params": sorted(getattr(self, "names", ())), "n": getattr(self, "n", 0)}
+
+    def _get_state(self) -> tuple[dict, dict]:
+        """The method's own state: ``({key: tensor}, {key: number})``, copies the caller may keep
+        (subclasses with a state override it)."""
+        return {}, {}
+
+    def _set_state(self, tensors: dict, counters: dict) -> None:
+        """Take the method's own state back, copying the tensors (checked by :meth:`resume` against
+        :meth:`_get_state`'s)."""
+
+    def state(self) -> AdaptorState:
+        """Where the stream has left this adaptor: carried on by :meth:`resume` (a later session of the
+        same person), or saved with ``predictor.io.save_adaptation`` (``aog progress --save-adapted``).
+
+        On 10 later episodes of each of four synthetic people, after 5 adapted ones, carrying on this
+        way (the last weights and P) gave a lower error than a fresh P from their mean weights (see
+        the README). The tensors are copies."""
+        params = dict(self.model.named_parameters())
+        tensors, counters = self._get_state()
+        return AdaptorState(
+            layout=self._layout(),
+            weights={n: params[n].detach().clone() for n in sorted(self.changed)},
+            tensors=tensors, counters=dict(counters),
+            sums={n: total.clone() for n, (_, total) in (self._sums or {}).items()}, summed=self._summed)
+
+    def resume(self, state: AdaptorState) -> None:
+        """Carry on from ``state`` (:meth:`state`, or ``predictor.io.load_adaptor_state``): its weights,
+        the method's own state and the sums behind :meth:`averaged`, as if the earlier stream went on.
+
+        The counters :attr:`updates` and :attr:`skipped` start at 0 (this stream's), and :meth:`reset`
+        comes back to the resumed weights with a fresh state. Raises :class:`AdaptorError` for a state
+        of another method or layout (another ``block`` or ``params``), or one whose tensors do not fit.
+        """
+        import torch
+
+        if not isinstance(state, AdaptorState):
+            raise AdaptorError(f"resume takes an AdaptorState (Adaptor.state(), or predictor.io.load_adaptor_state); "
+                               f"got {type(state).__name__}")
+        mine = self._layout()
+        if state.layout != mine:
+            keys = ["method"] if state.layout.get("method") != mine["method"] else sorted(set(mine) | set(state.layout))
+            diff = ", ".join(f"{k} {state.layout.get(k)!r} (this adaptor: {mine.get(k)!r})"
+                             for k in keys if state.layout.get(k) != mine.get(k))
+            raise AdaptorError(f"the adaptor state was left by another adaptor, {diff}: a state carries on only "
+                               "with the same method, weights and blocks")
+        check_start(self.model, state.weights)  # everything is checked before anything changes
+        fresh, counters = self._get_state()  # the shapes of this adaptor's state
+        given = {**state.tensors, **{f"sum {n}": t for n, t in state.sums.items()}}
+        params = dict(self.model.named_parameters())
+        wanted = {**fresh, **({f"sum {n}": params[n] for n in getattr(self, "names", ())} if state.sums else {})}
+        for key in sorted(set(given) | set(wanted)):
+            t, ref = given.get(key), wanted.get(key)
+            if t is None or ref is None or not isinstance(t, torch.Tensor) or tuple(t.shape) != tuple(ref.shape):
+                raise AdaptorError(f"the state's {key!r} does not fit this adaptor (expected "
+                                   f"{None if ref is None else tuple(ref.shape)}, got "
+                                   f"{tuple(t.shape) if isinstance(t, torch.Tensor) else t!r})")
+            if not torch.isfinite(t).all():
+                raise AdaptorError(f"the state's {key!r} holds NaN or inf")
+        if set(state.counters) != set(counters) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+                for v in state.counters.values()):
+            raise AdaptorError(f"the state's counters {state.counters!r:.80} do not fit this adaptor (expected "
+                               f"{', '.join(sorted(counters)) or 'none'})")
+        if isinstance(state.summed, bool) or not isinstance(state.summed, int) or state.summed < 0 or (
+                state.summed == 0) != (not state.sums):
+            raise AdaptorError(f"the state's count of summed updates must be an integer >= 0, with sums when "
+                               f"it is > 0; got {state.summed!r}")
+        self.start_from(state.weights)  # also the start (and fresh state) of reset()
+        self._set_state(state.tensors, dict(state.counters))
+        params = dict(self.model.named_parameters())  # start_from may have made the model a copy
+        if state.sums:
+            self._sums = {n: (params[n], t.to(torch.float64).clone()) for n, t in state.sums.items()}
+        self._summed = state.summed
 
     @property
     def changed(self) -> set[str]:
@@ -326,6 +429,7 @@ class Adaptor:
         self.skipped = 0
         self.updates = 0
         self._sums = None
+        self._summed = 0
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -579,7 +683,8 @@ INTENTIONS = ("adapted", "trained")
 
 def make_adaptor(method: str, model, **options) -> Adaptor:
     """Build an adaptor by name: ``none``, ``nrls``, ``rls``, ``sgd`` or ``adam``; options go to its class,
-    but ``start`` (a person's adapted weights) goes to :meth:`Adaptor.start_from`."""
+    but ``start`` (a person's adapted weights) goes to :meth:`Adaptor.start_from` and ``resume`` (an
+    :class:`AdaptorState`) to :meth:`Adaptor.resume`."""
     if method not in ADAPTORS:
         raise AdaptorError(f"adaptation method must be one of {', '.join(ADAPTORS)}; got {method!r}")
     module_name, class_name = ADAPTORS[method]
@@ -589,13 +694,17 @@ def make_adaptor(method: str, model, **options) -> Adaptor:
         import importlib
 
         cls = getattr(importlib.import_module(f"predictor.adapt.{module_name}"), class_name)
-    start = options.pop("start", None)
+    start, resume = options.pop("start", None), options.pop("resume", None)
+    if start is not None and resume is not None:
+        raise AdaptorError("give start (weights) or resume (a state, which holds its weights), not both")
     try:
         adaptor = cls(model, **options)
     except TypeError as exc:
         raise AdaptorError(f"{method}: {exc}") from exc
     if start is not None:
         adaptor.start_from(start)
+    if resume is not None:
+        adaptor.resume(resume)
     return adaptor
 
 

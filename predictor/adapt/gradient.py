@@ -130,5 +130,13 @@ class AdamAdaptor(_GradientAdaptor):
         v_hat = var / (1 - b2 ** t)
         return -self.lr * m_hat / (v_hat.sqrt() + self.eps), (mean, var, t)
 
+    def _get_state(self) -> tuple[dict, dict]:
+        mean, var, t = self._state
+        return {"mean": mean.clone(), "var": var.clone()}, {"t": t}
+
+    def _set_state(self, tensors: dict, counters: dict) -> None:
+        self._state = (tensors["mean"].to(self.dtype, copy=True), tensors["var"].to(self.dtype, copy=True),
+                       int(counters["t"]))
+
     def describe(self) -> dict:
         return {**super().describe(), "betas": list(self.betas)}

@@ -508,6 +508,37 @@ class NrlsAdaptor(Adaptor):
         self._accepted()
         return True
 
+    def _layout(self) -> dict:
+        return {**super()._layout(), "block": self.block,
+                "tile": self.tile if any(isinstance(p, _TiledBlock) for p in self.parts) else None}
+
+    def _get_state(self) -> tuple[dict, dict]:
+        """P, part by part (a tiled block as the row-major tiles of its triangle, end to end), and its trace."""
+        import torch
+
+        self.flush()
+        tensors = {}
+        for i, part in enumerate(self.parts):
+            tensors[f"P{i}"] = (torch.cat([t.reshape(-1) for _, _, t in part.tiles])
+                                if isinstance(part, _TiledBlock) else part.P.clone())
+        counters = {"trace": self._trace, "unforgetting": self.unforgetting,
+                    **{f"commits{i}": part.commits for i, part in enumerate(self.parts)}}
+        return tensors, counters
+
+    def _set_state(self, tensors: dict, counters: dict) -> None:
+        for i, part in enumerate(self.parts):
+            P = tensors[f"P{i}"]
+            if isinstance(part, _TiledBlock):
+                at = 0
+                for _, _, t in part.tiles:
+                    t.copy_(P[at:at + t.numel()].view(t.shape))
+                    at += t.numel()
+            else:
+                part.P.copy_(P)
+            part.commits = int(counters[f"commits{i}"])
+        self._trace = float(counters["trace"])
+        self.unforgetting = int(counters["unforgetting"])
+
     def _symmetrize_every(self, part) -> int:
         if self.symmetrize is False:
             return 0

@@ -128,6 +128,12 @@ class RlsAdaptor(Adaptor):
     def P_bytes(self) -> int:
         return self.P.numel() * self.P.element_size()
 
+    def _get_state(self) -> tuple[dict, dict]:
+        return {"P": self.P.clone()}, {}
+
+    def _set_state(self, tensors: dict, counters: dict) -> None:
+        self.P = tensors["P"].to(self.P.dtype, copy=True)
+
     def describe(self) -> dict:
         return {**super().describe(), "params": OUTPUT_LAYER, "n": self.n, "block": "shared",
                 "p0": self.p0, "forgetting_factor": self.forgetting_factor,

@@ -296,7 +296,7 @@ def test_progress_saves_a_persons_adapted_weights_and_starts_from_them(tmp_path,
 
     import taskgraph as tg
     from predictor.config import PredictorConfig
-    from predictor.io import load_adaptation, model_header, read_header, save_model, tensor_digest
+    from predictor.io import _header_digest, load_adaptation, model_header, read_header, save_model, tensor_digest
     from predictor.model import MultiTaskPredictor
 
     graph = tg.load(CARD_TASK)
@@ -345,8 +345,42 @@ def test_progress_saves_a_persons_adapted_weights_and_starts_from_them(tmp_path,
     assert code == 2 and "is an input of this command" in err and person.read_bytes() == saved
     weights, meta = load_adaptation(person, read_header(tmp_path / "m.pt"))
     meta["tensor_digest"] = tensor_digest({"encoder.weight_hh": weights["encoder.weight_hh"][:2]})
+    meta["header_digest"] = _header_digest(meta)
     torch.save({"header": json.dumps(meta), "tensors": {"encoder.weight_hh": weights["encoder.weight_hh"][:2]}},
                tmp_path / "crafted.pt")  # a consistent file of the wrong shape: named by its file
     code = main([*base, "--adapted", str(tmp_path / "crafted.pt")])
     err = capsys.readouterr().err
     assert code == 2 and f"{tmp_path / 'crafted.pt'}: error: the adapted weight 'encoder.weight_hh' must have" in err
+
+
+@pytest.mark.slow
+def test_progress_carries_on_where_the_saved_stream_left_the_adaptor(tmp_path, capsys):
+    import torch
+
+    import taskgraph as tg
+    from predictor.config import PredictorConfig
+    from predictor.io import load_adaptor_state, model_header, read_header, save_model
+    from predictor.model import MultiTaskPredictor
+
+    graph = tg.load(CARD_TASK)
+    torch.manual_seed(0)
+    model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8), len(graph.actions)).eval()
+    save_model(tmp_path / "m.pt", model, model_header(graph, model))
+    base = ["progress", str(CARD_TASK), "--model", str(tmp_path / "m.pt"), "--synthetic", "lefty", "--chain", "1",
+            "--plot", str(tmp_path / "timeline.png"), "--no-baseline", "--block", "tensor"]
+    person = tmp_path / "lefty.pt"
+    assert main([*base, "--save-adapted", str(person)]) == 0
+    assert "and where the stream left the adaptor: 0." in capsys.readouterr().out  # MB: W_hh's 192 x 192 P
+    state = load_adaptor_state(person, read_header(tmp_path / "m.pt"))
+    assert state.layout["block"] == "tensor" and state.summed > 0 and set(state.tensors) == {"P0"}
+    runs = {}
+    for key, extra in (("resumed", []), ("fresh", ["--fresh-state"]), ("other", ["--block", "neuron"])):
+        code = main([*base, "--seed", "1", "--adapted", str(person), *extra, "--json", str(tmp_path / f"{key}.json")])
+        out, err = capsys.readouterr()
+        assert code == 0, err
+        assert (f"carrying on from {person}" in out) == (key == "resumed")
+        assert (f"starting from the adapted weights in {person}" in out) == (key != "resumed")
+        assert ("block 'tensor' (this adaptor: 'neuron')" in err and "fresh adaptor state" in err) == (key == "other")
+        runs[key] = json.loads((tmp_path / f"{key}.json").read_text())
+        assert runs[key]["resumed"] == (key == "resumed")
+    assert runs["resumed"]["mse_cm2"] != pytest.approx(runs["fresh"]["mse_cm2"], rel=1e-4)

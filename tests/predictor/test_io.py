@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from predictor.errors import ModelFileError
-from predictor.io import load_model, model_header, read_header, save_model, software_versions
+from predictor.io import _header_digest, load_model, model_header, read_header, save_model, software_versions
 
 
 @pytest.fixture
@@ -111,9 +111,27 @@ def test_a_newer_format_version_is_refused(tmp_path, saved):
     blob = torch.load(path, weights_only=True)
     header = json.loads(blob["header"])
     header["format_version"] = 99
+    header["header_digest"] = _header_digest(header)  # a consistent file of a later version
     torch.save({"header": json.dumps(header), "tensors": blob["tensors"]}, tmp_path / "new.pt")
     with pytest.raises(ModelFileError, match="format version 99 is not supported"):
         load_model(tmp_path / "new.pt")
+
+
+def test_a_flipped_byte_in_the_header_is_refused_and_a_file_without_its_digest_loads(tmp_path, saved):
+    path, _ = saved
+    data = bytearray(path.read_bytes())
+    at = data.find(b'"task": "')
+    assert at > 0
+    data[at + len(b'"task": "')] ^= 0x01  # one bit of the task's name: still valid JSON, still a zip
+    (tmp_path / "flipped.pt").write_bytes(bytes(data))
+    with pytest.raises(ModelFileError, match=r"flipped\.pt: error: the header does not match its digest"):
+        load_model(tmp_path / "flipped.pt")
+    blob = torch.load(path, weights_only=True)
+    header = json.loads(blob["header"])
+    assert header["header_digest"] == _header_digest(header)
+    del header["header_digest"]  # as files written before the digest are
+    torch.save({"header": json.dumps(header), "tensors": blob["tensors"]}, tmp_path / "older.pt")
+    assert load_model(tmp_path / "older.pt")[1]["task"] == header["task"]
 
 
 def test_save_refuses_an_incomplete_header(tmp_path, tiny_model):
@@ -142,6 +160,7 @@ def test_a_header_number_that_is_not_a_number_is_refused(tmp_path, saved):
     blob = torch.load(path, weights_only=True)
     header = json.loads(blob["header"])
     header["num_actions"] = "four"
+    header["header_digest"] = _header_digest(header)  # consistent, as a buggy writer would make it
     torch.save({"header": json.dumps(header), "tensors": blob["tensors"]}, tmp_path / "bad.pt")
     with pytest.raises(ModelFileError, match=r"bad\.pt: error: the header's config does not match its tensors"):
         load_model(tmp_path / "bad.pt")
