@@ -98,3 +98,20 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+def card_model_on_disk(path, hidden: int):
+    """A tiny card-task model saved to ``path``, and its header as load_model gives it."""
+    import taskgraph as tg
+    from predictor.config import PredictorConfig
+    from predictor.io import model_header, read_header, save_model
+    from predictor.model import MultiTaskPredictor
+
+    from ...conftest import CARD_TASK
+
+    graph = tg.load(CARD_TASK)
+    torch.manual_seed(0)
+    model = MultiTaskPredictor(PredictorConfig(hidden=hidden, classifier_hidden=8, n_history=6, horizon=3,
+                                               min_history=6), len(graph.actions)).eval()
+    save_model(path, model, model_header(graph, model))
+    return model, read_header(path)

@@ -7,24 +7,17 @@ import json
 import numpy as np
 import pytest
 
-import taskgraph as tg
 from predictor.adapt import AdaptorError, make_adaptor
-from predictor.config import PredictorConfig
 from predictor.errors import ModelFileError
 from predictor.io import (
     _header_digest,
     load_adaptation,
     load_adaptor_state,
-    model_header,
-    read_header,
     save_adaptation,
-    save_model,
     tensor_digest,
 )
-from predictor.model import MultiTaskPredictor
 
-from ...conftest import CARD_TASK
-from .conftest import random_window
+from .conftest import card_model_on_disk, random_window
 
 torch = pytest.importorskip("torch")
 
@@ -42,12 +35,7 @@ CASES = [
 @pytest.fixture
 def saved(tmp_path):
     """A tiny card-task model on disk (W_hh of 32 units: 3072 weights) and its header."""
-    graph = tg.load(CARD_TASK)
-    torch.manual_seed(0)
-    model = MultiTaskPredictor(PredictorConfig(hidden=32, classifier_hidden=8, n_history=6, horizon=3, min_history=6),
-                               len(graph.actions)).eval()
-    save_model(tmp_path / "m.pt", model, model_header(graph, model))
-    return model, read_header(tmp_path / "m.pt")
+    return card_model_on_disk(tmp_path / "m.pt", hidden=32)
 
 
 def _windows(seed: int, count: int):

@@ -8,16 +8,12 @@ import json
 import numpy as np
 import pytest
 
-import taskgraph as tg
 from predictor.adapt import AdaptorError, RlsAdaptor, make_adaptor
 from predictor.adapt.base import MAX_REACH_M
-from predictor.config import PredictorConfig
 from predictor.errors import ModelFileError
-from predictor.io import load_adaptation, model_header, read_header, save_adaptation, save_model
-from predictor.model import MultiTaskPredictor
+from predictor.io import load_adaptation, save_adaptation
 
-from ...conftest import CARD_TASK
-from .conftest import random_window
+from .conftest import card_model_on_disk, random_window
 
 torch = pytest.importorskip("torch")
 
@@ -25,12 +21,7 @@ torch = pytest.importorskip("torch")
 @pytest.fixture
 def saved(tmp_path):
     """A tiny card-task model on disk and its header as load_model gives it."""
-    graph = tg.load(CARD_TASK)
-    torch.manual_seed(0)
-    model = MultiTaskPredictor(PredictorConfig(hidden=8, classifier_hidden=8, n_history=6, horizon=3, min_history=6),
-                               len(graph.actions)).eval()
-    save_model(tmp_path / "m.pt", model, model_header(graph, model))
-    return model, read_header(tmp_path / "m.pt")
+    return card_model_on_disk(tmp_path / "m.pt", hidden=8)
 
 
 def _adapted(model, steps: int = 20, method: str = "nrls", **options):
