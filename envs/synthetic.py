@@ -370,8 +370,12 @@ class Subject:
 
     def __post_init__(self):
         def number(value) -> bool:  # a finite real number (numpy's included), not a bool
-            return (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-                    and math.isfinite(value))
+            if not isinstance(value, (int, float, np.integer, np.floating)) or isinstance(value, (bool, np.bool_)):
+                return False
+            try:
+                return math.isfinite(value)
+            except OverflowError:  # an int past the float range
+                return False
 
         try:
             offset = np.asarray(self.body_offset_cm, dtype=np.float64)

@@ -110,7 +110,8 @@ def _write(path, header: dict, tensors: dict, what: str, state: dict | None = No
     from taskgraph.atomic import atomic_path
 
     try:
-        header = {**header, "header_digest": _header_digest(header)}
+        header = json.loads(json.dumps(header))  # as it will read back: keys 9 and 10 become "9" and "10"
+        header["header_digest"] = _header_digest(header)
         text = json.dumps(header, sort_keys=True)
     except (TypeError, ValueError) as exc:
         raise ModelFileError(f"{what} must be JSON-serialisable: {exc}") from exc
@@ -201,6 +202,9 @@ def _read(path: Path, kind: _Kind = _MODEL) -> tuple[dict, dict, dict | None]:
     state = blob.get("state")
     if state is not None and (not isinstance(state, dict) or any(not hasattr(t, "shape") for t in state.values())):
         raise ModelFileError(f"{path}: error: the state section holds something other than tensors")
+    if (state is None) != ("state_digest" not in header):
+        raise ModelFileError(f"{path}: error: the header and the file disagree on whether it holds an adaptor state; "
+                             f"the file is corrupted. {kind.redo} or copy it again.")
     if tensor_digest(blob["tensors"]) != header.get("tensor_digest") or (
             state is not None and tensor_digest(state) != header.get("state_digest")):
         raise ModelFileError(f"{path}: error: the weights do not match the digest in the header; the file is "
@@ -219,8 +223,8 @@ def save_adaptation(path, adaptor, model_header: dict, *, which: str = "average"
     Only the adapted tensors are written (:attr:`~predictor.adapt.Adaptor.changed`), with a header
     naming the model they were adapted from (its task, graph hash and tensor digest, from
     ``model_header``, the header :func:`load_model` returned), the method and the counts of updates.
-    ``which``: ``"average"`` (default), each weight's mean over the stream's updates
-    (:meth:`~predictor.adapt.Adaptor.averaged`); ``"last"``, the weights as the stream left them,
+    ``which``: ``"average"`` (default), each weight's mean over the stream's updates, and those of
+    the sessions it carried on from (:meth:`~predictor.adapt.Adaptor.averaged`); ``"last"``, the weights as the stream left them,
     which fit its last minutes. On later episodes of four synthetic people, through two models, the
     average was within 10 % of the last weights where those did well, and 32 % better where the
     stream's end had led them astray (see the README).
@@ -299,7 +303,7 @@ def load_adaptor_state(path, model_header: dict, model_path="the model"):
     header, _, section = _read(path, _ADAPTATION)
     _check_adapted_from(path, header, model_header, model_path)
     meta = header.get("state")
-    if section is None or meta is None:
+    if section is None:
         return None
     if not (isinstance(meta, dict) and isinstance(meta.get("layout"), dict) and isinstance(meta.get("counters"), dict)):
         raise ModelFileError(f"{path}: error: the header's adaptor state is not what save_adaptation writes; the "

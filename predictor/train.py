@@ -330,9 +330,6 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
             if not math.isfinite(record["loss"]):
                 raise DataError(f"training diverged at epoch {epoch} (loss {record['loss']}); "
                                 "lower lr or keep grad_clip on")
-            if not math.isfinite(scores["loss"]):  # no epoch could be chosen, nor early stopping work
-                raise DataError(f"{_where(valid_source)}the validation loss is {scores['loss']} at epoch {epoch}: "
-                                "the validation windows give a non-finite prediction (lower lr, or check them)")
             if scores["loss"] < best_loss - 1e-6:
                 best_loss, bad_epochs, result.best_epoch = scores["loss"], 0, epoch
                 best_state = copy.deepcopy(scored.state_dict())
@@ -349,8 +346,11 @@ def train_model(episodes, graph, config: PredictorConfig | None = None, train: T
                 result.stopped = "early"
                 break
         bar.close()
-        if best_state is not None:
-            model.load_state_dict(best_state)
+        if best_state is None:  # (a NaN epoch after a finite one is a bad epoch: the best is kept)
+            raise DataError(f"{_where(valid_source)}the validation loss was not finite at any epoch "
+                            f"({result.history[-1]['val_loss']} at the last): the validation windows give a "
+                            "non-finite prediction, so no epoch could be chosen (lower lr, or check them)")
+        model.load_state_dict(best_state)
         model.eval()
         result.seconds = time.perf_counter() - start
         return result

@@ -86,7 +86,8 @@ def add_arguments(parser) -> None:
                         "where the stream could carry on")
     parser.add_argument("--save-adapted", metavar="OUT", type=output_file,
                         help="write the weights adapted over the stream to OUT at the end, each as its mean over the "
-                        "stream's updates, and where the stream left the adaptor, for a later --adapted (3.3 MB "
+                        "stream's updates (and those of the sessions it carried on from), and where the stream left "
+                        "the adaptor, for a later --adapted (3.3 MB "
                         "with neuron blocks, mostly P; may be the --adapted file, which is then replaced atomically)")
     parser.add_argument("--intention", default="trained", choices=["trained", "adapted"],
                         help="intention from the trained weights (default; adaptation fits the trajectory only) "
@@ -126,7 +127,7 @@ def run(args) -> int:
     from envs.dataset import read_manifest
     from envs.synthetic import FPS as SYNTHETIC_FPS
     from envs.synthetic import SUBJECTS
-    from predictor.adapt import AdaptorError
+    from predictor.adapt import AdaptorError, StateLayoutError
     from predictor.errors import ConfigError, ModelFileError
     from predictor.evaluate import to_json
     from predictor.io import check_frame_rate, load_adaptation, load_adaptor_state, load_model, save_adaptation
@@ -150,8 +151,8 @@ def run(args) -> int:
         notes.append("--block applies only with --adapt nrls")
     if args.speed is not None and not args.live:
         notes.append("--speed applies only with --live")
-    if args.fresh_state and not args.adapted:
-        notes.append("--fresh-state applies only with --adapted")
+    if args.fresh_state and not (args.adapted and adapting):
+        notes.append("--fresh-state applies only with --adapted and an adaptation method")
     for note in notes:
         print(f"aog progress: warning: {note}; ignored", file=sys.stderr)
     plot = args.plot or str(Path(args.json).with_name("progress_timeline.png") if args.json else "progress_timeline.png")
@@ -181,9 +182,12 @@ def run(args) -> int:
     start = load_adaptation(args.adapted, header, args.model)[0] if args.adapted else None
     if start is not None:  # refused here, named by its file, rather than inside the pipeline
         check_start(args.adapted, model, start)
-    state = load_adaptor_state(args.adapted, header, args.model) if args.adapted and adapting else None
-    if args.fresh_state:
-        state = None
+    state = None
+    if args.adapted and adapting and not args.fresh_state:
+        state = load_adaptor_state(args.adapted, header, args.model)
+        if state is None:
+            print(f"aog progress: note: {args.adapted} holds no adaptor state (written with state=False, or before "
+                  "aog-hrc kept one): starting from its mean weights with a fresh adaptor state", file=sys.stderr)
     source = args.episodes if args.episodes is not None else args.synthetic
     source_fps = read_manifest(args.episodes)["fps"] if args.episodes is not None else SYNTHETIC_FPS
     check_frame_rate(header, source_fps, args.episodes if args.episodes is not None else
@@ -223,9 +227,11 @@ def run(args) -> int:
         if state is not None:
             try:
                 pipe = pipeline(adapt, {**options, "resume": state})
-            except AdaptorError as exc:  # adapted another way: its weights alone still help
+            except StateLayoutError as exc:  # adapted another way: its weights alone still help
                 print(f"aog progress: note: {args.adapted}: {exc}; starting from its mean weights with a fresh "
                       "adaptor state", file=sys.stderr)
+            except AdaptorError as exc:  # a state that cannot be: the file, not this run, is wrong
+                raise ConfigError(f"{args.adapted}: error: {exc}") from None
         resumed = pipe is not None
         if pipe is None:
             pipe = pipeline(adapt, options if start is None else {**options, "start": start})

@@ -11,7 +11,16 @@ Importing this package does not import torch; the classes load it when they are 
 
 from __future__ import annotations
 
-from .base import ADAPTORS, Adaptor, AdaptorError, AdaptorState, NoAdaptor, TrajectoryJacobian, make_adaptor
+from .base import (
+                   ADAPTORS,
+                   Adaptor,
+                   AdaptorError,
+                   AdaptorState,
+                   NoAdaptor,
+                   StateLayoutError,
+                   TrajectoryJacobian,
+                   make_adaptor,
+)
 from .gradient import AdamAdaptor, SgdAdaptor
 from .nrls import NrlsAdaptor
 from .rls import RlsAdaptor, rls_update
@@ -30,6 +39,7 @@ __all__ = [
            "NrlsAdaptor",
            "RlsAdaptor",
            "SgdAdaptor",
+           "StateLayoutError",
            "StreamResult",
            "TrajectoryJacobian",
            "make_adaptor",

@@ -34,6 +34,7 @@ __all__ = [
     "AdaptorError",
     "AdaptorState",
     "NoAdaptor",
+    "StateLayoutError",
     "TrajectoryJacobian",
     "make_adaptor",
     "out_of_reach",
@@ -45,6 +46,10 @@ CM_PER_M = 100.0
 
 class AdaptorError(PredictorError, ValueError):
     """An adaptor was configured with an invalid value (unknown parameter pattern, block mode, ...)."""
+
+
+class StateLayoutError(AdaptorError):
+    """A state left by another method, weights or covariance blocks than the adaptor asked to resume it."""
 
 
 @dataclasses.dataclass
@@ -323,6 +328,11 @@ class Adaptor:
         (subclasses with a state override it)."""
         return {}, {}
 
+    def _state_template(self) -> tuple[dict, dict]:
+        """``({key: shape}, {key: number})``: what :meth:`_get_state` gives, without copying P."""
+        tensors, counters = self._get_state()
+        return {k: tuple(t.shape) for k, t in tensors.items()}, counters
+
     def _set_state(self, tensors: dict, counters: dict) -> None:
         """Take the method's own state back, copying the tensors (checked by :meth:`resume` against
         :meth:`_get_state`'s)."""
@@ -347,45 +357,56 @@ class Adaptor:
         the method's own state and the sums behind :meth:`averaged`, as if the earlier stream went on.
 
         The counters :attr:`updates` and :attr:`skipped` start at 0 (this stream's), and :meth:`reset`
-        comes back to the resumed weights with a fresh state. Raises :class:`AdaptorError` for a state
-        of another method or layout (another ``block`` or ``params``), or one whose tensors do not fit.
+        comes back to the resumed weights with a fresh state. P is taken in this adaptor's precision
+        (``dtype``). Raises :class:`StateLayoutError` for a state of another method or layout
+        (another ``block`` or ``params``), and :class:`AdaptorError` for one whose weights, tensors
+        or counters do not fit; a refused state changes nothing.
         """
         import torch
 
         if not isinstance(state, AdaptorState):
             raise AdaptorError(f"resume takes an AdaptorState (Adaptor.state(), or predictor.io.load_adaptor_state); "
                                f"got {type(state).__name__}")
+        if self.is_static:
+            raise AdaptorError(f"{self.name} adapts nothing, so it has no state to carry on from: start it from the "
+                               "weights alone (start_from)")
         mine = self._layout()
         if state.layout != mine:
             keys = ["method"] if state.layout.get("method") != mine["method"] else sorted(set(mine) | set(state.layout))
             diff = ", ".join(f"{k} {state.layout.get(k)!r} (this adaptor: {mine.get(k)!r})"
                              for k in keys if state.layout.get(k) != mine.get(k))
-            raise AdaptorError(f"the adaptor state was left by another adaptor, {diff}: a state carries on only "
-                               "with the same method, weights and blocks")
-        check_start(self.model, state.weights)  # everything is checked before anything changes
-        fresh, counters = self._get_state()  # the shapes of this adaptor's state
-        given = {**state.tensors, **{f"sum {n}": t for n, t in state.sums.items()}}
+            raise StateLayoutError(f"the adaptor state was left by another adaptor, {diff}: a state carries on only "
+                                   "with the same method, weights and blocks")
+        # everything is checked before anything changes
+        missing = sorted(set(self.names) - set(state.weights))
+        if missing:
+            raise AdaptorError(f"the state lacks the adapted weight(s) {', '.join(missing)}")
+        check_start(self.model, state.weights)
+        shapes, counters = self._state_template()
         params = dict(self.model.named_parameters())
-        wanted = {**fresh, **({f"sum {n}": params[n] for n in getattr(self, "names", ())} if state.sums else {})}
+        given = {**state.tensors, **{f"sum {n}": t for n, t in state.sums.items()}}
+        wanted = {**shapes, **({f"sum {n}": tuple(params[n].shape) for n in self.names} if state.sums else {})}
         for key in sorted(set(given) | set(wanted)):
-            t, ref = given.get(key), wanted.get(key)
-            if t is None or ref is None or not isinstance(t, torch.Tensor) or tuple(t.shape) != tuple(ref.shape):
-                raise AdaptorError(f"the state's {key!r} does not fit this adaptor (expected "
-                                   f"{None if ref is None else tuple(ref.shape)}, got "
+            t, shape = given.get(key), wanted.get(key)
+            if t is None or shape is None or not isinstance(t, torch.Tensor) or tuple(t.shape) != shape:
+                raise AdaptorError(f"the state's {key!r} does not fit this adaptor (expected {shape}, got "
                                    f"{tuple(t.shape) if isinstance(t, torch.Tensor) else t!r})")
             if not torch.isfinite(t).all():
                 raise AdaptorError(f"the state's {key!r} holds NaN or inf")
-        if set(state.counters) != set(counters) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
-                for v in state.counters.values()):
+
+        def fits(value, like) -> bool:  # a count (an int) where this adaptor has one, else a number; >= 0
+            kinds = (int, np.integer) if isinstance(like, (int, np.integer)) else (int, float, np.integer, np.floating)
+            return isinstance(value, kinds) and not isinstance(value, bool) and np.isfinite(value) and value >= 0
+
+        if set(state.counters) != set(counters) or not all(fits(v, counters[k]) for k, v in state.counters.items()):
             raise AdaptorError(f"the state's counters {state.counters!r:.80} do not fit this adaptor (expected "
-                               f"{', '.join(sorted(counters)) or 'none'})")
+                               f"{', '.join(sorted(counters)) or 'none'}: counts, and numbers >= 0)")
         if isinstance(state.summed, bool) or not isinstance(state.summed, int) or state.summed < 0 or (
                 state.summed == 0) != (not state.sums):
             raise AdaptorError(f"the state's count of summed updates must be an integer >= 0, with sums when "
                                f"it is > 0; got {state.summed!r}")
         self.start_from(state.weights)  # also the start (and fresh state) of reset()
-        self._set_state(state.tensors, dict(state.counters))
+        self._set_state(state.tensors, dict(state.counters))  # P in this adaptor's precision
         params = dict(self.model.named_parameters())  # start_from may have made the model a copy
         if state.sums:
             self._sums = {n: (params[n], t.to(torch.float64).clone()) for n, t in state.sums.items()}

@@ -211,6 +211,7 @@ class _TiledBlock:
                 self.tiles.append((i, j, t))
         self.pending = None  # (Z (s, m), lam, eps, symmetrise every) of the last accepted step
         self.commits = 0
+        self.due = False  # a symmetrisation a flush put off until the next pass's products
         self.entries = sum(t.numel() for _, _, t in self.tiles)
 
     @property
@@ -267,8 +268,10 @@ class _TiledBlock:
             U = self._run(self.tiles, HT, pend)
         if pend is not None:
             self.pending = None
-            if every and self.commits % every == 0:
-                self._symmetrize_diagonal()
+            self.due = self.due or (bool(every) and self.commits % every == 0)
+        if self.due and HT is not None:  # after the products, as in a stream that never flushed
+            self._symmetrize_diagonal()
+            self.due = False
         return U
 
     def _symmetrize_diagonal(self) -> None:
@@ -313,7 +316,7 @@ class _TiledBlock:
         for i, j, B in self.tiles:
             a, b = self.bounds[i]
             c, d = self.bounds[j]
-            P[a:b, c:d] = B
+            P[a:b, c:d] = torch.add(B, B.T).mul_(0.5) if i == j and self.due else B  # as the next pass leaves it
             if i != j:
                 P[c:d, a:b] = B.T
         return P
@@ -521,9 +524,20 @@ class NrlsAdaptor(Adaptor):
         for i, part in enumerate(self.parts):
             tensors[f"P{i}"] = (torch.cat([t.reshape(-1) for _, _, t in part.tiles])
                                 if isinstance(part, _TiledBlock) else part.P.clone())
-        counters = {"trace": self._trace, "unforgetting": self.unforgetting,
-                    **{f"commits{i}": part.commits for i, part in enumerate(self.parts)}}
-        return tensors, counters
+        return tensors, self._counters()
+
+    def _state_template(self) -> tuple[dict, dict]:
+        shapes = {f"P{i}": (part.entries,) if isinstance(part, _TiledBlock) else tuple(part.P.shape)
+                  for i, part in enumerate(self.parts)}
+        return shapes, self._counters()
+
+    def _counters(self) -> dict:
+        counters = {"trace": self._trace, "unforgetting": self.unforgetting}
+        for i, part in enumerate(self.parts):
+            counters[f"commits{i}"] = part.commits
+            if isinstance(part, _TiledBlock):
+                counters[f"due{i}"] = int(part.due)
+        return counters
 
     def _set_state(self, tensors: dict, counters: dict) -> None:
         for i, part in enumerate(self.parts):
@@ -533,6 +547,7 @@ class NrlsAdaptor(Adaptor):
                 for _, _, t in part.tiles:
                     t.copy_(P[at:at + t.numel()].view(t.shape))
                     at += t.numel()
+                part.due = bool(counters[f"due{i}"])
             else:
                 part.P.copy_(P)
             part.commits = int(counters[f"commits{i}"])

@@ -345,6 +345,7 @@ def test_progress_saves_a_persons_adapted_weights_and_starts_from_them(tmp_path,
     assert code == 2 and "is an input of this command" in err and person.read_bytes() == saved
     weights, meta = load_adaptation(person, read_header(tmp_path / "m.pt"))
     meta["tensor_digest"] = tensor_digest({"encoder.weight_hh": weights["encoder.weight_hh"][:2]})
+    meta.pop("state"), meta.pop("state_digest")  # no state section in this file
     meta["header_digest"] = _header_digest(meta)
     torch.save({"header": json.dumps(meta), "tensors": {"encoder.weight_hh": weights["encoder.weight_hh"][:2]}},
                tmp_path / "crafted.pt")  # a consistent file of the wrong shape: named by its file
@@ -359,7 +360,7 @@ def test_progress_carries_on_where_the_saved_stream_left_the_adaptor(tmp_path, c
 
     import taskgraph as tg
     from predictor.config import PredictorConfig
-    from predictor.io import load_adaptor_state, model_header, read_header, save_model
+    from predictor.io import _header_digest, load_adaptor_state, model_header, read_header, save_model
     from predictor.model import MultiTaskPredictor
 
     graph = tg.load(CARD_TASK)
@@ -384,3 +385,23 @@ def test_progress_carries_on_where_the_saved_stream_left_the_adaptor(tmp_path, c
         runs[key] = json.loads((tmp_path / f"{key}.json").read_text())
         assert runs[key]["resumed"] == (key == "resumed")
     assert runs["resumed"]["mse_cm2"] != pytest.approx(runs["fresh"]["mse_cm2"], rel=1e-4)
+    header = read_header(tmp_path / "m.pt")
+    blob = torch.load(person, weights_only=True)
+    meta = json.loads(blob["header"])
+    meta["state"]["counters"]["unforgetting"] = -1  # a state that cannot be, in a consistent file: an error
+    meta["header_digest"] = _header_digest(meta)
+    torch.save({**blob, "header": json.dumps(meta)}, tmp_path / "odd.pt")
+    code = main([*base, "--adapted", str(tmp_path / "odd.pt")])
+    err = capsys.readouterr().err
+    assert code == 2 and f"{tmp_path / 'odd.pt'}: error: the state's counters" in err
+    from predictor.adapt import make_adaptor
+    from predictor.io import save_adaptation
+
+    stateless = tmp_path / "stateless.pt"  # a file without a state: a note, and the mean weights
+    save_adaptation(stateless, make_adaptor("nrls", model, block="tensor", resume=state), header, state=False)
+    code = main([*base, "--adapted", str(stateless)])
+    out, err = capsys.readouterr()
+    assert code == 0 and "holds no adaptor state" in err and f"starting from the adapted weights in {stateless}" in out
+    code = main([*base, "--adapt", "none", "--adapted", str(person), "--fresh-state"])
+    err = capsys.readouterr().err
+    assert code == 0 and "--fresh-state applies only with --adapted and an adaptation method; ignored" in err

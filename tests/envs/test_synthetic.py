@@ -248,6 +248,7 @@ def test_subjects_registry():
     [
         ({"speed": 0.0}, r"subject 'x': speed must be a finite number > 0; got 0.0"),
         ({"speed": float("inf")}, r"speed must be a finite number > 0; got inf"),
+        ({"speed": 10**400}, r"speed must be a finite number > 0; got 1000"),  # was an OverflowError
         ({"smoothing": 1.0}, r"smoothing must be a number in \[0, 1\); got 1.0"),
         ({"seed": -1}, r"seed must be an integer >= 0; got -1"),
         ({"seed": True}, r"seed must be an integer >= 0; got True"),

@@ -132,6 +132,9 @@ def test_a_flipped_byte_in_the_header_is_refused_and_a_file_without_its_digest_l
     del header["header_digest"]  # as files written before the digest are
     torch.save({"header": json.dumps(header), "tensors": blob["tensors"]}, tmp_path / "older.pt")
     assert load_model(tmp_path / "older.pt")[1]["task"] == header["task"]
+    extra = tmp_path / "keys.pt"  # a header field with integer keys, which JSON turns into text ("10" < "9")
+    save_model(extra, load_model(path)[0], {**read_header(path), "per_class": {9: 1, 10: 2}})
+    assert load_model(extra)[1]["per_class"] == {"9": 1, "10": 2}
 
 
 def test_save_refuses_an_incomplete_header(tmp_path, tiny_model):

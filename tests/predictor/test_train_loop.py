@@ -291,8 +291,20 @@ def test_a_validation_loss_that_is_not_finite_is_an_error(episodes, monkeypatch)
 
     graph, eps = episodes
     scripted(monkeypatch, [float("nan")] * 3)
-    with pytest.raises(DataError, match="the validation loss is nan at epoch 1"):
+    with pytest.raises(DataError, match=r"the validation loss was not finite at any epoch \(nan at the last\)"):
         train_model(eps, graph, TINY, TrainConfig(epochs=3, augment=NOAUG), quiet=True)
+
+
+def test_a_validation_loss_that_is_not_finite_after_a_finite_one_is_a_bad_epoch(episodes, monkeypatch):
+    from predictor.train import train_model
+
+    graph, eps = episodes
+    states = []
+    scripted(monkeypatch, [1.0, 0.5, float("nan"), 0.6, 0.7], states)
+    r = train_model(eps, graph, TINY, TrainConfig(epochs=5, patience=0, augment=NOAUG), quiet=True)
+    assert r.best_epoch == 2 and len(r.history) == 5
+    for name, t in r.model.state_dict().items():
+        assert torch.equal(t, states[1][name]), name
 
 
 def test_valid_episodes_counts_the_held_out_episodes_not_their_perturbed_copies(episodes):

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from predictor.adapt import AdaptorError, make_adaptor
+from predictor.adapt import AdaptorError, StateLayoutError, make_adaptor
 from predictor.errors import ModelFileError
 from predictor.io import (
     _header_digest,
@@ -59,7 +59,7 @@ def _go(adaptor, windows):
 @pytest.mark.parametrize("method, options", CASES)
 def test_a_resumed_stream_goes_on_as_the_stream_it_was_left_by(saved, tmp_path, method, options):
     model, header = saved
-    first, second = _windows(1, 12), _windows(2, 12)
+    first, second = _windows(1, 16), _windows(2, 12)  # 16: the large parts' symmetrisation falls due at the save
     whole = make_adaptor(method, model, **options)
     _go(whole, first)
     want = _go(whole, second)
@@ -72,10 +72,10 @@ def test_a_resumed_stream_goes_on_as_the_stream_it_was_left_by(saved, tmp_path, 
     assert set(weights) == set(left.names) and meta["state"]["layout"]["method"] == method  # the mean, as before
     resumed = make_adaptor(method, model, **options, resume=state)
     got = _go(resumed, second)
-    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
-    assert resumed.updates == 12 and whole.updates == 24  # this stream's updates are counted from 0
+    np.testing.assert_array_equal(got, want)  # the same operations in the same order: exactly
+    assert resumed.updates == 12 and whole.updates == 28  # this stream's updates are counted from 0
     for name, mean in whole.averaged().items():  # the mean spans both streams
-        torch.testing.assert_close(resumed.averaged()[name], mean, rtol=0, atol=1e-6)
+        torch.testing.assert_close(resumed.averaged()[name], mean, rtol=0, atol=1e-7)
     fresh = make_adaptor(method, model, **options, start=weights)  # the mean weights with a fresh state differ
     assert np.abs(_go(fresh, second) - want).max() > 1e-5
 
@@ -106,8 +106,10 @@ def test_a_state_of_another_layout_is_refused(saved, method, options, message):
     model, _ = saved
     left = make_adaptor("nrls", model, block="neuron")
     _go(left, _windows(1, 3))
-    with pytest.raises(AdaptorError, match=message):
+    with pytest.raises(StateLayoutError, match=message):  # the kind aog progress falls back from
         make_adaptor(method, model, **options, resume=left.state())
+    with pytest.raises(AdaptorError, match="none adapts nothing, so it has no state to carry on from"):
+        make_adaptor("none", model, resume=left.state())
     with pytest.raises(AdaptorError, match="not both"):
         make_adaptor("nrls", model, block="neuron", resume=left.state(), start=left.averaged())
 
@@ -120,6 +122,9 @@ def test_a_state_of_another_layout_is_refused(saved, method, options, message):
     (lambda s: s.counters.update(trace=float("inf")), "counters"),
     (lambda s: s.sums.clear(), "summed updates"),
     (lambda s: s.weights.update({"encoder.weight_hh": torch.zeros(2, 2)}), "shape"),
+    (lambda s: s.weights.clear(), r"lacks the adapted weight\(s\) encoder.weight_hh"),  # P with trained weights
+    (lambda s: s.counters.update(unforgetting=2.5), "counters"),  # a count
+    (lambda s: s.counters.update(trace=-1.0), "counters"),
 ])
 def test_a_state_that_does_not_fit_is_refused(saved, edit, message):
     model, _ = saved
@@ -154,6 +159,13 @@ def test_the_files_state_is_checked_and_optional(saved, tmp_path):
     for load in (load_adaptor_state, load_adaptation):
         with pytest.raises(ModelFileError, match="edited.pt: error: the weights do not match the digest"):
             load(tmp_path / "edited.pt", header)
+    blob = torch.load(path, weights_only=True)
+    del blob["state"]  # the section dropped, the header still naming its digest
+    torch.save(blob, tmp_path / "dropped.pt")
+    for load in (load_adaptor_state, load_adaptation):
+        with pytest.raises(ModelFileError, match="dropped.pt: error: the header and the file disagree on whether it "
+                                                 "holds an adaptor state"):
+            load(tmp_path / "dropped.pt", header)
     other = dict(header, tensor_digest="sha256:" + "0" * 64)
     with pytest.raises(ModelFileError, match="adapted from another model"):
         load_adaptor_state(path, other)

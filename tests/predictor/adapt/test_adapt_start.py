@@ -11,7 +11,7 @@ import pytest
 from predictor.adapt import AdaptorError, RlsAdaptor, make_adaptor
 from predictor.adapt.base import MAX_REACH_M
 from predictor.errors import ModelFileError
-from predictor.io import load_adaptation, save_adaptation
+from predictor.io import _header_digest, load_adaptation, save_adaptation
 
 from .conftest import card_model_on_disk, random_window
 
@@ -103,6 +103,8 @@ def test_adapted_weights_files_are_refused_by_name(saved, tmp_path):
         load_adaptation(tmp_path / "missing.pt", header)
     tensors, meta = load_adaptation(path, header)
     tensors["encoder.weight_hh"] += 1.0  # one weight edited: the digest no longer matches
+    meta.pop("state"), meta.pop("state_digest")  # (written without the state section)
+    meta["header_digest"] = _header_digest(meta)
     torch.save({"header": json.dumps(meta), "tensors": tensors}, tmp_path / "edited.pt")
     with pytest.raises(ModelFileError, match="edited.pt: error: the weights do not match the digest"):
         load_adaptation(tmp_path / "edited.pt", header)
