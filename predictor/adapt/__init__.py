@@ -12,14 +12,14 @@ Importing this package does not import torch; the classes load it when they are 
 from __future__ import annotations
 
 from .base import (
-                   ADAPTORS,
-                   Adaptor,
-                   AdaptorError,
-                   AdaptorState,
-                   NoAdaptor,
-                   StateLayoutError,
-                   TrajectoryJacobian,
-                   make_adaptor,
+    ADAPTORS,
+    Adaptor,
+    AdaptorError,
+    AdaptorState,
+    NoAdaptor,
+    StateLayoutError,
+    TrajectoryJacobian,
+    make_adaptor,
 )
 from .gradient import AdamAdaptor, SgdAdaptor
 from .nrls import NrlsAdaptor
