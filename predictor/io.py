@@ -18,8 +18,8 @@ from pathlib import Path
 from .errors import ModelFileError
 
 __all__ = ["ADAPTATION_FORMAT", "ADAPTATION_FORMAT_VERSION", "FORMAT", "FORMAT_VERSION", "load_adaptation",
-           "load_adaptor_state", "load_model", "model_header", "read_header", "save_adaptation", "save_model",
-           "software_versions", "tensor_digest"]
+           "load_adaptor_state", "load_model", "model_header", "read_adaptation", "read_header", "save_adaptation",
+           "save_model", "software_versions", "tensor_digest"]
 
 FORMAT = "aog-hrc-predictor"
 FORMAT_VERSION = 1
@@ -277,10 +277,16 @@ def load_adaptation(path, model_header: dict, model_path="the model") -> tuple[d
     (``OnlinePipeline(adapt_options={"start": weights})``). Raises :class:`ModelFileError` for a
     missing, truncated or corrupted file, and for weights adapted from another model.
     """
+    return read_adaptation(path, model_header, model_path)[:2]
+
+
+def read_adaptation(path, model_header: dict, model_path="the model") -> tuple:
+    """``(weights, header, state)`` of a file of :func:`save_adaptation`, read once: what
+    :func:`load_adaptation` and :func:`load_adaptor_state` give, refused as they refuse."""
     path = Path(path)
-    header, tensors, _ = _read(path, _ADAPTATION)
+    header, tensors, section = _read(path, _ADAPTATION)
     _check_adapted_from(path, header, model_header, model_path)
-    return tensors, header
+    return tensors, header, _state_of(path, header, section)
 
 
 def _check_adapted_from(path, header: dict, model_header: dict, model_path) -> None:
@@ -297,11 +303,13 @@ def load_adaptor_state(path, model_header: dict, model_path="the model"):
     :meth:`~predictor.adapt.Adaptor.resume` (``make_adaptor(..., resume=state)``,
     ``OnlinePipeline(adapt_options={"resume": state})``): an :class:`~predictor.adapt.AdaptorState`,
     or None for a file written without one. Refused like :func:`load_adaptation`."""
+    return read_adaptation(path, model_header, model_path)[2]
+
+
+def _state_of(path, header: dict, section: dict | None):
+    """The AdaptorState of a file's state section (None without one), checked against its header."""
     from .adapt.base import AdaptorState
 
-    path = Path(path)
-    header, _, section = _read(path, _ADAPTATION)
-    _check_adapted_from(path, header, model_header, model_path)
     meta = header.get("state")
     if section is None:
         return None

@@ -130,7 +130,7 @@ def run(args) -> int:
     from predictor.adapt import AdaptorError, StateLayoutError
     from predictor.errors import ConfigError, ModelFileError
     from predictor.evaluate import to_json
-    from predictor.io import check_frame_rate, load_adaptation, load_adaptor_state, load_model, save_adaptation
+    from predictor.io import check_frame_rate, load_model, read_adaptation, save_adaptation
     from predictor.online import OnlinePipeline
     from predictor.whole_task import whole_task_metrics
     from taskgraph.atomic import check_output, write_text
@@ -179,15 +179,15 @@ def run(args) -> int:
         raise ConfigError(f"{args.model}: error: a trajectory-only model (mode trajectory) has no intention "
                           "classifier, so it gives no intentions to decode: train a multi-task (or intention) model")
     check_adaptation("progress", model, [args.steps] if adapting else [], args.params)
-    start = load_adaptation(args.adapted, header, args.model)[0] if args.adapted else None
-    if start is not None:  # refused here, named by its file, rather than inside the pipeline
-        check_start(args.adapted, model, start)
-    state = None
-    if args.adapted and adapting and not args.fresh_state:
-        state = load_adaptor_state(args.adapted, header, args.model)
-        if state is None:
-            print(f"aog progress: note: {args.adapted} holds no adaptor state (written with state=False, or before "
-                  "aog-hrc kept one): starting from its mean weights with a fresh adaptor state", file=sys.stderr)
+    start = state = None
+    if args.adapted:
+        start, _, state = read_adaptation(args.adapted, header, args.model)
+        check_start(args.adapted, model, start)  # refused here, named by its file, rather than inside the pipeline
+    if not adapting or args.fresh_state:
+        state = None
+    elif args.adapted and state is None:
+        print(f"aog progress: note: {args.adapted} holds no adaptor state (written with state=False, or before "
+              "aog-hrc kept one): starting from its mean weights with a fresh adaptor state", file=sys.stderr)
     source = args.episodes if args.episodes is not None else args.synthetic
     source_fps = read_manifest(args.episodes)["fps"] if args.episodes is not None else SYNTHETIC_FPS
     check_frame_rate(header, source_fps, args.episodes if args.episodes is not None else

@@ -405,7 +405,7 @@ class Adaptor:
                 state.summed == 0) != (not state.sums):
             raise AdaptorError(f"the state's count of summed updates must be an integer >= 0, with sums when "
                                f"it is > 0; got {state.summed!r}")
-        self.start_from(state.weights)  # also the start (and fresh state) of reset()
+        self._start(state.weights)  # also the start (and fresh state) of reset()
         self._set_state(state.tensors, dict(state.counters))  # P in this adaptor's precision
         params = dict(self.model.named_parameters())  # start_from may have made the model a copy
         if state.sums:
@@ -425,6 +425,10 @@ class Adaptor:
         Raises :class:`AdaptorError` for a name the model lacks, another shape, or a non-finite value.
         """
         check_start(self.model, weights)
+        self._start(weights)
+
+    def _start(self, weights: dict) -> None:
+        """:meth:`start_from` of weights already checked."""
         if self._shared:  # the caller's model: adapt a copy, and keep the caller's for the trained intention
             trained = self.model
             self.model = copy.deepcopy(trained).eval()
