@@ -87,8 +87,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--save-adapted", metavar="OUT", type=output_file,
                         help="write the weights adapted over the stream to OUT at the end, each as its mean over the "
                         "stream's updates (and those of the sessions it carried on from), and where the stream left "
-                        "the adaptor, for a later --adapted (3.3 MB "
-                        "with neuron blocks, mostly P; may be the --adapted file, which is then replaced atomically)")
+                        "the adaptor, for a later --adapted (3.3 MB with neuron blocks, mostly P; may be the "
+                        "--adapted file, which is then replaced atomically)")
     parser.add_argument("--intention", default="trained", choices=["trained", "adapted"],
                         help="intention from the trained weights (default; adaptation fits the trajectory only) "
                         "or from the adapted ones, as in the paper")
@@ -276,8 +276,8 @@ def run(args) -> int:
                         adapted_from=args.adapted and Path(args.adapted).name)
         size = Path(args.save_adapted).stat().st_size
         print(f"wrote {args.save_adapted} (the adapted {', '.join(sorted(pipe.adaptor.changed))}, "
-              f"{pipe.adaptor.updates} updates, and where the stream left the adaptor: {size / 1e6:.1f} MB)",
-              file=report)
+              f"{pipe.adaptor.updates} updates{'' if pipe.adaptor.is_static else ', and where the stream left the adaptor'}"
+              f": {size / 1e6:.1f} MB)", file=report)
     shown = f", episode 1 of {len(traces)}" if len(traces) > 1 else ""
     plot_timeline(traces[0], baseline[0] if baseline else None, graph, plot,
                   title=f"{graph.name}: {result['source']}{shown}", fps=pipe.fps)
