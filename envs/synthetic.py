@@ -156,8 +156,16 @@ def _vector(where: str, what: str, value, scale: float) -> np.ndarray:
     return np.asarray(value, dtype=np.float64) * scale
 
 
+def _finite(value) -> bool:
+    """math.isfinite of a number, False (not OverflowError) for an int past the float range."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 def _number(where: str, what: str, value, *, positive: bool = False, minimum: float | None = None) -> float:
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not _finite(value):
         raise LayoutError(f"{where}: {what} must be a number; got {value!r}{_exponent_hint(value)}")
     if positive and value <= 0:
         raise LayoutError(f"{where}: {what} must be > 0; got {value!r}")
@@ -370,12 +378,8 @@ class Subject:
 
     def __post_init__(self):
         def number(value) -> bool:  # a finite real number (numpy's included), not a bool
-            if not isinstance(value, (int, float, np.integer, np.floating)) or isinstance(value, (bool, np.bool_)):
-                return False
-            try:
-                return math.isfinite(value)
-            except OverflowError:  # an int past the float range
-                return False
+            return (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+                    and _finite(value))
 
         try:
             offset = np.asarray(self.body_offset_cm, dtype=np.float64)

@@ -181,6 +181,7 @@ def test_a_small_layout_loads(tmp_path, small_graph):
         ("rest: [0, 0, 50]\n", "", r"missing 'rest'"),
         ("duration: 2.0}", "duration: 0}", r"action 'c': 'duration' must be > 0; got 0"),
         ("duration: 2.0}", "duration: two}", r"action 'c': 'duration' must be a number; got 'two'"),
+        ("duration: 2.0}", "duration: 1" + "0" * 400 + "}", r"action 'c': 'duration' must be a number; got 1000"),
         ("duration: 2.0}", "duration: 2.0, speed: 3}", r"action 'c': unknown key\(s\) 'speed'"),
         ("to: [2, 0, 50], duration: 2.0}", "duration: 2.0}", r"action 'c': missing 'to'"),
         ("from: [0, 0, 50], ", "pull: 0.5, ", r"'pull' needs 'from'"),
