@@ -14,7 +14,8 @@ DESCRIPTION = (
     "Show the whole system with nothing downloaded: check and draw the card-making task, record synthetic\n"
     "demonstrations of one subject, train the multi-task predictor, then stream whole-task episodes of a\n"
     "different subject with and without NRLS-PAA and with raw vs graph-decoded intentions. Prints one table\n"
-    "(accuracy, MSE cm^2, progress error, ms per frame) and saves the plots into the output folder.\n"
+    "(accuracy, MSE cm^2, progress error, ms per frame) and saves the plots into the output folder, with the\n"
+    "model and the new person's adaptation (new_person.adapted.pt: aog progress --adapted carries on from it).\n"
     "--data FILE.pkl does the same on the public Kinect dataset: train on whole-task episodes chained from\n"
     "its 'train' clips (--train-episodes of them) and stream episodes chained from its 'test' clips (a new\n"
     "person), or from 'valid' when it has no test.\n"
@@ -66,7 +67,7 @@ def run(args) -> int:
     from envs.dataset import open_writer, read_manifest
     from predictor.config import PredictorConfig, TrainConfig, usable_cpus
     from predictor.evaluate import plot_running_errors, to_json
-    from predictor.io import model_header, save_model
+    from predictor.io import model_header, read_header, save_adaptation, save_model
     from predictor.online import OnlinePipeline, action_frames
     from predictor.train import plot_training_curve, train_model
     from predictor.whole_task import whole_task_metrics
@@ -87,7 +88,8 @@ def run(args) -> int:
         args.task = str(CARD_TASK)
     graph = tg.load(args.task)
     outputs = {name: out / name for name in (f"{graph.name}_graph.png", "model.pt", "training_curve.png",
-                                             "timeline.png", "adaptation_error.png", "summary.json")}
+                                             "timeline.png", "adaptation_error.png", "new_person.adapted.pt",
+                                             "summary.json")}
     inputs = (args.task, args.data)
     for path in outputs.values():
         check_output(path, inputs=inputs)
@@ -177,9 +179,10 @@ def run(args) -> int:
     # 4. streaming the new person
     torch.set_num_threads(1)  # per-frame updates are chains of tiny ops: one thread is fastest
     decoder = {"duration": durations}
-    runs = {}
+    runs, pipes = {}, {}
     for name, adapt, opts in (("none", "none", {}), ("nrls", "nrls", {"block": "neuron"})):
-        pipe = OnlinePipeline(result.model, graph, adapt=adapt, k=5, adapt_options=opts, decoder_options=decoder)
+        pipe = pipes[name] = OnlinePipeline(result.model, graph, adapt=adapt, k=5, adapt_options=opts,
+                                            decoder_options=decoder)
         runs[name] = [pipe.run_episode(ep) for ep in test_eps]
     metrics = {name: whole_task_metrics(traces, graph) for name, traces in runs.items()}
     _say(f"== 4. streamed {len(test_eps)} whole-task episodes ({metrics['none']['frames']} frames) of {streamed}\n")
@@ -192,10 +195,20 @@ def run(args) -> int:
     plot_running_errors({labels[name]: np.concatenate([t.error_cm2 for t in traces]) for name, traces in runs.items()},
                         errors, title="trajectory error on the new person",
                         colours={"without adaptation": "tab:red", "NRLS-PAA k=5": "tab:blue"})
+    # the new person's adaptation, for their next session (aog progress --adapted carries on from it)
+    person = outputs["new_person.adapted.pt"]
+    save_adaptation(person, pipes["nrls"].adaptor, read_header(model_path), model_file=model_path.name,
+                    source=streamed, episodes=len(test_eps), frames=metrics["nrls"]["frames"], steps=5)
     summary_file = outputs["summary.json"]
     write_text(summary_file, to_json({"source": source, "metrics": metrics,
                                       "seconds": round(time.perf_counter() - started, 1)}))
     _say(f"\nwrote {timeline}, {errors}, {summary_file}")
+    next_session = (f"aog progress {args.task} --model {model_path} "
+                    + (f"--synthetic {args.test_subject} --seed {args.seed + 1}" if not args.data else
+                       f"--episodes DIR_OF_THEIR_NEXT_RECORDINGS")
+                    + f" --block neuron --adapted {person}")
+    _say(f"wrote {person}: where NRLS-PAA left the new person ({pipes['nrls'].adaptor.updates} updates); their next "
+         f"session carries on from it:\n  {next_session}")
     _say(f"done in {time.perf_counter() - started:.0f} s")
     return 0
 

@@ -27,6 +27,12 @@ def test_demo_runs_end_to_end_small(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["metrics"]) == {"none", "nrls"}
     assert "NRLS-PAA k=5 (neuron)" in text and "progress err" in text
+    # the new person's adaptation, and the printed line of their next session, which carries on from it
+    person = out / "new_person.adapted.pt"
+    line = text.split("their next session carries on from it:\n", 1)[1].splitlines()[0].split()
+    assert line[:2] == ["aog", "progress"] and line[-2:] == ["--adapted", str(person)]
+    code = main([*line[1:], "--chain", "1", "--no-baseline", "--plot", str(tmp_path / "next.png")])
+    assert code == 0 and f"carrying on from {person}" in capsys.readouterr().out
 
 
 @pytest.mark.slow
