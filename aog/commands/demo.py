@@ -205,7 +205,7 @@ def run(args) -> int:
     _say(f"\nwrote {timeline}, {errors}, {summary_file}")
     next_session = (f"aog progress {args.task} --model {model_path} "
                     + (f"--synthetic {args.test_subject} --seed {args.seed + 1}" if not args.data else
-                       f"--episodes DIR_OF_THEIR_NEXT_RECORDINGS")
+                       "--episodes DIR_OF_THEIR_NEXT_RECORDINGS")
                     + f" --block neuron --adapted {person}")
     _say(f"wrote {person}: where NRLS-PAA left the new person ({pipes['nrls'].adaptor.updates} updates); their next "
          f"session carries on from it:\n  {next_session}")
