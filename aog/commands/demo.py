@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -203,10 +204,10 @@ def run(args) -> int:
     write_text(summary_file, to_json({"source": source, "metrics": metrics,
                                       "seconds": round(time.perf_counter() - started, 1)}))
     _say(f"\nwrote {timeline}, {errors}, {summary_file}")
-    next_session = (f"aog progress {args.task} --model {model_path} "
-                    + (f"--synthetic {args.test_subject} --seed {args.seed + 1}" if not args.data else
-                       "--episodes DIR_OF_THEIR_NEXT_RECORDINGS")
-                    + f" --block neuron --adapted {person}")
+    where = (["--synthetic", args.test_subject, "--seed", str(args.seed + 1)] if not args.data else
+             ["--episodes", "DIR_OF_THEIR_NEXT_RECORDINGS"])
+    next_session = shlex.join(["aog", "progress", args.task, "--model", str(model_path), *where, "--block", "neuron",
+                               "--adapted", str(person)])
     _say(f"wrote {person}: where NRLS-PAA left the new person ({pipes['nrls'].adaptor.updates} updates); their next "
          f"session carries on from it:\n  {next_session}")
     _say(f"done in {time.perf_counter() - started:.0f} s")
