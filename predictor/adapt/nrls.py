@@ -496,8 +496,10 @@ class NrlsAdaptor(Adaptor):
             Z = U @ L_inv.T.to(part.dtype)  # (.., s, m) = U L^-T: K H P = Z Z^T
             part.scatter(delta, Z @ v.to(part.dtype))  # K (Y - Y_hat) = Z L^-1 (Y - Y_hat)
             factors.append(Z)
-        # one check for all: delta, every factor Z, and the new weights theta + delta
-        check = (self.jacobian.flat().double() + delta).sum() + delta.sum()
+        # one check for all: delta, every factor Z, and the new weights theta + delta in the model's own dtype
+        # (a float32 weight overflows to inf where its float64 sum would not)
+        theta = self.jacobian.flat()
+        check = (theta + delta.to(theta.dtype)).sum().double() + delta.sum()
         if not _finite(check + sum(Z.sum().double() for Z in factors)):
             return self._skip()
         for part, Z in zip(self.parts, factors):

@@ -182,10 +182,11 @@ class RlsAdaptor(Adaptor):
             return self._skip()
         theta_post, P_post = rls_update(theta, self.P, phi, target, self.forgetting_factor,
                                         self.measurement_noise, self.epsilon)
-        if not (torch.isfinite(theta_post).all() and torch.isfinite(P_post).all()):
+        new = (theta_post / g).T.to(weight.dtype)  # in the model's dtype: a float32 weight may overflow to inf
+        if not (torch.isfinite(new).all() and torch.isfinite(P_post).all()):
             return self._skip()
         with torch.no_grad():
-            weight.copy_((theta_post / g).T.to(weight.dtype))
+            weight.copy_(new)
         self.P = P_post
         self._accepted()
         return True

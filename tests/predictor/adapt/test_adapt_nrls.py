@@ -242,6 +242,19 @@ def test_overflowing_step_is_skipped(tiny_net, case):
     assert torch.equal(_flat(ad.model, NAMES), before) and torch.equal(ad.covariance(), P_before)
 
 
+def test_a_step_whose_float32_weights_would_overflow_is_skipped():
+    # delta ~ 1e43: finite in the float64 arithmetic of the update, inf once cast to the model's float32
+    from .conftest import TinyNet
+
+    net = TinyNet(dtype=torch.float32)
+    ad = NrlsAdaptor(net, params=NAMES, p0=1e300)
+    g = torch.Generator().manual_seed(0)
+    H = torch.randn(6, ad.n, generator=g, dtype=torch.float64) * 1e-10
+    before = _flat(ad.model, NAMES).clone()
+    assert ad._step(H, torch.full((6,), 1e35, dtype=torch.float64)) is False and ad.skipped == 1
+    assert torch.equal(_flat(ad.model, NAMES), before)
+
+
 def test_reset_restores_weights_and_covariance(tiny_net):
     ad = NrlsAdaptor(tiny_net, params=NAMES)
     P0 = ad.covariance()

@@ -112,6 +112,20 @@ def test_rls_non_finite_or_out_of_reach_is_skipped(tiny_predictor, bad):
     assert torch.equal(ad.model.decoder.out.weight, before) and torch.equal(ad.P, ad.p0 * torch.eye(8).double())
 
 
+def test_rls_skips_a_step_whose_float32_weights_would_overflow(tiny_predictor, monkeypatch):
+    import predictor.adapt.rls as rls
+
+    def huge(theta, P, *args):  # finite in float64, inf in the model's float32
+        return torch.full_like(theta, 1e39), P
+
+    monkeypatch.setattr(rls, "rls_update", huge)
+    ad = RlsAdaptor(tiny_predictor)
+    before = ad.model.decoder.out.weight.clone()
+    assert ad.model.decoder.out.weight.dtype == torch.float32
+    assert ad.update(_walk(np.random.default_rng(0), 6, 4), torch.zeros(2, 3)) is False and ad.skipped == 1
+    assert torch.equal(ad.model.decoder.out.weight, before)
+
+
 def test_rls_needs_an_output_layer(tiny_net):
     with pytest.raises(AdaptorError, match=r"RLS-PAA adapts 'decoder.out.weight' \(3, D\)"):
         RlsAdaptor(tiny_net)
