@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import enum
+import errno
 import importlib
 import os
 import sys
 import warnings
+
+from taskgraph.atomic import staged
 
 __all__ = ["main", "ExitCode", "COMMANDS"]
 
@@ -19,6 +23,8 @@ class ExitCode(enum.IntEnum):
     INTERRUPTED = 130
     PIPE_CLOSED = 141  # the output pipe closed early (128 + SIGPIPE, as a shell reports it): outcome unknown
 
+
+_MACHINE_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EIO}
 
 #: Subcommand name -> module in aog.commands, in the order ``aog --help`` lists them.
 COMMANDS = {
@@ -65,7 +71,7 @@ def _parser() -> argparse.ArgumentParser:
         cmd.add_argument("--traceback", action="store_true", default=argparse.SUPPRESS,
                          help="show the full traceback of an error")
         module.add_arguments(cmd)
-        cmd.set_defaults(_run=module.run)
+        cmd.set_defaults(_run=module.run, _staged=getattr(module, "STAGED", False))
     return parser
 
 
@@ -85,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():  # a library's warning, as one line of the command's output
             warnings.showwarning = _one_line
-            return int(args._run(args) or ExitCode.OK)
+            with staged() if args._staged else contextlib.nullcontext():  # all the outputs, or none
+                return int(args._run(args) or ExitCode.OK)
     except KeyboardInterrupt:
         print("aog: interrupted", file=sys.stderr)
         return ExitCode.INTERRUPTED
@@ -104,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(exc, OSError):
             where = f"{exc.filename}: " if exc.filename else ""
             print(_printable(f"{where}error: {exc.strerror or exc}"), file=sys.stderr)
-            return ExitCode.INVALID
+            # a full disk or a failing device is the machine's trouble, not the input's
+            return ExitCode.FAILURE if exc.errno in _MACHINE_ERRORS else ExitCode.INVALID
         print(_printable(f"aog: internal error: {type(exc).__name__}: {exc}\n(rerun with --traceback and report it)"),
               file=sys.stderr)
         return ExitCode.FAILURE

@@ -227,9 +227,17 @@ def _episode_bytes(episode: Episode) -> bytes:
 
 def _read_episode(root: Path, entry: dict, joints: int) -> Episode:
     path = root / entry["file"]
-    if not path.is_file():
+    if not path.exists():
         raise _fail(path, f"episode file listed in {MANIFEST_NAME} is missing; restore it or remove its entry")
+    if not path.is_file():  # a folder, or a pipe that reading would wait on for ever
+        raise _fail(path, f"episode file listed in {MANIFEST_NAME} is not a regular file; restore it or remove its "
+                    "entry")
     try:
+        with open(path, "rb") as fh:
+            magic = fh.read(4)
+        if magic != b"PK\x03\x04":  # else numpy tries it as a pickle and suggests allow_pickle
+            raise _fail(path, "corrupt or truncated episode file: it does not start as an npz archive (a zip of "
+                        "arrays) does" + (" (it is empty)" if not magic else ""))
         with np.load(path, allow_pickle=False) as archive:
             missing = [k for k in ARRAYS if k not in archive.files]
             if missing:

@@ -49,6 +49,13 @@ def usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
+#: Upper bounds of the model's sizes: 1024 GRU units are 2 x 3 M weights, 16 times the paper's
+#: 64; 1000 frames are 50 s at 20 Hz.
+SIZE_LIMITS = {"n_history": 1000, "horizon": 1000, "hidden": 1024, "classifier_hidden": 1024, "min_history": 1000}
+#: Upper bound of the augmentation's distances (m): the online pipeline's reach (MAX_REACH_M).
+MAX_AUGMENT_M = 10.0
+
+
 @dataclass
 class PredictorConfig:
     """The model and the windows it reads. Defaults follow the paper (Sec. IV-A)."""
@@ -74,6 +81,9 @@ class PredictorConfig:
         _check_choice("l2_units", self.l2_units, L2_UNITS)
         for name in ("n_history", "horizon", "hidden", "classifier_hidden", "min_history"):
             _check_positive_int(name, getattr(self, name))
+            if getattr(self, name) > SIZE_LIMITS[name]:  # else the first tensor fails to allocate, terabytes
+                raise ConfigError(f"{name} must be at most {SIZE_LIMITS[name]} (the paper's is "
+                                  f"{getattr(PredictorConfig, name)}); got {getattr(self, name)}")
         if self.min_history > self.n_history:
             raise ConfigError(f"min_history must be <= n_history ({self.n_history}); got {self.min_history}")
         if not (_is_real(self.gamma) and 0.0 < self.gamma < 1.0):
@@ -137,6 +147,10 @@ class AugmentConfig:
             value = getattr(self, name)
             if not _is_number(value) or value < 0:
                 raise ConfigError(f"augment.{name} must be a number >= 0; got {value!r}")
+            if name.endswith("_m") and value > MAX_AUGMENT_M:  # past it, positions overflow or leave the reach
+                raise ConfigError(f"augment.{name} is a distance in metres, at most {MAX_AUGMENT_M:g}; got {value!r}")
+            if name.endswith("_deg") and value > 180:
+                raise ConfigError(f"augment.{name} is an angle in degrees, at most 180; got {value!r}")
         if self.arc_mirror > 1:
             raise ConfigError(f"augment.arc_mirror is a probability in [0, 1]; got {self.arc_mirror!r}")
         if not _is_number(self.noise_correlation) or not 0 <= self.noise_correlation < 1:
@@ -145,6 +159,9 @@ class AugmentConfig:
         sequence = hasattr(up, "__len__") and not isinstance(up, (str, bytes, dict))  # a list, tuple or array
         if not (sequence and len(up) == 3 and all(_is_real(v) for v in up) and any(up)):
             raise ConfigError(f"augment.up must be 3 finite numbers, not all 0 (e.g. [0, 1, 0]); got {self.up!r}")
+        if not 1e-6 <= math.hypot(*(float(v) for v in up)) <= 1e6:  # its dot products would overflow or divide by 0
+            raise ConfigError(f"augment.up is a direction: its length must be in [1e-6, 1e6] (e.g. [0, 1, 0]); "
+                              f"got {self.up!r}")
         self.up = tuple(float(v) for v in up)
         if self.scale >= 1 or self.time_warp >= 1 or self.arc_scale >= 1:
             raise ConfigError(f"augment.scale, augment.time_warp and augment.arc_scale must be < 1; got "

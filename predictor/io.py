@@ -10,6 +10,7 @@ and the versions of aog-hrc and torch that wrote it (``written_by``, for the rec
 from __future__ import annotations
 
 import dataclasses
+import errno
 import hashlib
 import json
 import pickle  # only for its exception class: nothing here unpickles
@@ -71,8 +72,8 @@ def model_header(graph, model, train_config=None, **extra) -> dict:
     return header
 
 
-def save_model(path, model, header: dict) -> None:
-    """Write ``model`` with ``header`` (see :func:`model_header`) to ``path`` atomically.
+def save_model(path, model, header: dict) -> int:
+    """Write ``model`` with ``header`` (see :func:`model_header`) to ``path`` atomically; return its size in bytes.
 
     The format, the config, the number of actions, the normalisation and the tensors' digest
     are added to the header here, so they always describe the tensors written.
@@ -99,12 +100,12 @@ def save_model(path, model, header: dict) -> None:
     full["config"] = dict(full["config"], model=dataclasses.asdict(model.config))
     full.update(format=FORMAT, format_version=FORMAT_VERSION, num_actions=model.num_actions,
                 normalisation=model.normalisation(), tensor_digest=tensor_digest(tensors), written_by=software_versions())
-    _write(path, full, tensors, "the model header")
+    return _write(path, full, tensors, "the model header")
 
 
-def _write(path, header: dict, tensors: dict, what: str, state: dict | None = None) -> None:
+def _write(path, header: dict, tensors: dict, what: str, state: dict | None = None) -> int:
     """``{"header": JSON text, "tensors": tensors}`` (and ``"state"``: more tensors, when given) to ``path``,
-    atomically (temp file, then rename)."""
+    atomically (temp file, then rename); returns the bytes written."""
     import torch
 
     from taskgraph.atomic import atomic_path
@@ -117,7 +118,12 @@ def _write(path, header: dict, tensors: dict, what: str, state: dict | None = No
         raise ModelFileError(f"{what} must be JSON-serialisable: {exc}") from exc
     blob = {"header": text, "tensors": tensors, **({"state": state} if state is not None else {})}
     with atomic_path(path) as tmp:
-        torch.save(blob, tmp)
+        try:
+            torch.save(blob, tmp)
+        except RuntimeError as exc:  # torch reports a write that failed (a full disk) as a RuntimeError
+            raise OSError(errno.EIO, f"the write failed, is the disk full? (torch: {str(exc).splitlines()[0]})",
+                          str(path)) from None
+        return tmp.stat().st_size
 
 
 def _header_digest(header: dict) -> str:
@@ -217,8 +223,9 @@ _ADAPTATION = _Kind(ADAPTATION_FORMAT, ADAPTATION_FORMAT_VERSION, "file of adapt
 
 
 def save_adaptation(path, adaptor, model_header: dict, *, which: str = "average", state: bool = True,
-                    **extra) -> None:
-    """Write the weights ``adaptor`` has adapted (a person's, after a stream) to ``path``, atomically.
+                    **extra) -> int:
+    """Write the weights ``adaptor`` has adapted (a person's, after a stream) to ``path``, atomically; return
+    the file's size in bytes.
 
     Only the adapted tensors are written (:attr:`~predictor.adapt.Adaptor.changed`), with a header
     naming the model they were adapted from (its task, graph hash and tensor digest, from
@@ -267,7 +274,7 @@ def save_adaptation(path, adaptor, model_header: dict, *, which: str = "average"
     if clash:
         raise ModelFileError(f"save_adaptation's extra fields may not replace its own: {', '.join(clash)}")
     header.update(extra)
-    _write(path, header, tensors, "the header of adapted weights", section)
+    return _write(path, header, tensors, "the header of adapted weights", section)
 
 
 def load_adaptation(path, model_header: dict, model_path="the model") -> tuple[dict, dict]:

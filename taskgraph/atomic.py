@@ -14,7 +14,9 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "check_output", "current_umask", "write_text", "write_bytes", "save_figure"]
+__all__ = ["atomic_path", "check_output", "current_umask", "staged", "write_text", "write_bytes", "save_figure"]
+
+_held: list[tuple[str, Path]] | None = None  # inside staged(): the finished temp files and their targets
 
 
 def check_output(path: str | os.PathLike, inputs: tuple = ()) -> None:
@@ -75,15 +77,67 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     except OSError as exc:  # else the error names the temp file, which the user never asked for
         raise type(exc)(exc.errno, exc.strerror, str(target)) from None
     os.close(fd)
+    held = False
     try:
-        yield Path(tmp)
+        try:
+            yield Path(tmp)
+        except OSError as exc:  # a full disk: name the file asked for, not the temp file
+            if exc.errno is None or exc.filename not in (None, tmp):
+                raise
+            raise type(exc)(exc.errno, exc.strerror, str(target)) from None
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.chmod(tmp, _mode_for(target))  # mkstemp makes it 0600
-        os.replace(tmp, target)
+        if _held is not None:
+            _held.append((tmp, target))
+            held = True
+        else:
+            os.replace(tmp, target)
     finally:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+        if not held:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+
+
+@contextlib.contextmanager
+def staged() -> Iterator[None]:
+    """Hold back the files that atomic writes finish inside the block, and rename them all into place
+    when it ends; when it ends with an error, remove them instead.
+
+    A command that writes several outputs (a model, its config and its plot) and then fails, on a
+    full disk say, so leaves every one of them as it was, not some old and some new. A write to a
+    pipe or a device is not held. Within the block a held file is not yet at its path. Ending with
+    ``BrokenPipeError`` (the output closed early, ``| head``) still renames: the work is done.
+    """
+    global _held
+    if _held is not None:  # nested: the outer block renames
+        yield
+        return
+    _held = held = []
+    try:
+        yield
+    except BaseException as exc:
+        _held = None
+        if not isinstance(exc, BrokenPipeError):
+            for tmp, _ in held:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(tmp)
+            raise
+        _rename(held)
+        raise
+    _held = None
+    _rename(held)
+
+
+def _rename(held) -> None:
+    for i, (tmp, target) in enumerate(held):
+        try:
+            os.replace(tmp, target)
+        except OSError:
+            for rest, _ in held[i:]:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(rest)
+            raise
 
 
 def current_umask() -> int:

@@ -8,6 +8,7 @@ several commands share are defined here.
 
 import argparse
 import math
+import os
 
 from predictor.config import MAX_SEED, usable_cpus  # light: no torch
 
@@ -37,10 +38,37 @@ def non_negative_int(text: str) -> int:
 
 
 def output_file(text: str) -> str:
-    """argparse type of an output file option: a name ('' would be taken for no file)."""
+    """argparse type of an output file or folder option: a name ('' would be taken for none) that is Unicode text
+    (outputs name each other in their headers and configs, which are UTF-8)."""
     if not text.strip():
         raise argparse.ArgumentTypeError("expected a file name; got an empty one")
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not valid Unicode text (its bytes are not UTF-8?): give a "
+                                         "name that is") from None
     return text
+
+
+class OutputClashError(ValueError):
+    """Two outputs of one command at one path. Exit code 2."""
+
+    exit_code = 2
+
+
+def check_distinct(command: str, outputs) -> None:
+    """Refuse, before any work, two outputs of one command at the same path: the later write would
+    replace the earlier one, and the command would say it wrote both. ``outputs``: (what, path) pairs,
+    ``what`` naming the option or the file (its default); a None path, and ``-`` (stdout), are skipped."""
+    seen = {}
+    for what, path in outputs:
+        if path is None or str(path) == "-":
+            continue
+        key = os.path.realpath(path)
+        if key in seen:
+            raise OutputClashError(f"aog {command}: error: {what} {path} is also the path of {seen[key]}, which "
+                                   "would be written over it: give another file name")
+        seen[key] = what
 
 
 def thread_count(text: str) -> int:
@@ -80,6 +108,9 @@ def check_adaptation(command: str, model, steps, params) -> None:
     from predictor.adapt import AdaptorError, select_parameters
     from predictor.errors import ConfigError
 
+    if steps and model.config.mode == "intention":
+        raise ConfigError(f"aog {command}: error: the model is intention-only (mode intention): it predicts no "
+                          "trajectory, which adaptation fits, so nothing can be adapted: use --adapt none")
     horizon = int(model.config.horizon)
     if steps and max(steps) > horizon:
         raise ConfigError(f"aog {command}: error: --steps takes integers in 1..{horizon} (the model's horizon); "

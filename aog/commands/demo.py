@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import non_negative_int, positive_int, positive_seconds
+from . import non_negative_int, output_file, positive_int, positive_seconds
 
 HELP = "the main job: record demos, train a predictor, stream a new person with and without NRLS-PAA"
 DESCRIPTION = (
@@ -38,7 +38,7 @@ class DemoError(Exception):
 
 def add_arguments(parser) -> None:
     parser.add_argument("--task", help="task file (default: the bundled card task)")
-    parser.add_argument("--out", default="demo-output", help="output folder (default: demo-output); a rerun replaces "
+    parser.add_argument("--out", default="demo-output", type=output_file, help="output folder (default: demo-output); a rerun replaces "
                         "what an earlier one wrote there, its demos/ dataset included")
     parser.add_argument("--data", metavar="FILE.pkl", help="use the public Kinect dataset file instead of synthetic subjects")
     parser.add_argument("--train-subject", default="steady", help="synthetic subject to learn from (default steady)")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from . import output_file
+
 HELP = "draw a task's AND-OR graph as PNG/SVG/PDF, or write Graphviz DOT"
 DESCRIPTION = (
     "Draw the AND-OR graph in the style of the paper's figure: actions as labelled circles, AND\n"
@@ -17,7 +19,7 @@ EXAMPLES = [
 
 def add_arguments(parser) -> None:
     parser.add_argument("file", metavar="FILE", help=".aog task file")
-    parser.add_argument("-o", "--output", metavar="OUT", help="output file (.png, .svg or .pdf; with --dot any name)")
+    parser.add_argument("-o", "--output", metavar="OUT", type=output_file, help="output file (.png, .svg or .pdf; with --dot any name)")
     parser.add_argument("--dot", action="store_true", help="write Graphviz DOT text instead of a picture")
 
 

@@ -6,6 +6,7 @@ import sys
 
 from . import output_file
 
+STAGED = True  # its outputs are renamed into place together when it ends, or none is (taskgraph.atomic.staged)
 HELP = "evaluate a trained predictor on demonstrations: accuracy, MSE (cm^2), per-action accuracy, plots"
 DESCRIPTION = (
     "Slide windows over every episode of the dataset (as in training) and report the intention\n"
@@ -26,7 +27,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--demos", required=True, metavar="DIR", help="dataset folder to evaluate on")
     parser.add_argument("--json", metavar="OUT", type=output_file,
                         help="also write the results as JSON to OUT ('-' for stdout)")
-    parser.add_argument("--plots", metavar="DIR", help="folder for the confusion matrix and path plots "
+    parser.add_argument("--plots", metavar="DIR", type=output_file, help="folder for the confusion matrix and path plots "
                         "(default: the model's folder)")
     parser.add_argument("--min-history", dest="min_history", type=int,
                         help="real frames a window needs, 1 to the model's history length (default: the model's)")
@@ -120,11 +121,15 @@ def _load(args):
     return graph, model, header, dataset  # load_dataset has checked every label against the graph
 
 
-def _check_outputs(args, *plots) -> None:
-    """Refuse a bad output path before any work (else it fails after the whole evaluation)."""
+def _check_outputs(args, **plots) -> None:
+    """Refuse a bad output path before any work (else it fails after the whole evaluation); ``plots``:
+    {what: path}."""
     from taskgraph.atomic import check_output
 
-    for path in (*plots, None if args.json == "-" else args.json):
+    from . import check_distinct
+
+    check_distinct("evaluate", [*plots.items(), ("--json", args.json)])
+    for path in (*plots.values(), None if args.json == "-" else args.json):
         if path:
             check_output(path, (args.model, args.demos, args.adapted))
 
@@ -160,7 +165,7 @@ def run(args) -> int:
         print(f"aog evaluate: warning: {', '.join(ignored)} appl{'ies' if len(ignored) == 1 else 'y'} only with "
               "--adapt; ignored", file=sys.stderr)
     confusion_png, paths_png = plot_names(args, args.model, args.demos)
-    _check_outputs(args, confusion_png, paths_png)
+    _check_outputs(args, **{"the confusion plot": confusion_png, "the paths plot": paths_png})
     graph, model, _, dataset = _load(args)
     try:
         result = evaluate_model(model, dataset.episodes, graph, min_history=args.min_history, keep_predictions=True)
@@ -269,7 +274,7 @@ def run_adaptation(args) -> int:
     steps = args.steps or [5]
     folder = Path(args.plots) if args.plots else Path(args.model).parent
     plot = folder / f"{Path(args.model).stem}-{Path(args.demos).resolve().name}.adapt.png"
-    _check_outputs(args, plot)
+    _check_outputs(args, **{"the adaptation plot": plot})
     graph, model, header, dataset = _load(args)
     check_adaptation("evaluate", model, steps if set(methods) - {"none"} else [], args.params)
     start = load_adaptation(args.adapted, header, args.model)[0] if args.adapted else None

@@ -7,8 +7,9 @@ import sys
 import time
 from pathlib import Path
 
-from . import check_adaptation, check_start, non_negative_int, output_file, positive_int
+from . import check_adaptation, check_distinct, check_start, non_negative_int, output_file, positive_int
 
+STAGED = True  # its outputs are renamed into place together when it ends, or none is (taskgraph.atomic.staged)
 HELP = "stream whole-task episodes through predictor, adaptor and graph decoder; report progress"
 DESCRIPTION = (
     "Stream whole-task episodes (a synthetic subject, or a dataset folder whose action clips are chained\n"
@@ -163,12 +164,10 @@ def run(args) -> int:
     for out in (plot, None if args.json == "-" else args.json):  # before any work, not after the stream
         if out:
             check_output(out, inputs)
+    check_distinct("progress", [("--plot" if args.plot else "the timeline (--plot's default)", plot),
+                                ("--json", args.json), ("--save-adapted", args.save_adapted)])
     if args.save_adapted:  # replacing the --adapted file is the point: the person's weights, updated
         check_output(args.save_adapted, inputs[:3])
-        for option, out in (("--plot", plot), ("--json", args.json)):
-            if out and out != "-" and Path(out).resolve() == Path(args.save_adapted).resolve():
-                raise ConfigError(f"aog progress: error: --save-adapted {args.save_adapted} is also the {option} "
-                                  "output, which would be written over it: give another file name")
         if args.adapt == "none" and not args.adapted:
             raise ConfigError("aog progress: error: --save-adapted with --adapt none: nothing is adapted; choose "
                               "an adaptation method")
@@ -271,10 +270,10 @@ def run(args) -> int:
         if not pipe.adaptor.updates:
             print(f"aog progress: warning: no update was accepted over the stream: {args.save_adapted} holds the "
                   f"weights it started from", file=sys.stderr)
-        save_adaptation(args.save_adapted, pipe.adaptor, header, model_file=Path(args.model).name, source=source,
-                        episodes=len(episodes), frames=result["frames"], steps=args.steps if adapting else None,
-                        adapted_from=args.adapted and Path(args.adapted).name)
-        size = Path(args.save_adapted).stat().st_size
+        size = save_adaptation(args.save_adapted, pipe.adaptor, header, model_file=Path(args.model).name,
+                               source=source, episodes=len(episodes), frames=result["frames"],
+                               steps=args.steps if adapting else None,
+                               adapted_from=args.adapted and Path(args.adapted).name)
         print(f"wrote {args.save_adapted} (the adapted {', '.join(sorted(pipe.adaptor.changed))}, "
               f"{pipe.adaptor.updates} updates{'' if pipe.adaptor.is_static else ', and where the stream left the adaptor'}"
               f": {size / 1e6:.1f} MB)", file=report)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from . import output_file, positive_int, thread_count
 
+STAGED = True  # its outputs are renamed into place together when it ends, or none is (taskgraph.atomic.staged)
 HELP = "reproduce the paper's Tables 1 and 2 on the public Kinect dataset file (trains three models, adapts one)"
 DESCRIPTION = (
     "Import the public dataset (a joblib pickle, through the same importer as 'aog record\n"

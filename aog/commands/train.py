@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import non_negative_int, positive_int, positive_seconds, thread_count
+from . import non_negative_int, output_file, positive_int, positive_seconds, thread_count
 
+STAGED = True  # its outputs are renamed into place together when it ends, or none is (taskgraph.atomic.staged)
 HELP = "train the multi-task intention and trajectory predictor for a task on recorded demonstrations"
 DESCRIPTION = (
     "Train the paper's encoder-decoder-classifier on a dataset folder of demonstrations of the task\n"
@@ -41,7 +42,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--demos", required=True, metavar="DIR", help="dataset folder of training demonstrations")
     parser.add_argument("--valid", metavar="DIR", help="dataset folder for early stopping (default: hold out "
                         "a stratified 20%% of --demos episodes)")
-    parser.add_argument("--out", required=True, metavar="MODEL", help="model file to write (e.g. card.pt)")
+    parser.add_argument("--out", required=True, metavar="MODEL", type=output_file, help="model file to write (e.g. card.pt)")
     parser.add_argument("--chain", type=positive_int, metavar="N",
                         help="train on N whole-task episodes chained from the action clips of --demos (and N/4 "
                         "from those of --valid), as 'aog progress --episodes' streams them: each clip moved to "
@@ -192,7 +193,7 @@ def run(args) -> int:
         "val_acc": best["val_acc"], "val_mse_cm2": best["val_mse_cm2"],
         "history": result.history,
     }
-    # the model last: a side file that cannot be written leaves the old model in place
+    # the three files are renamed into place together when the command ends (STAGED), or none is
     plot_training_curve(result.history, curve, title=f"{graph.name}: {config.mode} model")
     write_text(config_file, "# resolved configuration of " + str(args.out) + "\n"
                + yaml.safe_dump(config_to_dict(config, train), sort_keys=False))

@@ -173,9 +173,11 @@ def trajectory_parameters(model, names: list[str]) -> list[str]:
                  if trajectory.requires_grad else [None] * len(probe))
     used = [n for n, g in zip(names, grads) if g is not None]
     if not used:
-        mode = getattr(cfg, "mode", None)
-        why = f" (a model of mode {mode!r} predicts no trajectory)" if mode == "intention" else ""
-        raise AdaptorError(f"the predicted trajectory does not depend on {', '.join(names)}{why}: adaptation fits "
+        if getattr(cfg, "mode", None) == "intention":
+            raise AdaptorError("an intention-only model (mode 'intention') predicts no trajectory, and adaptation "
+                               "fits the trajectory error: nothing of it can be adapted; stream it without "
+                               "adaptation (adapt 'none')")
+        raise AdaptorError(f"the predicted trajectory does not depend on {', '.join(names)}: adaptation fits "
                            "the trajectory error, so these weights would never change. Choose weights of the "
                            "encoder, the attention or the decoder (the default is 'encoder.weight_hh').")
     return used

@@ -416,3 +416,58 @@ def test_progress_names_the_model_header_of_bad_durations(files, tmp_path, capsy
     save_model(tmp_path / "bad.pt", model, header)
     code, _, err = run(capsys, "progress", CARD_TASK, "--model", tmp_path / "bad.pt", "--episodes", files["demos"])
     assert code == 2 and err.startswith(f"{tmp_path / 'bad.pt'}: error: the header's action_frames")
+
+
+def test_intention_only_models_are_refused_for_adaptation_with_the_way_out(files, single_task_models, capsys,
+                                                                           monkeypatch):
+    no_stream(monkeypatch)
+    model = single_task_models["intention"]
+    for argv in (["progress", CARD_TASK, "--model", model, "--episodes", files["demos"]],  # nrls by default
+                 ["evaluate", model, "--demos", files["demos"], "--adapt", "nrls"]):
+        code, _, err = run(capsys, *argv)
+        assert code == 2 and err.startswith(f"aog {argv[0]}: error: the model is intention-only (mode intention)")
+        assert "use --adapt none" in err
+
+
+@pytest.mark.parametrize("argv, clash", [
+    (["--json", "OUT/same.png", "--plot", "OUT/same.png"], "--json OUT/same.png is also the path of --plot"),
+    (["--json", "OUT/progress_timeline.png"],  # the timeline's default is beside the JSON, with this very name
+     "--json OUT/progress_timeline.png is also the path of the timeline (--plot's default)"),
+    (["--plot", "OUT/t.png", "--save-adapted", "OUT/./t.png"], "--save-adapted OUT/./t.png is also the path of --plot"),
+])
+def test_progress_refuses_two_outputs_at_one_path_before_streaming(files, tmp_path, capsys, monkeypatch, argv, clash):
+    no_stream(monkeypatch)
+    argv = [a.replace("OUT", str(tmp_path)) for a in argv]
+    code, _, err = run(capsys, *progress(files, "--episodes", files["demos"], *argv))
+    assert code == 2 and f"aog progress: error: {clash.replace('OUT', str(tmp_path))}, which would be written" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("extra", [(), ("--adapt", "none")])
+def test_evaluate_refuses_a_json_that_is_one_of_its_plots(files, tmp_path, capsys, monkeypatch, extra):
+    no_stream(monkeypatch)
+    name = "m-demos.adapt.png" if extra else "m-demos.confusion.png"
+    code, _, err = run(capsys, "evaluate", files["model"], "--demos", files["demos"], "--plots", tmp_path,
+                       "--json", tmp_path / name, *extra)
+    plot = "the adaptation plot" if extra else "the confusion plot"
+    assert code == 2 and f"error: --json {tmp_path / name} is also the path of {plot}, which would be" in err
+
+
+def test_a_failed_json_keeps_the_plots_of_the_run_before(files, tmp_path, capsys, monkeypatch):
+    import taskgraph.atomic
+
+    plot, json_out = tmp_path / "t.png", tmp_path / "p.json"
+    base = progress(files, "--episodes", files["demos"], "--plot", plot)
+    assert run(capsys, *base, "--adapt", "none")[0] == 0
+    before = plot.read_bytes()
+    real = taskgraph.atomic.write_bytes
+
+    def full_disk(path, data):
+        if str(path) == str(json_out):
+            raise OSError(28, "No space left on device", str(path))
+        return real(path, data)
+
+    monkeypatch.setattr(taskgraph.atomic, "write_bytes", full_disk)
+    code, _, err = run(capsys, *base, "--json", json_out)  # adapting: another timeline
+    assert code == 1 and f"{json_out}: error: No space left on device" in err
+    assert plot.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["t.png"]

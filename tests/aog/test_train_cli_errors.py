@@ -80,6 +80,30 @@ def test_train_that_fails_writing_a_side_file_keeps_the_old_model(tmp_path, demo
     assert out.read_bytes() == OLD_MODEL
 
 
+def test_train_whose_model_cannot_be_saved_keeps_all_three_old_files(tmp_path, demos, capsys, monkeypatch):
+    import torch
+
+    def full_disk(obj, path, *args, **kwargs):  # what torch.save raises when the disk fills up
+        Path(path).write_bytes(b"PK\x03\x04 half a model")
+        raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 78720 vs 78608")
+
+    out = tmp_path / "m.pt"
+    old = {out: OLD_MODEL, tmp_path / "m.config.yaml": b"# the old config", tmp_path / "m.curve.png": b"old curve"}
+    for path, data in old.items():
+        path.write_bytes(data)
+    monkeypatch.setattr(torch, "save", full_disk)
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", out, *TINY)
+    assert code == 1 and f"{out}: error: the write failed, is the disk full? (torch: [enforce fail" in err
+    assert {path: path.read_bytes() for path in old} == old  # the curve and config are not the new run's either
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in old)  # no temp file left
+
+
+def test_train_refuses_an_output_name_that_is_not_unicode(tmp_path, demos, capsys):
+    err = refused(capsys, "train", CARD_TASK, "--demos", demos, "--out", str(tmp_path) + "/\udcff.pt", *TINY)
+    assert "argument --out: " in err and "is not valid Unicode text" in err
+    assert list(tmp_path.iterdir()) == []
+
+
 # 5: --quiet prints nothing on stderr; the results stay on stdout
 def test_train_quiet_prints_only_the_results(tmp_path, demos, capsys):
     code, stdout, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "m.pt", *TINY)
@@ -114,6 +138,7 @@ def test_train_refuses_bad_option_values(tmp_path, demos, capsys, argv, message)
     (["--lr", "0"], "lr must be a number > 0 (the paper uses 0.01); got 0.0"),
     (["--ema-decay", "1"], "ema_decay must be in [0, 1) (0 turns the weight average off); got 1.0"),
     (["--hidden", "0"], "hidden must be an integer >= 1"),
+    (["--hidden", "1000000"], "hidden must be at most 1024 (the paper's is 64); got 1000000"),  # not 12 TB asked
 ])
 def test_train_refuses_bad_config_values_from_flags(tmp_path, demos, capsys, argv, message):
     code, _, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "m.pt", *TINY, *argv)
@@ -135,6 +160,13 @@ def test_train_refuses_bad_config_values_from_flags(tmp_path, demos, capsys, arg
     ("train:\n  augment:\n    valid: 1\n", [], "augment.valid must be true or false; got 1"),
     ("threads: 100000000\n", [], "threads must be at most CPUS, the CPUs this process may use"),
     ("seed: 18446744073709551616\n", [], "seed must be an integer in 0..9223372036854775807 (2**63 - 1)"),
+    ("n_history: 100000000\n", [], "n_history must be at most 1000 (the paper's is 20); got 100000000"),
+    ("classifier_hidden: 10000000000\n", [], "classifier_hidden must be at most 1024 (the paper's is 64)"),
+    ("augment: {translate_m: 1.0e+300}\n", [], "augment.translate_m is a distance in metres, at most 10; got 1e+300"),
+    ("augment: {noise_m: 11}\n", [], "augment.noise_m is a distance in metres, at most 10; got 11"),
+    ("augment: {rotate_deg: 181}\n", [], "augment.rotate_deg is an angle in degrees, at most 180; got 181"),
+    ("augment: {up: [1.0e-320, 0, 0]}\n", [], "augment.up is a direction: its length must be in [1e-6, 1e6]"),
+    ("augment: {up: [1.0e+308, 1.0e+308, 1.0e+308]}\n", [], "augment.up is a direction: its length must be in"),
 ])
 def test_train_refuses_a_config_value_of_the_wrong_type(tmp_path, demos, capsys, monkeypatch, text, argv, message):
     import torch

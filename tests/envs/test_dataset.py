@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import os
 import random
 import re
 from pathlib import Path
@@ -313,6 +314,24 @@ def test_truncated_episode_file(recorded):
 def test_garbage_episode_file(recorded):
     (recorded / "episodes" / "000002.npz").write_bytes(b"\x80\x04not a zip at all")
     with pytest.raises(DatasetError, match=r"000002\.npz: error: corrupt or truncated episode file"):
+        load_dataset(recorded)
+
+
+@pytest.mark.parametrize("data", [b"root:x:0:0:root:/root:/bin/bash\n", b"\x93NUMPY", b""])
+def test_an_episode_file_that_is_not_an_npz_is_named_without_numpys_pickle_advice(recorded, data):
+    (recorded / "episodes" / "000002.npz").write_bytes(data)
+    with pytest.raises(DatasetError, match=r"000002\.npz: error: corrupt or truncated episode file: it does not "
+                       r"start as an npz archive") as info:
+        load_dataset(recorded)
+    assert "pickle" not in str(info.value) and ("(it is empty)" in str(info.value)) == (data == b"")
+
+
+def test_an_episode_path_that_is_a_pipe_is_not_read_nor_called_missing(recorded):
+    victim = recorded / "episodes" / "000001.npz"
+    victim.unlink()
+    os.mkfifo(victim)  # reading it would wait for a writer for ever
+    with pytest.raises(DatasetError, match=r"000001\.npz: error: episode file listed in dataset.yaml is not a "
+                       "regular file"):
         load_dataset(recorded)
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from taskgraph.atomic import atomic_path, check_output, write_text
+from taskgraph.atomic import atomic_path, check_output, staged, write_text
 
 
 def test_a_failed_write_leaves_the_old_file_and_no_temp_file(tmp_path):
@@ -122,3 +122,35 @@ def test_the_temp_file_is_beside_the_target_and_synced_before_the_rename(tmp_pat
     _, source, dest = calls[1]
     assert os.path.dirname(source) == str(target.parent) and dest == target  # a rename within one folder
     assert target.read_text() == "y"
+
+
+def test_staged_writes_land_together_at_the_end_or_not_at_all(tmp_path):
+    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+    a.write_text("old a")
+    b.write_text("old b")
+    with pytest.raises(RuntimeError), staged():
+        write_text(a, "new a")
+        assert a.read_text() == "old a"  # held until the block ends
+        write_text(b, "new b")
+        raise RuntimeError("the command failed after writing both")
+    assert (a.read_text(), b.read_text()) == ("old a", "old b")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.txt"]  # no temp file left
+    with staged():
+        write_text(a, "new a")
+        with staged():  # nested: the outer block renames
+            write_text(b, "new b")
+        assert b.read_text() == "old b"
+    assert (a.read_text(), b.read_text()) == ("new a", "new b")
+    with pytest.raises(BrokenPipeError), staged():  # the output closed early: the work is done, so it lands
+        write_text(a, "piped a")
+        raise BrokenPipeError
+    assert a.read_text() == "piped a"
+    write_text(b, "unstaged b")  # outside a block: at once
+    assert b.read_text() == "unstaged b"
+
+
+def test_a_write_that_fails_names_the_target_not_the_temp_file(tmp_path):
+    target = tmp_path / "out.bin"
+    with pytest.raises(OSError, match="No space left") as info, atomic_path(target) as tmp:
+        raise OSError(28, "No space left on device", str(tmp))
+    assert info.value.filename == str(target) and info.value.errno == 28

@@ -48,8 +48,8 @@ def test_weights_off_the_trajectory_path_are_dropped_or_refused(tiny_predictor, 
     from predictor.model import MultiTaskPredictor
 
     intention_only = MultiTaskPredictor(dataclasses.replace(tiny_config, mode="intention"), 4).eval()
-    with pytest.raises(AdaptorError, match=r"encoder.weight_hh \(a model of mode 'intention' predicts no "
-                                           r"trajectory\)"):
+    with pytest.raises(AdaptorError, match=r"an intention-only model \(mode 'intention'\) predicts no trajectory, "
+                                           r".*stream it without adaptation \(adapt 'none'\)"):
         make_adaptor("nrls", intention_only)
 
 
