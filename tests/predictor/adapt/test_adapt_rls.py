@@ -113,7 +113,7 @@ def test_rls_non_finite_or_out_of_reach_is_skipped(tiny_predictor, bad):
 
 
 def test_rls_skips_a_step_whose_float32_weights_would_overflow(tiny_predictor, monkeypatch):
-    import predictor.adapt.rls as rls
+    from predictor.adapt import rls
 
     def huge(theta, P, *args):  # finite in float64, inf in the model's float32
         return torch.full_like(theta, 1e39), P
