@@ -61,6 +61,9 @@ class Episode:
                 raise EpisodeError(f"labels must be whole numbers; got {float(labels[odd[0]])!r} at frame {int(odd[0])}")
         elif labels.dtype.kind not in "iu":
             raise EpisodeError(f"labels must be integers; got an array of {labels.dtype}")
+        elif labels.dtype.kind == "u" and labels.size and labels.max() > np.iinfo(np.int64).max:  # the cast wraps
+            odd = int(np.argmax(labels > np.iinfo(np.int64).max))
+            raise EpisodeError(f"labels must be integers below 2**63; got {int(labels[odd])} at frame {odd}")
         self.labels = labels.astype(np.int64)
         self.valid = np.asarray(self.valid, dtype=bool)
         self.timestamps = np.asarray(self.timestamps, dtype=np.float64)

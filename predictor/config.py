@@ -320,17 +320,28 @@ def config_to_dict(model: PredictorConfig, train: TrainConfig | None = None) -> 
 
 
 def load_yaml(text: str):
-    """``yaml.safe_load`` that also reads ``1e-3`` as a number.
+    """``yaml.safe_load`` that also reads ``1e-3`` as a number, and refuses a key given twice.
 
     PyYAML follows YAML 1.1, whose floats need a dot (``1.0e-3``): plain ``lr: 1e-3`` would be the
-    string '1e-3' and be refused as not a number.
+    string '1e-3' and be refused as not a number. And it keeps the last of two equal keys, so a
+    second ``hidden:`` further down would silently win over the first.
     """
     import re
 
     import yaml
 
     class Loader(yaml.SafeLoader):
-        pass
+        def construct_mapping(self, node, deep=False):
+            seen = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                if not isinstance(key, (str, int, float, bool)):
+                    continue  # refused later, as a key that is not an option
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(None, None, f"the key {key!r} is given twice",
+                                                            key_node.start_mark)
+                seen.add(key)
+            return super().construct_mapping(node, deep)
 
     exponent = re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$")
     Loader.add_implicit_resolver("tag:yaml.org,2002:float", exponent, list("-+0123456789"))
@@ -349,7 +360,10 @@ def load_config(path: str | Path) -> tuple[PredictorConfig, TrainConfig]:
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: error: not UTF-8 text (byte {exc.start}); a config file is YAML text") from exc
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: error: not valid YAML: {exc}") from exc
+        mark = getattr(exc, "problem_mark", None)
+        if mark is None:
+            raise ConfigError(f"{path}: error: not valid YAML: {exc}") from exc
+        raise ConfigError(f"{path}:{mark.line + 1}:{mark.column + 1}: error: not valid YAML: {exc.problem}") from exc
     if values is not None and not isinstance(values, dict):
         raise ConfigError(f"{path}: error: a config file must be a mapping of keys; got {type(values).__name__}")
     try:

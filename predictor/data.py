@@ -234,7 +234,7 @@ def split_episodes(episodes, fraction: float, seed: int) -> tuple[list[int], lis
         train += [int(i) for i in members[k:]]
     if not held:  # every label has one episode: hold out a random share anyway
         order = list(rng.permutation(len(episodes)))
-        k = max(1, round(fraction * len(episodes)))
+        k = min(len(episodes) - 1, max(1, round(fraction * len(episodes))))  # and at least one to train on
         held, train = sorted(int(i) for i in order[:k]), sorted(int(i) for i in order[k:])
     return sorted(train), sorted(held)
 

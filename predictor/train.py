@@ -173,8 +173,14 @@ def _where(source) -> str:
 def _windows(episodes, graph, config: PredictorConfig, what: str, source=None) -> Windows:
     windows = make_windows(episodes, graph, config.n_history, config.horizon, min_history=config.min_history)
     if len(windows) == 0:
+        from .data import has_position
+
+        frames = sum(ep.frames for ep in episodes)
+        tracked = sum(int((ep.valid & has_position(ep.positions[:, 0])).sum()) for ep in episodes)
+        lost = (f" ({frames - tracked} of their {frames} frames are lost: marked invalid, or without a position)"
+                if tracked < frames else "")
         raise DataError(f"{_where(source)}the {what} episodes give no windows: each needs at least min_history + "
-                        f"horizon = {config.min_history + config.horizon} frames")
+                        f"horizon = {config.min_history + config.horizon} frames in a row with a position{lost}")
     return windows
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import positive_int
+from . import non_negative_int, positive_int
 
 HELP = "record demonstrations (synthetic, Kinect or CSV) into a dataset folder, checked against the task"
 DESCRIPTION = (
@@ -64,7 +64,7 @@ def add_arguments(parser) -> None:
                         help="synthetic subject (default: the one fitted to actor A) or the CSV's subject "
                         "(default: the file's stem)")
     parser.add_argument("--episodes", type=positive_int, metavar="N", help="synthetic episodes to make (default 10)")
-    parser.add_argument("--seed", type=int, metavar="S", help="seed of the synthetic episodes (default 0)")
+    parser.add_argument("--seed", type=non_negative_int, metavar="S", help="seed of the synthetic episodes (default 0)")
     parser.add_argument("--split", choices=("train", "valid", "test"),
                         help="Kinect split (default train; actor A: train, valid; actor B: test)")
     parser.add_argument("--units", choices=("m", "cm", "mm"), help="units of the CSV's x,y,z (default m)")

@@ -128,6 +128,8 @@ def sidecar(model_path, suffix: str):
 
 
 def run(args) -> int:
+    from pathlib import Path
+
     import numpy as np
     import yaml
 
@@ -159,6 +161,10 @@ def run(args) -> int:
             raise DataError(f"{args.valid}: error: recorded at {held.fps:g} Hz, and --demos {args.demos} at {fps:g} "
                             "Hz: a model's windows are counted in frames, so validate on data of the rate it trains on")
         valid = held.episodes
+        if Path(args.valid).resolve() == Path(args.demos).resolve():
+            print(f"aog train: warning: --valid {args.valid} is the --demos dataset: early stopping then watches the "
+                  "episodes it trains on, so it stops late or never; leave --valid out to hold some of them out",
+                  file=sys.stderr)
     if args.chain:
         if not any(ep.kind == "action" for ep in episodes):
             raise DataError(f"{args.demos}: error: --chain needs action clips to chain; the dataset holds only "

@@ -104,6 +104,12 @@ def test_train_refuses_an_output_name_that_is_not_unicode(tmp_path, demos, capsy
     assert list(tmp_path.iterdir()) == []
 
 
+def test_train_warns_when_validating_on_the_training_demos(tmp_path, demos, capsys):
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--valid", Path(str(demos) + "/."), "--out",
+                       tmp_path / "m.pt", *TINY)
+    assert code == 0 and "warning: --valid" in err and "is the --demos dataset: early stopping then watches" in err
+
+
 # 5: --quiet prints nothing on stderr; the results stay on stdout
 def test_train_quiet_prints_only_the_results(tmp_path, demos, capsys):
     code, stdout, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "m.pt", *TINY)

@@ -668,6 +668,8 @@ def test_a_dataset_stamped_before_recur_triggers_were_sorted_still_loads(tmp_pat
     ([1.0, float("nan")], r"labels must be whole numbers; got nan at frame 1"),
     ([True, False], r"labels must be integers; got an array of bool"),
     (["a", "b"], r"labels must be integers; got an array of <U1"),
+    (np.array([3, 2**63 + 4], dtype=np.uint64), r"labels must be integers below 2\*\*63; got 9223372036854775812 at "
+                                                 r"frame 1"),  # not -9223372036854775804, as the cast wraps it
 ])
 def test_labels_that_are_not_whole_numbers_are_refused(labels, message):
     from envs.episode import Episode, EpisodeError

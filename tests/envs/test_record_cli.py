@@ -674,3 +674,12 @@ def test_demos_plot_legend_of_many_actions_stays_on_the_figure(tmp_path, monkeyp
     box, page = legend.get_window_extent(), fig.bbox
     assert len(legend.get_texts()) == 40
     assert page.y0 <= box.y0 and box.y1 <= page.y1 and page.x0 <= box.x0 and box.x1 <= page.x1
+
+
+@pytest.mark.parametrize("seed, message", [(str(2**64), "expected an integer in 0..9223372036854775807 (2**63 - 1)"),
+                                           ("-1", "expected an integer >= 0")])
+def test_record_refuses_a_seed_the_other_commands_refuse(tmp_path, capsys, seed, message):
+    with pytest.raises(SystemExit) as info:
+        main(["record", TASK, "--synthetic", "--episodes", "1", "--seed", seed, "--out", str(tmp_path / "d")])
+    assert info.value.code == 2 and f"argument --seed: {message}" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()

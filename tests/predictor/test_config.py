@@ -78,7 +78,13 @@ def test_load_config_file(tmp_path):
     model, train = load_config(path)
     assert model.mode == "intention" and train.epochs == 3
     path.write_text("epochs: [\n")
-    with pytest.raises(ConfigError, match=f"{path}: error: not valid YAML"):
+    with pytest.raises(ConfigError, match=f"{path}:2:1: error: not valid YAML: expected the node content"):
+        load_config(path)
+    path.write_text("model:\n  hidden: 8\ntrain:\n  epochs: 3\nmodel:\n  hidden: 9\n")  # the last would win
+    with pytest.raises(ConfigError, match=f"{path}:5:1: error: not valid YAML: the key 'model' is given twice"):
+        load_config(path)
+    path.write_text("train:\n  epochs: 3\n  lr: 0.1\n  epochs: 4\n")
+    with pytest.raises(ConfigError, match=f"{path}:4:3: error: not valid YAML: the key 'epochs' is given twice"):
         load_config(path)
     path.write_text("- 1\n")
     with pytest.raises(ConfigError, match="must be a mapping of keys; got list"):

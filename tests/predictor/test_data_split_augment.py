@@ -32,6 +32,12 @@ def test_single_episode_labels_still_hold_one_out():
     assert len(held) == 1 and len(train) == 1
 
 
+def test_single_episode_labels_keep_one_to_train_on_whatever_the_fraction():
+    eps = [make_episode([k] * 5, seed=k) for k in range(3)]  # 0.999 * 3 rounds to 3: all of them, once
+    train, held = split_episodes(eps, 0.999, seed=0)
+    assert len(train) == 1 and len(held) == 2 and sorted(train + held) == [0, 1, 2]
+
+
 def test_the_split_depends_on_the_seed():
     eps = [make_episode([0] * 5, seed=k) for k in range(10)]
     assert len({tuple(split_episodes(eps, 0.3, seed=s)[1]) for s in range(6)}) > 1

@@ -143,6 +143,11 @@ def test_training_without_usable_episodes_is_a_data_error(episodes):
     tiny = [Episode(e.positions[:5], e.labels[:5], e.valid[:5], e.timestamps[:5]) for e in short]
     with pytest.raises(DataError, match=r"the training episodes give no windows: each needs at least min_history \+ horizon = 8 frames"):
         train_model(tiny, graph, TINY, valid_episodes=eps)
+    lost = [Episode(e.positions, e.labels, np.zeros(e.frames, bool), e.timestamps) for e in short]
+    frames = sum(e.frames for e in lost)
+    with pytest.raises(DataError, match=rf"in a row with a position \({frames} of their {frames} frames are lost: "
+                                        r"marked invalid, or without a position\)"):
+        train_model(lost, graph, TINY, valid_episodes=eps)
 
 
 def test_evaluate_model_reports_the_paper_s_metrics(episodes):
