@@ -513,6 +513,10 @@ def open_writer(
                     f"the dataset records {key} {manifest[key]!r}, not {header[key]!r}; "
                     "record into a new folder or match its settings",
                 )
+        for entry in manifest["episodes"]:  # a stat each: appending to a damaged dataset would say all is well
+            if not (root / entry["file"]).is_file():
+                raise _fail(root / entry["file"], f"episode file listed in {MANIFEST_NAME} is missing (or not a "
+                            "file): restore it or remove its entry before appending to the dataset")
         kept = {k: v for k, v in manifest.items() if k != "episodes"}  # keys a user added survive an append
         return DatasetWriter(root, kept, manifest["episodes"], exists=True)
     if root.is_dir():

@@ -186,6 +186,18 @@ def test_append_refuses_other_settings(tmp_path, card_graph):
         open_writer(tmp_path / "ds", card_graph, frame="table")
 
 
+def test_append_refuses_a_dataset_whose_listed_file_is_gone(tmp_path, card_graph):
+    with open_writer(tmp_path / "ds", card_graph) as writer:
+        writer.append(action_episode(0))
+        writer.append(action_episode(1))
+    manifest = (tmp_path / "ds" / MANIFEST_NAME).read_bytes()
+    (tmp_path / "ds" / "episodes" / "000001.npz").unlink()
+    with pytest.raises(DatasetError, match=r"000001\.npz: error: episode file listed in dataset.yaml is missing "
+                       r"\(or not a file\): restore it or remove its entry before appending"):
+        open_writer(tmp_path / "ds", card_graph)
+    assert (tmp_path / "ds" / MANIFEST_NAME).read_bytes() == manifest
+
+
 def test_append_with_validation(tmp_path, card_graph):
     writer = open_writer(tmp_path / "ds", card_graph)
     with pytest.raises(EpisodeRejected, match="label 12 is not an action"):
