@@ -1,4 +1,4 @@
-"""The NumPy mirror in the corners: one weight at a time, a padded last frame, NaN padding, huge scores, intention mode."""
+"""The NumPy mirror in its corners: one weight alone, a padded last frame, NaN padding, huge scores, intention mode."""
 
 import numpy as np
 import pytest
@@ -12,8 +12,8 @@ from .test_mirror import MASK, make_model, window
 
 def _both(model, names, x, mask, k=3):
     """(H, H_ref, y, y_ref): the mirror's Jacobian and torch.func's, for one window."""
-    H_ref, y_ref = TrajectoryJacobian(model, names, 100.0, backend="func")(x[None], None if mask is None else mask[None], k)
-    H, y = TrajectoryJacobian(model, names, 100.0, backend="numpy")(x[None], None if mask is None else mask[None], k)
+    H_ref, y_ref = TrajectoryJacobian(model, names, 100.0, backend="func")(x[None], mask[None], k)
+    H, y = TrajectoryJacobian(model, names, 100.0, backend="numpy")(x[None], mask[None], k)
     return H, H_ref, y, y_ref
 
 

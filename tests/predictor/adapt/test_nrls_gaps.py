@@ -48,12 +48,12 @@ def test_every_part_counts_its_commits(tiny_net, monkeypatch, block, tiled):
 
 def test_resume_restores_every_counter(tiny_net, monkeypatch):
     monkeypatch.setattr(nrls_module, "TILED_ABOVE", 16)
-    options = dict(params=NAMES, tile=16, forgetting_factor=0.9, variance_bound=1.0)
+    options = {"params": NAMES, "tile": 16, "forgetting_factor": 0.9, "variance_bound": 1.0}
     ad = NrlsAdaptor(tiny_net, **options)
-    for X, Y in _samples(30, 2):
+    for X, Y in _samples(32, 2):
         ad.update(X, Y)
-    state = ad.state()
-    assert state.counters["unforgetting"] > 0 and state.counters["commits0"] > 0  # not trivially equal to fresh
+    state = ad.state()  # flushes the 32nd update: its symmetrisation is due at the next pass
+    assert state.counters["unforgetting"] > 0 and state.counters["commits0"] == 32 and state.counters["due0"] == 1
     other = NrlsAdaptor(tiny_net, **options)
     other.resume(state)
     assert other.state().counters == state.counters
