@@ -51,7 +51,7 @@ def usable_cpus() -> int:
 
 #: Upper bounds of the model's sizes: 1024 GRU units are 2 x 3 M weights, 16 times the paper's
 #: 64; 1000 frames are 50 s at 20 Hz.
-SIZE_LIMITS = {"n_history": 1000, "horizon": 1000, "hidden": 1024, "classifier_hidden": 1024, "min_history": 1000}
+SIZE_LIMITS = {"n_history": 1000, "horizon": 1000, "hidden": 1024, "classifier_hidden": 1024}
 #: Upper bound of the augmentation's distances (m): the online pipeline's reach (MAX_REACH_M).
 MAX_AUGMENT_M = 10.0
 
@@ -81,7 +81,7 @@ class PredictorConfig:
         _check_choice("l2_units", self.l2_units, L2_UNITS)
         for name in ("n_history", "horizon", "hidden", "classifier_hidden", "min_history"):
             _check_positive_int(name, getattr(self, name))
-            if getattr(self, name) > SIZE_LIMITS[name]:  # else the first tensor fails to allocate, terabytes
+            if getattr(self, name) > SIZE_LIMITS.get(name, math.inf):  # else the first tensor fails to allocate
                 raise ConfigError(f"{name} must be at most {SIZE_LIMITS[name]} (the paper's is "
                                   f"{getattr(PredictorConfig, name)}); got {getattr(self, name)}")
         if self.min_history > self.n_history:
@@ -334,6 +334,8 @@ def load_yaml(text: str):
         def construct_mapping(self, node, deep=False):
             seen = set()
             for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":  # << *defaults: its keys may be given again here
+                    continue
                 key = self.construct_object(key_node, deep=True)
                 if not isinstance(key, (str, int, float, bool)):
                     continue  # refused later, as a key that is not an option

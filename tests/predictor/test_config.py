@@ -83,6 +83,9 @@ def test_load_config_file(tmp_path):
     path.write_text("model:\n  hidden: 8\ntrain:\n  epochs: 3\nmodel:\n  hidden: 9\n")  # the last would win
     with pytest.raises(ConfigError, match=f"{path}:5:1: error: not valid YAML: the key 'model' is given twice"):
         load_config(path)
+    path.write_text("base: &b {epochs: 2}\ntrain:\n  <<: *b\n  epochs: 3\n")  # a merged key may be given again
+    with pytest.raises(ConfigError, match="unknown config key .base."):  # read fine; then base is no option
+        load_config(path)
     path.write_text("train:\n  epochs: 3\n  lr: 0.1\n  epochs: 4\n")
     with pytest.raises(ConfigError, match=f"{path}:4:3: error: not valid YAML: the key 'epochs' is given twice"):
         load_config(path)
