@@ -474,12 +474,15 @@ def open_writer(
     fps: float = 20.0,
     frame: str = "kinect_camera",
     joints: tuple[str, ...] | list[str] = ("right_wrist",),
+    check_episodes: bool = True,
 ) -> DatasetWriter:
     """Open the dataset folder ``path`` for appending, or prepare a new one there.
 
     An existing dataset must have been recorded for the same graph (same hash), frame rate,
-    coordinate frame and joints. Raises :class:`DatasetError` when ``path`` is a file, is a
-    non-empty folder that is not a dataset, or holds a dataset that does not match.
+    coordinate frame and joints, and (``check_episodes``) every episode file it lists must be
+    there: False only checks what the folder is, for a caller that replaces the dataset rather
+    than appending to it. Raises :class:`DatasetError` when ``path`` is a file, is a non-empty
+    folder that is not a dataset, or holds a dataset that does not match.
     """
     root = Path(path)
     for parent in [root, *root.parents]:
@@ -513,10 +516,11 @@ def open_writer(
                     f"the dataset records {key} {manifest[key]!r}, not {header[key]!r}; "
                     "record into a new folder or match its settings",
                 )
-        for entry in manifest["episodes"]:  # a stat each: appending to a damaged dataset would say all is well
-            if not (root / entry["file"]).is_file():
-                raise _fail(root / entry["file"], f"episode file listed in {MANIFEST_NAME} is missing (or not a "
-                            "file): restore it or remove its entry before appending to the dataset")
+        if check_episodes:  # a stat each: appending to a damaged dataset would say all is well
+            for entry in manifest["episodes"]:
+                if not (root / entry["file"]).is_file():
+                    raise _fail(root / entry["file"], f"episode file listed in {MANIFEST_NAME} is missing (or not "
+                                "a file): restore it or remove its entry before appending to the dataset")
         kept = {k: v for k, v in manifest.items() if k != "episodes"}  # keys a user added survive an append
         return DatasetWriter(root, kept, manifest["episodes"], exists=True)
     if root.is_dir():

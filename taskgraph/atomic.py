@@ -81,13 +81,13 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         try:
             yield Path(tmp)
-        except OSError as exc:  # a full disk: name the file asked for, not the temp file
-            if exc.errno is None or exc.filename not in (None, tmp):
-                raise
-            raise type(exc)(exc.errno, exc.strerror, str(target)) from None
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.chmod(tmp, _mode_for(target))  # mkstemp makes it 0600
+            with open(tmp, "rb") as fh:
+                os.fsync(fh.fileno())  # where a full disk or quota often shows first
+            os.chmod(tmp, _mode_for(target))  # mkstemp makes it 0600
+        except OSError as exc:  # name the file asked for, not the temp file
+            if exc.errno is not None and (exc.filename is None or os.fspath(exc.filename) == tmp):
+                exc.filename = str(target)
+            raise
         if _held is not None:
             _held.append((tmp, target))
             held = True
@@ -102,12 +102,13 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 @contextlib.contextmanager
 def staged() -> Iterator[None]:
     """Hold back the files that atomic writes finish inside the block, and rename them all into place
-    when it ends; when it ends with an error, remove them instead.
+    when it ends; when it ends with an exception, remove them instead.
 
-    A command that writes several outputs (a model, its config and its plot) and then fails, on a
-    full disk say, so leaves every one of them as it was, not some old and some new. A write to a
-    pipe or a device is not held. Within the block a held file is not yet at its path. Ending with
-    ``BrokenPipeError`` (the output closed early, ``| head``) still renames: the work is done.
+    A command that writes several outputs (a model, its config and its plot) and is then cut short
+    (an error, a full disk, Ctrl-C, its output pipe closed by ``| head``) so leaves every one of them
+    as it was, not some old and some new. Only the renames at the end can still fail part way (a
+    target turned into a folder meanwhile): the error names that target. A write to a pipe or a
+    device is not held. Within the block a held file is not yet at its path.
     """
     global _held
     if _held is not None:  # nested: the outer block renames
@@ -116,28 +117,25 @@ def staged() -> Iterator[None]:
     _held = held = []
     try:
         yield
-    except BaseException as exc:
-        _held = None
-        if not isinstance(exc, BrokenPipeError):
-            for tmp, _ in held:
-                with contextlib.suppress(FileNotFoundError):
-                    os.unlink(tmp)
-            raise
-        _rename(held)
+    except BaseException:
+        _remove(held)
         raise
-    _held = None
-    _rename(held)
-
-
-def _rename(held) -> None:
+    finally:
+        _held = None
     for i, (tmp, target) in enumerate(held):
         try:
             os.replace(tmp, target)
-        except OSError:
-            for rest, _ in held[i:]:
-                with contextlib.suppress(FileNotFoundError):
-                    os.unlink(rest)
+        except BaseException as exc:
+            _remove(held[i:])
+            if isinstance(exc, OSError):
+                exc.filename, exc.filename2 = str(target), None
             raise
+
+
+def _remove(held) -> None:
+    for tmp, _ in held:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
 
 
 def current_umask() -> int:

@@ -59,10 +59,11 @@ class OutputClashError(ValueError):
 def check_distinct(command: str, outputs) -> None:
     """Refuse, before any work, two outputs of one command at the same path: the later write would
     replace the earlier one, and the command would say it wrote both. ``outputs``: (what, path) pairs,
-    ``what`` naming the option or the file (its default); a None path, and ``-`` (stdout), are skipped."""
+    ``what`` naming the option or the file (its default); a None path is skipped (give None for
+    ``--json -``, stdout: elsewhere ``-`` is a file of that name)."""
     seen = {}
     for what, path in outputs:
-        if path is None or str(path) == "-":
+        if path is None:
             continue
         key = os.path.realpath(path)
         if key in seen:

@@ -95,7 +95,8 @@ def run(args) -> int:
     for path in outputs.values():
         check_output(path, inputs=inputs)
     demos = out / "demos"
-    open_writer(demos, graph)  # refuses a file, or a folder that is not a dataset of this task; writes nothing
+    # refuses a file, or a folder that is not a dataset of this task; writes nothing (the dataset is replaced)
+    open_writer(demos, graph, check_episodes=False)
     for option, path in (("--task", args.task), ("--data", args.data)):
         if path is not None and demos.resolve() in Path(path).resolve().parents:
             raise DemoError(f"aog demo: error: {option} {path} is inside {demos}, which the demo replaces with its "
@@ -161,6 +162,8 @@ def run(args) -> int:
     result = train_model(train_eps, graph, PredictorConfig(), train_cfg, valid_episodes=valid_eps, **sources)
     durations = action_frames(train_eps, graph)
     model_path = outputs["model.pt"]
+    # an earlier run's adaptation belongs to the model replaced here: gone with it, not left beside the new one
+    outputs["new_person.adapted.pt"].unlink(missing_ok=True)
     best = result.history[result.best_epoch - 1] if result.best_epoch else result.history[-1]
     save_model(model_path, result.model, model_header(
         graph, result.model, train_cfg, action_frames=durations.tolist(), fps=read_manifest(demos)["fps"],

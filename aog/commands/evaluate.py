@@ -128,7 +128,7 @@ def _check_outputs(args, **plots) -> None:
 
     from . import check_distinct
 
-    check_distinct("evaluate", [*plots.items(), ("--json", args.json)])
+    check_distinct("evaluate", [*plots.items(), ("--json", None if args.json == "-" else args.json)])
     for path in (*plots.values(), None if args.json == "-" else args.json):
         if path:
             check_output(path, (args.model, args.demos, args.adapted))

@@ -165,7 +165,8 @@ def run(args) -> int:
         if out:
             check_output(out, inputs)
     check_distinct("progress", [("--plot" if args.plot else "the timeline (--plot's default)", plot),
-                                ("--json", args.json), ("--save-adapted", args.save_adapted)])
+                                ("--json", None if args.json == "-" else args.json),
+                                ("--save-adapted", args.save_adapted)])
     if args.save_adapted:  # replacing the --adapted file is the point: the person's weights, updated
         check_output(args.save_adapted, inputs[:3])
         if args.adapt == "none" and not args.adapted:

@@ -15,7 +15,13 @@ from ..conftest import CARD_TASK  # noqa: TID252
 
 @pytest.mark.slow
 def test_demo_runs_end_to_end_small(tmp_path, capsys):
-    out = tmp_path / "demo"
+    import shlex
+
+    out = tmp_path / "demo out"  # a space: the printed next-session line must quote it
+    assert main(["record", str(CARD_TASK), "--synthetic", "--episodes", "2", "-q", "--out", str(out / "demos")]) == 0
+    (out / "demos" / "episodes" / "000001.npz").unlink()  # a damaged earlier demos/: replaced, not appended to
+    (out / "new_person.adapted.pt").write_bytes(b"an earlier run's, for the model this one replaces")
+    capsys.readouterr()
     code = main(["demo", "--out", str(out), "--train-episodes", "4", "--test-episodes", "1", "--train-seconds", "0.01",
                  "--epochs", "2"])
     text, err = capsys.readouterr()
@@ -29,10 +35,26 @@ def test_demo_runs_end_to_end_small(tmp_path, capsys):
     assert "NRLS-PAA k=5 (neuron)" in text and "progress err" in text
     # the new person's adaptation, and the printed line of their next session, which carries on from it
     person = out / "new_person.adapted.pt"
-    line = text.split("their next session carries on from it:\n", 1)[1].splitlines()[0].split()
+    line = shlex.split(text.split("their next session carries on from it:\n", 1)[1].splitlines()[0])
     assert line[:2] == ["aog", "progress"] and line[-2:] == ["--adapted", str(person)]
     code = main([*line[1:], "--chain", "1", "--no-baseline", "--plot", str(tmp_path / "next.png")])
     assert code == 0 and f"carrying on from {person}" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_demo_cut_short_after_training_leaves_no_adaptation_of_the_old_model(tmp_path, capsys, monkeypatch):
+    import predictor.online
+
+    out = tmp_path / "demo"
+    out.mkdir()
+    (out / "new_person.adapted.pt").write_bytes(b"an earlier run's, for the model this run replaces")
+
+    def cut(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(predictor.online.OnlinePipeline, "run_episode", cut)
+    code = main(["demo", "--out", str(out), "--train-episodes", "2", "--test-episodes", "1", "--epochs", "1"])
+    assert code == 130 and (out / "model.pt").is_file() and not (out / "new_person.adapted.pt").exists()
 
 
 @pytest.mark.slow
@@ -344,7 +366,7 @@ def test_progress_saves_a_persons_adapted_weights_and_starts_from_them(tmp_path,
         clash = tmp_path / f"clash{option}.png"
         code = main([*base, option, str(clash), "--save-adapted", str(clash)])
         err = capsys.readouterr().err
-        assert code == 2 and f"is also the {option} output, which would be written over it" in err
+        assert code == 2 and f"--save-adapted {clash} is also the path of {option}, which would be written over" in err
         assert not clash.exists()
     code = main([*base, "--json", str(person), "--adapted", str(person)])
     err = capsys.readouterr().err

@@ -434,6 +434,7 @@ def test_intention_only_models_are_refused_for_adaptation_with_the_way_out(files
     (["--json", "OUT/progress_timeline.png"],  # the timeline's default is beside the JSON, with this very name
      "--json OUT/progress_timeline.png is also the path of the timeline (--plot's default)"),
     (["--plot", "OUT/t.png", "--save-adapted", "OUT/./t.png"], "--save-adapted OUT/./t.png is also the path of --plot"),
+    (["--plot", "-", "--save-adapted", "-"], "--save-adapted - is also the path of --plot"),  # a file named -
 ])
 def test_progress_refuses_two_outputs_at_one_path_before_streaming(files, tmp_path, capsys, monkeypatch, argv, clash):
     no_stream(monkeypatch)

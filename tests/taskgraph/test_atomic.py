@@ -141,16 +141,40 @@ def test_staged_writes_land_together_at_the_end_or_not_at_all(tmp_path):
             write_text(b, "new b")
         assert b.read_text() == "old b"
     assert (a.read_text(), b.read_text()) == ("new a", "new b")
-    with pytest.raises(BrokenPipeError), staged():  # the output closed early: the work is done, so it lands
-        write_text(a, "piped a")
-        raise BrokenPipeError
-    assert a.read_text() == "piped a"
+    for cut in (BrokenPipeError, KeyboardInterrupt):  # a command cut short lands nothing either
+        with pytest.raises(cut), staged():
+            write_text(a, "cut a")
+            raise cut
+        assert a.read_text() == "new a"
     write_text(b, "unstaged b")  # outside a block: at once
     assert b.read_text() == "unstaged b"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.txt"]
 
 
-def test_a_write_that_fails_names_the_target_not_the_temp_file(tmp_path):
+def test_a_staged_rename_that_fails_names_its_target_and_leaves_no_temp_file(tmp_path):
+    a, b, c = tmp_path / "a.txt", tmp_path / "b", tmp_path / "c.txt"
+    with pytest.raises(IsADirectoryError) as info, staged():
+        write_text(a, "new a")
+        write_text(b, "new b")
+        write_text(c, "new c")
+        b.mkdir()  # the target became a folder while the command ran
+    assert info.value.filename == str(b) and info.value.filename2 is None
+    assert a.read_text() == "new a" and not c.exists()  # renamed before the failure / removed after it
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b"]
+
+
+@pytest.mark.parametrize("where", ["write", "fsync"])
+def test_a_write_that_fails_names_the_target_not_the_temp_file(tmp_path, monkeypatch, where):
+    import os
+
     target = tmp_path / "out.bin"
+    if where == "fsync":  # on a quota or network file system the disk fills up at the fsync
+        def full(fd):
+            raise OSError(28, "No space left on device")
+
+        monkeypatch.setattr(os, "fsync", full)
     with pytest.raises(OSError, match="No space left") as info, atomic_path(target) as tmp:
-        raise OSError(28, "No space left on device", str(tmp))
+        if where == "write":
+            raise OSError(28, "No space left on device", tmp)  # a Path, as open(tmp) gives
     assert info.value.filename == str(target) and info.value.errno == 28
+    assert list(tmp_path.iterdir()) == []
