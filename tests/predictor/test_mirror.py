@@ -13,6 +13,8 @@ from predictor.model import MultiTaskPredictor
 
 VARIANTS = list(itertools.product(["dot", "general"], ["velocity", "position"], ["absolute", "relative"],
                                   ["multi", "trajectory"]))
+# an intention-only model has no Jacobian to mirror (adaptors refuse it), but its predict is mirrored
+PREDICT_VARIANTS = VARIANTS + [(score, "velocity", "absolute", "intention") for score in ("dot", "general")]
 
 
 def make_model(score="general", output="velocity", frame="absolute", mode="multi", dtype=torch.float64, seed=0):
@@ -52,7 +54,7 @@ def test_jacobian_equals_torch_func(score, output, frame, mode, masked):
         assert torch.allclose(y, y_ref, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("score,output,frame,mode", VARIANTS)
+@pytest.mark.parametrize("score,output,frame,mode", PREDICT_VARIANTS)
 @pytest.mark.parametrize("masked", [False, True])
 def test_predict_equals_the_model(score, output, frame, mode, masked):
     model = make_model(score, output, frame, mode)

@@ -75,18 +75,6 @@ def test_huge_attention_scores_give_the_models_trajectory():
     np.testing.assert_allclose(traj, out.trajectory[0].numpy(), rtol=1e-10, atol=1e-12)
 
 
-@pytest.mark.parametrize("masked", [False, True])
-def test_intention_mode_predict_equals_the_model(masked):
-    model = make_model(mode="intention")
-    x = window()
-    mask = MASK if masked else None
-    traj, probs = NumpyMirror(model).predict(x.numpy(), None if mask is None else mask.numpy())
-    with torch.no_grad():
-        out = model(x[None], None if mask is None else mask[None])
-    np.testing.assert_allclose(traj, out.trajectory[0].numpy(), rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(probs, out.probs[0].numpy(), rtol=1e-12, atol=1e-12)
-
-
 def test_intention_mode_is_mirrored_but_has_no_numpy_jacobian():
     # predict is mirrored; a Jacobian is not (the model predicts no trajectory: adaptors refuse it)
     model = make_model(mode="intention")
