@@ -68,7 +68,11 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     except OSError:  # absent: written the usual way
         special = False
     if special:
-        yield target
+        try:
+            yield target
+        except OSError as exc:
+            _name_target(exc, target)
+            raise
         return
     target = Path(os.path.realpath(target)) if target.is_symlink() else target
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -84,9 +88,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
             with open(tmp, "rb") as fh:
                 os.fsync(fh.fileno())  # where a full disk or quota often shows first
             os.chmod(tmp, _mode_for(target))  # mkstemp makes it 0600
-        except OSError as exc:  # name the file asked for, not the temp file
-            if exc.errno is not None and (exc.filename is None or os.fspath(exc.filename) == tmp):
-                exc.filename = str(target)
+        except OSError as exc:
+            _name_target(exc, target, tmp)
             raise
         if _held is not None:
             _held.append((tmp, target))
@@ -97,6 +100,12 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         if not held:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp)
+
+
+def _name_target(exc: OSError, target: Path, tmp: str | None = None) -> None:
+    """Make a write's error name the file asked for, not the temp file (nor no file, as a full disk's does)."""
+    if exc.errno is not None and (exc.filename is None or os.fspath(exc.filename) == tmp):
+        exc.filename = str(target)
 
 
 @contextlib.contextmanager

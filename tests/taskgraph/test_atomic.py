@@ -178,3 +178,10 @@ def test_a_write_that_fails_names_the_target_not_the_temp_file(tmp_path, monkeyp
             raise OSError(28, "No space left on device", tmp)  # a Path, as open(tmp) gives
     assert info.value.filename == str(target) and info.value.errno == 28
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/dev/full"), reason="needs /dev/full (Linux)")
+def test_a_device_that_refuses_the_write_is_named():
+    with pytest.raises(OSError, match="No space left") as info:
+        write_text("/dev/full", "x" * 100_000)  # a device is written as it is, not through a temp file
+    assert info.value.filename == "/dev/full"
