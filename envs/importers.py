@@ -25,7 +25,7 @@ import numpy as np
 from .dataset import is_valid_text
 from .episode import KINDS, Episode
 from .errors import DatasetError, MissingSplitError
-from .validate import MAX_POSITION_M
+from .validate import MAX_POSITION_M, MAX_SECONDS
 
 __all__ = [
     "CSV_COLUMNS",
@@ -51,7 +51,7 @@ KINECT_SUBJECTS = {"train": "actorA", "valid": "actorA", "test": "actorB"}
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 CSV_COLUMNS = ("t", "x", "y", "z", "label")
 _CSV_OPTIONAL = ("episode", "valid")
-MAX_CSV_SECONDS = 1e10  # ~317 years: room for Unix times in seconds; past it, t is not seconds
+MAX_CSV_SECONDS = MAX_SECONDS  # the dataset's bound, checked as the CSV is read
 _TRUE = {"1", "1.0", "true", "yes", "y", "t"}  # 1.0: pandas writes a column with a gap as floats
 _FALSE = {"0", "0.0", "false", "no", "n", "f"}
 

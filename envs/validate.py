@@ -7,9 +7,10 @@ import numpy as np
 from .episode import Episode
 from .errors import EpisodeRejected
 
-__all__ = ["MAX_POSITION_M", "check_recording", "validate_episode"]
+__all__ = ["MAX_POSITION_M", "MAX_SECONDS", "check_recording", "validate_episode"]
 
 MAX_POSITION_M = 1e4  #: a valid position further than this from the origin (10 km) is garbage, not a wrist
+MAX_SECONDS = 1e10  #: ~317 years: room for Unix times in seconds; a timestamp past it is not seconds
 
 
 def validate_episode(graph, episode: Episode, *, allow_partial: bool = False) -> None:
@@ -18,7 +19,7 @@ def validate_episode(graph, episode: Episode, *, allow_partial: bool = False) ->
     The rules, checked in this order:
 
     1. at least one frame;
-    2. timestamps finite and strictly increasing;
+    2. timestamps finite seconds (at most :data:`MAX_SECONDS` from 0) and strictly increasing;
     3. every label is an action of the task;
     4. positions finite in every frame where ``valid`` is true;
     5. an ``"action"`` episode holds one action (one label throughout);
@@ -102,6 +103,11 @@ def _check_timestamps(episode: Episode) -> None:
     if bad.size:
         i = int(bad[0])
         raise EpisodeRejected(f"frame {i}: timestamp {t[i]} is not a finite number of seconds", frame=i)
+    bad = np.flatnonzero(np.abs(t) > MAX_SECONDS)
+    if bad.size:
+        i = int(bad[0])
+        raise EpisodeRejected(f"frame {i}: timestamp {t[i]:.6g} is not seconds: a timestamp is at most "
+                              f"{MAX_SECONDS:g} (about 300 years)", frame=i)
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = int(bad[0]) + 1

@@ -578,12 +578,16 @@ def _cases(graph):
     inf_time.timestamps[2] = np.inf
     back = base()
     back.timestamps[3] = back.timestamps[2]
+    huge_time = base()
+    huge_time.timestamps[:] = 1e301 + np.arange(huge_time.frames) * 1e290  # increasing, finite, not seconds
     unknown = base()
     unknown.labels[4] = 12
     empty = Episode(np.zeros((0, 1, 3)), np.zeros(0), np.zeros(0, bool), np.zeros(0))
     return [
         ("no frames", empty, False, "the episode has no frames", None, None),
         ("infinite time", inf_time, False, "frame 2: timestamp inf is not a finite number of seconds", 2, None),
+        ("time past 300 years", huge_time, False,
+         "frame 0: timestamp 1e+301 is not seconds: a timestamp is at most 1e+10 (about 300 years)", 0, None),
         ("time goes back", back, False,
          "frame 3: timestamp 0.1 s is not after frame 2's 0.1 s; timestamps must strictly increase", 3, None),
         ("unknown label", unknown, False,
@@ -615,7 +619,7 @@ def _cases(graph):
 
 
 RULES = [
-    "no frames", "infinite time", "time goes back", "unknown label", "nan where valid", "two actions in a clip",
+    "no frames", "infinite time", "time past 300 years", "time goes back", "unknown label", "nan where valid", "two actions in a clip",
     "missing precondition", "recurring action skipped", "recurring action out of place", "repeated action",
     "incomplete",
 ]
