@@ -166,13 +166,14 @@ def read_manifest(path: str | os.PathLike) -> dict:
     episodes = data["episodes"] or []  # an empty value, as YAML reads 'episodes:', is an empty list
     if not isinstance(episodes, list):
         raise _fail(manifest_path, "episodes must be a list")
-    files: dict[str, int] = {}
+    files: dict[tuple, int] = {}
     for number, entry in enumerate(episodes):
         _check_entry(manifest_path, number, entry)
-        if entry["file"] in files:
+        key = Path(entry["file"]).parts  # episodes/./x.npz and episodes//x.npz are episodes/x.npz
+        if key in files:
             raise _fail(manifest_path, f"episode entry {number} lists {entry['file']!r} again (entry "
-                        f"{files[entry['file']]} lists it first); each episode file is listed once")
-        files[entry["file"]] = number
+                        f"{files[key]} lists it first); each episode file is listed once")
+        files[key] = number
     data["episodes"] = episodes
     return data
 

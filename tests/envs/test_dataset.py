@@ -466,6 +466,10 @@ def _edit_manifest(path, change):
         (lambda m: m["episodes"][2].update(frames=-1), r"episode entry 2: frames must be a non-negative integer"),
         (lambda m: m["episodes"][2].update(file=m["episodes"][0]["file"]),
          r"episode entry 2 lists 'episodes/000000.npz' again \(entry 0 lists it first\)"),
+        (lambda m: m["episodes"][2].update(file="episodes/./000000.npz"),  # the same file, spelt otherwise
+         r"episode entry 2 lists 'episodes/\./000000.npz' again \(entry 0 lists it first\)"),
+        (lambda m: m["episodes"][1].update(file="episodes//000000.npz"),
+         r"episode entry 1 lists 'episodes//000000.npz' again \(entry 0 lists it first\)"),
         (lambda m: m.update(format_version=True), r"format version True is not supported"),
         (lambda m: m.update(format_version=1.0), r"format version 1\.0 is not supported"),
         (lambda m: m["episodes"][1].update(meta=5), r"episode entry 1: meta must be a mapping \(or absent\); got 5"),
