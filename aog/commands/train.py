@@ -119,6 +119,9 @@ def resolve_config(args):
     return model, train
 
 
+SIDECARS = (".curve.png", ".config.yaml")  # written beside a model: card.pt -> card.curve.png, card.config.yaml
+
+
 def sidecar(model_path, suffix: str):
     """``card.pt`` -> ``card.curve.png`` etc., beside the model."""
     from pathlib import Path
@@ -143,6 +146,10 @@ def run(args) -> int:
     from predictor.train import plot_training_curve, train_model
     from taskgraph.atomic import check_output, write_text
 
+    for suffix in SIDECARS:  # m.curve.png as a model would replace model m's curve
+        if str(args.out).endswith(suffix):
+            raise DataError(f"aog train: error: --out {args.out} is named like the {suffix} side file of a model "
+                            f"(aog train writes one beside each): give the model another name, e.g. ending in .pt")
     curve = sidecar(args.out, ".curve.png")
     config_file = sidecar(args.out, ".config.yaml")
     inputs = (args.task, args.demos, args.valid)  # an output may not overwrite one of these

@@ -110,6 +110,14 @@ def test_train_warns_when_validating_on_the_training_demos(tmp_path, demos, caps
     assert code == 0 and "warning: --valid" in err and "is the --demos dataset: early stopping then watches" in err
 
 
+@pytest.mark.parametrize("name", ["m.curve.png", "m.config.yaml"])
+def test_train_refuses_a_model_named_like_a_side_file(tmp_path, demos, capsys, name):
+    (tmp_path / name).write_bytes(b"model m's own side file")
+    code, _, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / name, *TINY)
+    assert code == 2 and "is named like the" in err and "side file of a model" in err and "training a" not in err
+    assert (tmp_path / name).read_bytes() == b"model m's own side file"
+
+
 # 5: --quiet prints nothing on stderr; the results stay on stdout
 def test_train_quiet_prints_only_the_results(tmp_path, demos, capsys):
     code, stdout, err = run(capsys, "train", CARD_TASK, "--demos", demos, "--out", tmp_path / "m.pt", *TINY)
