@@ -204,6 +204,9 @@ def _check_graph(root: Path, manifest: dict, graph) -> None:
         if manifest["labels"] != dict(graph.labels):  # the hash matches: the manifest was edited by hand
             raise _fail(root / MANIFEST_NAME, f"labels {manifest['labels']} contradict task {graph.name!r}'s "
                         f"{dict(graph.labels)} although the graph hash matches; restore the manifest's labels")
+        if manifest["task"] != graph.name:  # the name is part of the hashed text: edited by hand too
+            raise _fail(root / MANIFEST_NAME, f"task {manifest['task']!r} contradicts the task file's name "
+                        f"{graph.name!r} although the graph hash matches; restore the manifest's task")
         return
     given = f"task {graph.name!r}" + (f" from {graph.source}" if graph.source else "")
     raise GraphMismatchError(

@@ -403,6 +403,14 @@ def test_with_the_graph_labels_it_lacks_and_contradicted_labels_are_refused(reco
         load_dataset(recorded, card_graph)
 
 
+def test_a_task_name_edited_in_the_manifest_is_refused_though_the_hash_matches(recorded, card_graph):
+    _edit_manifest(recorded, lambda m: m.update(task="make_tea"))
+    assert len(load_dataset(recorded)) == 3  # without the task nothing says the name is wrong
+    with pytest.raises(DatasetError, match=r"dataset.yaml: error: task 'make_tea' contradicts the task file's name "
+                       r"'card_making' although the graph hash matches"):
+        load_dataset(recorded, card_graph)
+
+
 def test_missing_episode_file(recorded):
     (recorded / "episodes" / "000001.npz").unlink()
     with pytest.raises(DatasetError, match=r"000001\.npz: error: episode file listed in dataset\.yaml is missing"):
