@@ -47,6 +47,9 @@ def output_file(text: str) -> str:
     except UnicodeEncodeError:
         raise argparse.ArgumentTypeError(f"{text!r} is not valid Unicode text (its bytes are not UTF-8?): give a "
                                          "name that is") from None
+    if any(ord(c) < 32 or 127 <= ord(c) < 160 for c in text):  # echoed in "wrote ...", it would drive the terminal
+        raise argparse.ArgumentTypeError(f"{text!r} holds a control character (an escape, a newline): give a plain "
+                                         "name")
     return text
 
 

@@ -101,6 +101,8 @@ def test_train_whose_model_cannot_be_saved_keeps_all_three_old_files(tmp_path, d
 def test_train_refuses_an_output_name_that_is_not_unicode(tmp_path, demos, capsys):
     err = refused(capsys, "train", CARD_TASK, "--demos", demos, "--out", str(tmp_path) + "/\udcff.pt", *TINY)
     assert "argument --out: " in err and "is not valid Unicode text" in err
+    err = refused(capsys, "train", CARD_TASK, "--demos", demos, "--out", str(tmp_path) + "/\x1b[31mm.pt", *TINY)
+    assert "argument --out: " in err and "holds a control character" in err and "\x1b[31m" not in err
     assert list(tmp_path.iterdir()) == []
 
 
