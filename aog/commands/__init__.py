@@ -37,6 +37,11 @@ def non_negative_int(text: str) -> int:
     return value
 
 
+def has_control(text: str) -> bool:
+    """Whether ``text`` holds a C0 or C1 control character (an escape, a newline, DEL)."""
+    return any(ord(c) < 32 or 127 <= ord(c) < 160 for c in text)
+
+
 def output_file(text: str) -> str:
     """argparse type of an output file or folder option: a name ('' would be taken for none) that is Unicode text
     (outputs name each other in their headers and configs, which are UTF-8)."""
@@ -47,7 +52,7 @@ def output_file(text: str) -> str:
     except UnicodeEncodeError:
         raise argparse.ArgumentTypeError(f"{text!r} is not valid Unicode text (its bytes are not UTF-8?): give a "
                                          "name that is") from None
-    if any(ord(c) < 32 or 127 <= ord(c) < 160 for c in text):  # echoed in "wrote ...", it would drive the terminal
+    if has_control(text):  # echoed in "wrote ...", it would drive the terminal
         raise argparse.ArgumentTypeError(f"{text!r} holds a control character (an escape, a newline): give a plain "
                                          "name")
     return text

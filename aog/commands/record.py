@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import non_negative_int, positive_int
+from . import has_control, non_negative_int, positive_int
 
 HELP = "record demonstrations (synthetic, Kinect or CSV) into a dataset folder, checked against the task"
 DESCRIPTION = (
@@ -105,6 +105,9 @@ def _check_options(args) -> None:
         if value is not None and not is_valid_text(value):
             raise DatasetError(f"aog record: error: --{option} {value!r} is not valid Unicode text (its bytes are not "
                                "UTF-8); the dataset stores UTF-8 text")
+    if has_control(args.out):  # echoed in what record prints, it would drive the terminal
+        raise DatasetError(f"aog record: error: --out {args.out!r} holds a control character (an escape, a newline): "
+                           "give a plain folder name")
 
 
 def _synthetic(graph, args) -> list:

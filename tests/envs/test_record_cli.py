@@ -683,3 +683,10 @@ def test_record_refuses_a_seed_the_other_commands_refuse(tmp_path, capsys, seed,
         main(["record", TASK, "--synthetic", "--episodes", "1", "--seed", seed, "--out", str(tmp_path / "d")])
     assert info.value.code == 2 and f"argument --seed: {message}" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
+
+def test_record_refuses_an_out_folder_holding_a_control_character(tmp_path, capsys):
+    out = str(tmp_path) + "/\x1b[2Jd"
+    assert main(["record", TASK, "--synthetic", "--episodes", "1", "--out", out]) == 2
+    assert "--out" in (err := capsys.readouterr().err) and "holds a control character" in err
+    assert not any(tmp_path.iterdir())
