@@ -47,11 +47,11 @@ def output_file(text: str) -> str:
     (outputs name each other in their headers and configs, which are UTF-8)."""
     if not text.strip():
         raise argparse.ArgumentTypeError("expected a file name; got an empty one")
-    try:
-        text.encode("utf-8")
-    except UnicodeEncodeError:
+    from envs.dataset import is_valid_text  # here, not at start-up: aog check need not load numpy
+
+    if not is_valid_text(text):
         raise argparse.ArgumentTypeError(f"{text!r} is not valid Unicode text (its bytes are not UTF-8?): give a "
-                                         "name that is") from None
+                                         "name that is")
     if has_control(text):  # echoed in "wrote ...", it would drive the terminal
         raise argparse.ArgumentTypeError(f"{text!r} holds a control character (an escape, a newline): give a plain "
                                          "name")

@@ -150,8 +150,7 @@ def run(args) -> int:
         if str(args.out).endswith(suffix):
             raise DataError(f"aog train: error: --out {args.out} is named like the {suffix} side file of a model "
                             f"(aog train writes one beside each): give the model another name, e.g. ending in .pt")
-    curve = sidecar(args.out, ".curve.png")
-    config_file = sidecar(args.out, ".config.yaml")
+    curve, config_file = (sidecar(args.out, suffix) for suffix in SIDECARS)
     inputs = (args.task, args.demos, args.valid)  # an output may not overwrite one of these
     for path in (args.out, curve, config_file):  # before any work: a bad output must not cost a training run
         # --config may be the side file of --out (retraining with the config a run saved): it is read first,
